@@ -1,0 +1,38 @@
+"""warpskin: animated meshes to UsdSkel rigs, on NVIDIA Warp.
+
+Public API (imported lazily so that ``import warpskin`` stays light):
+
+* :func:`load_animation` - a USD stage or an OBJ/PLY/OFF sequence to a :class:`MeshAnimation`.
+* :func:`decompose` - SSDR: bones, transforms and K-sparse weights.
+* :func:`write_usd` - a :class:`Decomposition` to a UsdSkel stage.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+
+from .errors import InputError, OutputError, SolveError, WarpskinError
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "MeshAnimation": "warpskin.animation",
+    "Skinning": "warpskin.model",
+    "Skeleton": "warpskin.model",
+    "Decomposition": "warpskin.model",
+    "ErrorStats": "warpskin.metrics",
+    "load_animation": "warpskin.io",
+    "write_usd": "warpskin.io",
+    "decompose": "warpskin.ssdr",
+}
+
+__all__ = ["InputError", "OutputError", "SolveError", "WarpskinError", *_LAZY]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'warpskin' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value

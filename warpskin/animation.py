@@ -1,0 +1,151 @@
+"""The input of every solver: one mesh of fixed topology over many frames.
+
+Arrays only (numpy); loaders in :mod:`warpskin.io` fill it, solvers read it.
+Points are in world space, in the units of the source file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass
+class MeshAnimation:
+    """An animated mesh of fixed topology.
+
+    Attributes:
+        rest: rest pose, shape [vertex_count, 3], float64.
+        frames: example poses, shape [frame_count, vertex_count, 3], float32.
+        face_counts: vertices per face, shape [face_count], int32 (any polygon size).
+        face_indices: flattened polygon vertex indices, shape [sum(face_counts)], int32.
+        time_codes: the time code of each frame, shape [frame_count], float64.
+        time_codes_per_second: playback rate of the time codes.
+        up_axis: "Y" or "Z".
+        meters_per_unit: length of one unit in metres.
+        name: a short name (used for prim names on output).
+        source: where the animation was loaded from, for messages.
+        mesh_path: the prim path of the mesh in the source stage, if any.
+    """
+
+    rest: np.ndarray
+    frames: np.ndarray
+    face_counts: np.ndarray
+    face_indices: np.ndarray
+    time_codes: np.ndarray
+    time_codes_per_second: float = 24.0
+    up_axis: str = "Y"
+    meters_per_unit: float = 0.01
+    name: str = "mesh"
+    source: str = ""
+    mesh_path: str = ""
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.rest = np.ascontiguousarray(self.rest, dtype=np.float64)
+        self.frames = np.ascontiguousarray(self.frames, dtype=np.float32)
+        self.face_counts = np.ascontiguousarray(self.face_counts, dtype=np.int32).reshape(-1)
+        self.face_indices = np.ascontiguousarray(self.face_indices, dtype=np.int32).reshape(-1)
+        self.time_codes = np.ascontiguousarray(self.time_codes, dtype=np.float64).reshape(-1)
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.rest.shape[0])
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.frames.shape[0])
+
+    @property
+    def face_count(self) -> int:
+        return int(self.face_counts.shape[0])
+
+    def bbox_diagonal(self) -> float:
+        """Diagonal of the rest pose's axis-aligned bounding box (the E_RMS scale)."""
+        if self.vertex_count == 0:
+            return 0.0
+        return float(np.linalg.norm(self.rest.max(axis=0) - self.rest.min(axis=0)))
+
+    def validate(self) -> "MeshAnimation":
+        """Check shapes, finiteness and face indices; raise :class:`InputError` if unusable."""
+        where = self.source or self.name
+        if self.rest.ndim != 2 or self.rest.shape[1] != 3:
+            raise InputError(f"rest points must have shape [N, 3], got {self.rest.shape}", where)
+        if self.frames.ndim != 3 or self.frames.shape[2] != 3:
+            raise InputError(f"frames must have shape [T, N, 3], got {self.frames.shape}", where)
+        if self.vertex_count == 0:
+            raise InputError("the mesh has no vertices", where)
+        if self.frames.shape[1] != self.vertex_count:
+            raise InputError(
+                f"frames have {self.frames.shape[1]} points but the rest pose has {self.vertex_count}", where
+            )
+        if self.frame_count < 2:
+            raise InputError(f"need at least 2 frames, found {self.frame_count}", where)
+        if self.time_codes.shape[0] != self.frame_count:
+            raise InputError("one time code per frame is required", where)
+        if not np.isfinite(self.rest).all():
+            raise InputError("the rest pose has NaN or infinite points", where)
+        bad = ~np.isfinite(self.frames).all(axis=(1, 2))
+        if bad.any():
+            raise InputError(
+                f"frame {int(np.argmax(bad))} (time code {self.time_codes[np.argmax(bad)]:g}) "
+                "has NaN or infinite points",
+                where,
+            )
+        if int(self.face_counts.sum()) != self.face_indices.shape[0]:
+            raise InputError("face vertex counts do not add up to the number of face indices", where)
+        if (self.face_counts < 3).any():
+            raise InputError("a face has fewer than 3 vertices", where)
+        if self.face_indices.size and (
+            self.face_indices.min() < 0 or self.face_indices.max() >= self.vertex_count
+        ):
+            raise InputError(
+                f"face indices out of range [0, {self.vertex_count}) "
+                f"(found {int(self.face_indices.min())}..{int(self.face_indices.max())})",
+                where,
+            )
+        if self.bbox_diagonal() <= 0.0:
+            raise InputError("the rest pose has zero extent (all points coincide)", where)
+        return self
+
+
+def vertex_adjacency(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int):
+    """One-ring neighbours of every vertex from polygon edges, in CSR form.
+
+    Returns:
+        (offsets, neighbours): offsets shape [vertex_count + 1], neighbours shape
+        [offsets[-1]], both int32; vertex i's neighbours are
+        ``neighbours[offsets[i]:offsets[i + 1]]``, sorted, without duplicates.
+    """
+    counts = np.asarray(face_counts, dtype=np.int64)
+    idx = np.asarray(face_indices, dtype=np.int64)
+    if idx.size == 0:
+        return np.zeros(vertex_count + 1, np.int32), np.zeros(0, np.int32)
+    starts = np.repeat(np.cumsum(counts) - counts, counts)
+    position = np.arange(idx.size) - starts
+    # Next vertex around each polygon: wrap the last corner back to the first.
+    nxt = np.arange(idx.size) + 1
+    last = position == np.repeat(counts, counts) - 1
+    nxt[last] = starts[last]
+    a, b = idx, idx[nxt]
+    keep = a != b
+    pairs = np.concatenate([np.stack([a[keep], b[keep]], 1), np.stack([b[keep], a[keep]], 1)])
+    pairs = np.unique(pairs, axis=0)
+    offsets = np.zeros(vertex_count + 1, np.int64)
+    np.add.at(offsets, pairs[:, 0] + 1, 1)
+    return np.cumsum(offsets).astype(np.int32), pairs[:, 1].astype(np.int32)
+
+
+def triangulate(face_counts: np.ndarray, face_indices: np.ndarray) -> np.ndarray:
+    """Fan-triangulate polygons; returns triangles, shape [triangle_count, 3], int64."""
+    counts = np.asarray(face_counts, dtype=np.int64)
+    idx = np.asarray(face_indices, dtype=np.int64)
+    starts = np.cumsum(counts) - counts
+    tri_per_face = np.maximum(counts - 2, 0)
+    face_of_tri = np.repeat(np.arange(counts.size), tri_per_face)
+    k = np.arange(face_of_tri.size) - np.repeat(np.cumsum(tri_per_face) - tri_per_face, tri_per_face)
+    base = starts[face_of_tri]
+    return np.stack([idx[base], idx[base + k + 1], idx[base + k + 2]], axis=1)

@@ -1,0 +1,69 @@
+"""Fit quality, exactly as the SSDR paper measures it.
+
+``E_RMS = 1000 * sqrt(sum_t sum_i |v'_ti - v^_ti|^2 / (3 N T)) / diag`` with
+``diag`` the rest pose's bounding-box diagonal; ``max_error`` is the largest
+vertex distance on the same scale; ``frame_e_rms`` is E_RMS per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class ErrorStats:
+    """Reconstruction error of an animation.
+
+    Attributes:
+        e_rms: E_RMS over all frames (1000 x RMS / diagonal).
+        max_error: largest vertex distance, 1000 x distance / diagonal.
+        frame_e_rms: E_RMS of each frame, shape [frame_count].
+    """
+
+    e_rms: float
+    max_error: float
+    frame_e_rms: np.ndarray
+
+    def worst_frames(self, count: int = 5) -> list[int]:
+        """Indices of the frames with the largest E_RMS, worst first."""
+        return [int(i) for i in np.argsort(-self.frame_e_rms, kind="stable")[:count]]
+
+
+def stats_from_sums(frame_squared: np.ndarray, max_distance: float, vertex_count: int, diagonal: float) -> ErrorStats:
+    """Build :class:`ErrorStats` from per-frame sums of squared distances.
+
+    Args:
+        frame_squared: sum over vertices of |v' - v^|^2 per frame, shape [frame_count].
+        max_distance: largest vertex distance over all frames.
+        vertex_count: N.
+        diagonal: rest bounding-box diagonal.
+    """
+    frame_squared = np.asarray(frame_squared, dtype=np.float64)
+    scale = 1000.0 / diagonal
+    frames = frame_squared.shape[0]
+    e_rms = scale * np.sqrt(frame_squared.sum() / (3.0 * vertex_count * frames))
+    frame_e = scale * np.sqrt(frame_squared / (3.0 * vertex_count))
+    return ErrorStats(float(e_rms), float(scale * max_distance), frame_e)
+
+
+def reconstruction_error(reference: np.ndarray, reconstruction: np.ndarray, diagonal: float) -> ErrorStats:
+    """Error of a reconstruction against the reference poses.
+
+    Args:
+        reference: example poses, shape [frame_count, vertex_count, 3].
+        reconstruction: the model's poses, same shape.
+        diagonal: rest pose bounding-box diagonal.
+    """
+    ref = np.asarray(reference, dtype=np.float64)
+    rec = np.asarray(reconstruction, dtype=np.float64)
+    if ref.shape != rec.shape:
+        raise ValueError(f"shapes differ: {ref.shape} vs {rec.shape}")
+    d2 = ((ref - rec) ** 2).sum(axis=2)
+    return stats_from_sums(d2.sum(axis=1), float(np.sqrt(d2.max())), ref.shape[1], diagonal)
+
+
+def e_rms(reference: np.ndarray, reconstruction: np.ndarray, diagonal: float) -> float:
+    """E_RMS of a reconstruction (see module docstring)."""
+    return reconstruction_error(reference, reconstruction, diagonal).e_rms

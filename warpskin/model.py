@@ -1,0 +1,128 @@
+"""What the solvers produce: skinning weights, bone transforms, a skeleton.
+
+Plain numpy data holders; :mod:`warpskin.io.usd` writes them as UsdSkel.
+
+Conventions (used everywhere in warpskin):
+    * Matrices act on column vectors: ``p' = M @ [p; 1]``.
+    * ``Skinning.transforms[t, j]`` is the *skinning* transform of bone j at
+      frame t: it maps rest-pose points to posed points directly, so
+      linear blend skinning is ``v'_ti = sum_k w_ik M_t,idx_ik [v_i; 1]``.
+    * ``Skeleton.bind_transforms[j]`` is joint j's world transform in the rest
+      pose; its world transform at frame t is ``transforms[t, j] @ bind[j]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .animation import MeshAnimation
+
+
+@dataclass
+class Skinning:
+    """A K-sparse linear blend skinning model.
+
+    Attributes:
+        rest: rest points, shape [vertex_count, 3], float64.
+        indices: bone of each influence slot, shape [vertex_count, K], int32.
+        weights: weight of each slot, shape [vertex_count, K], float64; every row
+            is non-negative and sums to one; unused slots have weight 0.
+        transforms: skinning transforms, shape [frame_count, bone_count, 4, 4], float64.
+    """
+
+    rest: np.ndarray
+    indices: np.ndarray
+    weights: np.ndarray
+    transforms: np.ndarray
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.rest.shape[0])
+
+    @property
+    def bone_count(self) -> int:
+        return int(self.transforms.shape[1])
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.transforms.shape[0])
+
+    @property
+    def max_influences(self) -> int:
+        return int(self.indices.shape[1])
+
+    def dense_weights(self) -> np.ndarray:
+        """Weights as a dense matrix, shape [vertex_count, bone_count]."""
+        dense = np.zeros((self.vertex_count, self.bone_count))
+        rows = np.repeat(np.arange(self.vertex_count), self.max_influences)
+        np.add.at(dense, (rows, self.indices.reshape(-1)), self.weights.reshape(-1))
+        return dense
+
+    def skin(self) -> np.ndarray:
+        """Reconstructed poses by plain numpy LBS, shape [frame_count, vertex_count, 3].
+
+        A slow, obviously-correct reference; solvers use the Warp kernels.
+        """
+        rest_h = np.concatenate([self.rest, np.ones((self.vertex_count, 1))], axis=1)
+        out = np.zeros((self.frame_count, self.vertex_count, 3))
+        for k in range(self.max_influences):
+            m = self.transforms[:, self.indices[:, k], :3, :]  # [T, N, 3, 4]
+            out += self.weights[None, :, k, None] * np.einsum("tnij,nj->tni", m, rest_h)
+        return out
+
+
+@dataclass
+class Skeleton:
+    """Joints of a rig, parents before children.
+
+    Attributes:
+        joint_names: one name per joint (a valid USD identifier).
+        parents: parent joint index, -1 for a root, shape [bone_count], int32.
+        bind_transforms: joint world transforms in the rest pose, shape [bone_count, 4, 4].
+    """
+
+    joint_names: list[str]
+    parents: np.ndarray
+    bind_transforms: np.ndarray
+
+    @property
+    def joint_count(self) -> int:
+        return len(self.joint_names)
+
+    def joint_paths(self) -> list[str]:
+        """UsdSkel joint paths ("root/child/...") encoding the hierarchy."""
+        paths: list[str] = []
+        for j, name in enumerate(self.joint_names):
+            p = int(self.parents[j])
+            paths.append(name if p < 0 else f"{paths[p]}/{name}")
+        return paths
+
+    @staticmethod
+    def free_bones(centers: np.ndarray, prefix: str = "bone") -> "Skeleton":
+        """Unparented joints, one per bone, placed at the given rest positions [B, 3]."""
+        count = centers.shape[0]
+        bind = np.tile(np.eye(4), (count, 1, 1))
+        bind[:, :3, 3] = centers
+        width = max(2, len(str(count - 1)))
+        names = [f"{prefix}_{j:0{width}d}" for j in range(count)]
+        return Skeleton(names, np.full(count, -1, np.int32), bind)
+
+
+@dataclass
+class Decomposition:
+    """Result of :func:`warpskin.decompose`: the model, its rig and how well it fits.
+
+    Attributes:
+        animation: the input the model was fitted to (topology, time codes, units).
+        skinning: weights and per-frame bone transforms.
+        skeleton: the joints the bones are written as.
+        report: figures of the run (keys as in the CLI's report JSON: ``e_rms``,
+            ``max_error``, ``frame_e_rms``, ``history``, ``seconds``, ``device``, ...).
+    """
+
+    animation: MeshAnimation
+    skinning: Skinning
+    skeleton: Skeleton
+    report: dict = field(default_factory=dict)
