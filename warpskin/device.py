@@ -1,0 +1,33 @@
+"""Warp start-up and device choice, in one place."""
+
+from __future__ import annotations
+
+import os
+
+from .errors import InputError
+
+
+def init_warp(device: str = "cpu"):
+    """Initialise Warp quietly and return the device, or raise :class:`InputError`.
+
+    Args:
+        device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
+    """
+    import warp as wp
+
+    if not os.environ.get("WARPSKIN_DEBUG"):
+        wp.config.log_level = wp.LOG_ERROR if hasattr(wp, "LOG_ERROR") else 40
+    wp.init()
+    name = str(device)
+    if name.startswith("cuda"):
+        if not wp.is_cuda_available():
+            raise InputError(f"--device {name} asked for, but no CUDA GPU is available; use --device cpu")
+        if name == "cuda":
+            name = "cuda:0"
+        try:
+            return wp.get_device(name)
+        except (RuntimeError, ValueError):
+            raise InputError(f"no such CUDA device: {name} ({wp.get_cuda_device_count()} available)") from None
+    if name != "cpu":
+        raise InputError(f"unknown device {name!r}: use cpu or cuda:N")
+    return wp.get_device("cpu")

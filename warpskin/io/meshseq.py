@@ -1,0 +1,158 @@
+"""Mesh sequences: one OBJ / PLY / OFF file per frame, read with trimesh.
+
+Every file must hold the same vertices in the same order with the same
+triangles, so vertex i of one frame is vertex i of every other. trimesh is
+imported inside :func:`load_mesh_sequence` only: it is slow to import and USD
+users never need it.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..animation import MeshAnimation
+from ..errors import InputError
+
+#: File extensions read as mesh frames (lower case).
+MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".ply", ".off")
+
+_DIGITS = re.compile(r"(\d+)")
+
+
+def natural_key(text: str) -> tuple:
+    """Sort key that orders numbers by value: "frame2" before "frame10".
+
+    Args:
+        text: a file name or path.
+
+    Returns:
+        A tuple alternating lower-cased text and integers.
+    """
+    parts = _DIGITS.split(text)
+    # Text at even positions, digits at odd ones: tuples compare element-wise
+    # without ever comparing a str with an int.
+    return tuple(int(p) if i % 2 else p.lower() for i, p in enumerate(parts))
+
+
+def sequence_files(source: str | os.PathLike) -> list[Path]:
+    """The frame files of a sequence, in natural order.
+
+    Args:
+        source: a folder (every .obj/.ply/.off file in it), a glob pattern
+            (``"frames/horse_*.obj"``) or a single file.
+
+    Returns:
+        The files, sorted by :func:`natural_key` of their path.
+
+    Raises:
+        InputError: no matching mesh files.
+    """
+    text = os.fspath(source)
+    folder = Path(text)
+    if folder.is_dir():
+        found = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in MESH_EXTENSIONS]
+        if not found:
+            raise InputError(f"no {'/'.join(e[1:].upper() for e in MESH_EXTENSIONS)} files in the folder", text)
+    else:
+        # A literal file name may contain glob characters ("[1].obj"): try it as is first.
+        candidates = [folder] if folder.is_file() else [Path(p) for p in glob.glob(text)]
+        found = [p for p in candidates if p.is_file() and p.suffix.lower() in MESH_EXTENSIONS]
+        if not found:
+            what = "file not found" if not glob.has_magic(text) else "no OBJ/PLY/OFF files match the pattern"
+            raise InputError(what, text)
+    return sorted(found, key=lambda p: natural_key(str(p)))
+
+
+def load_mesh_sequence(
+    source: str | os.PathLike, rest_frame: int | None = None, fps: float = 24.0
+) -> MeshAnimation:
+    """Load one mesh per file as the frames of an animation.
+
+    Args:
+        source: a folder, a glob pattern or a file (see :func:`sequence_files`).
+        rest_frame: index of the frame used as rest pose (default: the first).
+        fps: playback rate; time codes are 0..frame_count-1.
+
+    Returns:
+        A validated :class:`MeshAnimation` with triangle faces (trimesh
+        triangulates polygons), frames in natural file order, upAxis Y and
+        metersPerUnit 0.01 (these formats carry neither).
+
+    Raises:
+        InputError: no files, an unreadable file, or a file whose vertex
+            count or faces differ from the first file's (named in the message).
+    """
+    import trimesh  # lazy: ~0.5 s to import, and only sequences need it
+
+    files = sequence_files(source)
+    count = len(files)
+    rest_index = 0 if rest_frame is None else int(rest_frame)
+    if not 0 <= rest_index < count:
+        raise InputError(
+            f"rest frame {rest_index} is out of range: the sequence has frames 0..{count - 1}", os.fspath(source)
+        )
+    frames: np.ndarray | None = None
+    first_faces = rest = np.zeros((0, 3))
+    for f, file in enumerate(files):
+        vertices, faces = _read_mesh(trimesh, file)
+        if frames is None:
+            frames = np.empty((count, vertices.shape[0], 3), dtype=np.float32)
+            first_faces = faces
+        elif vertices.shape[0] != frames.shape[1]:
+            raise InputError(
+                f"{vertices.shape[0]} vertices but {files[0].name} has {frames.shape[1]}: "
+                "every frame needs the same vertices",
+                str(file),
+            )
+        elif not np.array_equal(faces, first_faces):
+            raise InputError(
+                f"the faces differ from those of {files[0].name}: every frame needs the same topology", str(file)
+            )
+        frames[f] = vertices
+        if f == rest_index:
+            rest = vertices  # float64 as read, not the float32 frame copy
+    assert frames is not None
+    anim = MeshAnimation(
+        rest=rest,
+        frames=frames,
+        face_counts=np.full(first_faces.shape[0], 3, dtype=np.int32),
+        face_indices=first_faces.reshape(-1),
+        time_codes=np.arange(count, dtype=np.float64),
+        time_codes_per_second=float(fps),
+        name=_sequence_name(source, files),
+        source=os.fspath(source),
+    )
+    return anim.validate()
+
+
+def _read_mesh(trimesh, file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices [N, 3] float64 and triangles [F, 3] int32 of one file, in file order."""
+    try:
+        # process=False + maintain_order=True: no merging or reordering of
+        # vertices, so frames line up vertex for vertex.
+        mesh = trimesh.load(str(file), process=False, maintain_order=True, force="mesh")
+    except Exception as exc:  # trimesh raises many types for a bad file
+        raise InputError(f"cannot read the mesh: {exc}".splitlines()[0], str(file)) from None
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int32).reshape(-1, 3)
+    if vertices.shape[0] == 0:
+        raise InputError("the file holds no vertices", str(file))
+    return vertices, faces
+
+
+def _sequence_name(source: str | os.PathLike, files: list[Path]) -> str:
+    """A short name: the folder's name, or the files' stem without the frame number."""
+    folder = Path(os.fspath(source))
+    name = ""
+    if not folder.is_dir():
+        name = re.sub(r"[\d_.\-\s]+$", "", files[0].stem)
+        folder = files[0].parent
+    name = name or folder.resolve().name
+    # A valid USD identifier, as writers use it as a prim name.
+    name = re.sub(r"\W", "_", name, flags=re.ASCII) or "mesh"
+    return f"_{name}" if name[0].isdigit() else name

@@ -1,0 +1,236 @@
+"""Kernels of the clustering initialisation: one bone per vertex.
+
+Clusters are fitted with the same moment + transform kernels as SSDR (one-hot
+weights make the Gauss-Seidel update plain Kabsch); these kernels measure how
+well a bone predicts a vertex's trajectory, split clusters and move vertices
+to the neighbouring cluster that predicts them best.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+MAX_LOCAL = wp.constant(32)
+_ivec_local = wp.types.vector(length=32, dtype=wp.int32)
+_vec8d = wp.types.vector(length=8, dtype=wp.float64)
+
+
+@wp.func
+def trajectory_error(frames: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(dtype=wp.mat44d), i: int, b: int, v: wp.vec3d) -> wp.float64:
+    e = wp.float64(0.0)
+    for t in range(frames.shape[0]):
+        d = wp.vec3d(frames[t, i]) - wp.transform_point(transforms[t, b], v)
+        e += wp.dot(d, d)
+    return e
+
+
+@wp.kernel
+def _reassign_local(
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    adj_offsets: wp.array(dtype=wp.int32),
+    adj: wp.array(dtype=wp.int32),
+    labels: wp.array(dtype=wp.int32),
+    new_labels: wp.array(dtype=wp.int32),
+    errors: wp.array(dtype=wp.float64),
+):
+    # Own cluster and the clusters of mesh neighbours compete; ties keep the own.
+    i = wp.tid()
+    v = rest[i]
+    own = labels[i]
+    best = own
+    best_err = trajectory_error(frames, transforms, i, own, v)
+    seen = _ivec_local()
+    n_seen = int(0)
+    for e in range(adj_offsets[i], adj_offsets[i + 1]):
+        b = labels[adj[e]]
+        dup = int(0)
+        if b == own:
+            dup = 1
+        for c in range(n_seen):
+            if seen[c] == b:
+                dup = 1
+        if dup == 0 and n_seen < MAX_LOCAL:
+            seen[n_seen] = b
+            n_seen += 1
+            err = trajectory_error(frames, transforms, i, b, v)
+            if err < best_err:
+                best_err = err
+                best = b
+    new_labels[i] = best
+    errors[i] = best_err
+
+
+@wp.kernel
+def _fit_errors(
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    labels: wp.array(dtype=wp.int32),
+    errors: wp.array(dtype=wp.float64),
+):
+    i = wp.tid()
+    errors[i] = trajectory_error(frames, transforms, i, labels[i], rest[i])
+
+
+@wp.kernel
+def _best_bones(
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    out: wp.array2d(dtype=wp.int32),
+):
+    # The out.shape[1] bones that alone predict vertex i best (all bones scanned).
+    i = wp.tid()
+    v = rest[i]
+    n_out = out.shape[1]
+    for s in range(n_out):
+        out[i, s] = -1
+    errs = _vec8d()
+    for b in range(transforms.shape[1]):
+        e = trajectory_error(frames, transforms, i, b, v)
+        # Insertion into the short sorted list.
+        pos = n_out
+        for s in range(n_out):
+            if pos == n_out and (out[i, s] < 0 or e < errs[s]):
+                pos = s
+        if pos < n_out:
+            for ss in range(n_out - 1 - pos):
+                s = n_out - 1 - ss
+                out[i, s] = out[i, s - 1]
+                errs[s] = errs[s - 1]
+            out[i, pos] = b
+            errs[pos] = e
+
+
+@wp.kernel
+def _trajectory_distance(
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    labels: wp.array(dtype=wp.int32),
+    seed_of_label: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.float64),
+):
+    # Squared distance in trajectory space (rest pose and every frame) to the
+    # seed vertex of the vertex's cluster; -1 where the cluster has no seed.
+    i = wp.tid()
+    s = seed_of_label[labels[i]]
+    if s < 0:
+        out[i] = wp.float64(-1.0)
+        return
+    d = rest[i] - rest[s]
+    acc = wp.dot(d, d)
+    for t in range(frames.shape[0]):
+        dt = wp.vec3d(frames[t, i]) - wp.vec3d(frames[t, s])
+        acc += wp.dot(dt, dt)
+    out[i] = acc
+
+
+@wp.kernel
+def _jittered(values: wp.array(dtype=wp.float64), seed: int, out: wp.array(dtype=wp.float64)):
+    # A seed-dependent tie-breaker: scale by a factor in [0.5, 1.5).
+    i = wp.tid()
+    state = wp.rand_init(seed, i)
+    out[i] = values[i] * wp.float64(0.5 + wp.randf(state))
+
+
+@wp.kernel
+def _segment_argmax(
+    values: wp.array(dtype=wp.float64),
+    order: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
+    active: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.int32),
+):
+    # Vertex with the largest value in each active cluster (first one on ties).
+    j = wp.tid()
+    best = int(-1)
+    if active[j] != 0:
+        best_val = wp.float64(0.0)
+        for e in range(offsets[j], offsets[j + 1]):
+            i = order[e]
+            if best < 0 or values[i] > best_val:
+                best = i
+                best_val = values[i]
+    out[j] = best
+
+
+@wp.kernel
+def _segment_sum(
+    values: wp.array(dtype=wp.float64),
+    order: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.float64),
+):
+    j = wp.tid()
+    acc = wp.float64(0.0)
+    for e in range(offsets[j], offsets[j + 1]):
+        acc += values[order[e]]
+    out[j] = acc
+
+
+@wp.kernel
+def _split(
+    dist_a: wp.array(dtype=wp.float64),
+    dist_b: wp.array(dtype=wp.float64),
+    new_label_of: wp.array(dtype=wp.int32),
+    labels: wp.array(dtype=wp.int32),
+):
+    # Vertices of a split cluster nearer seed b than seed a go to the new cluster.
+    i = wp.tid()
+    n = new_label_of[labels[i]]
+    if n >= 0 and dist_b[i] < dist_a[i]:
+        labels[i] = n
+
+
+@wp.kernel
+def _relabel(labels: wp.array(dtype=wp.int32), mapping: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    labels[i] = mapping[labels[i]]
+
+
+def reassign_local(frames, rest, transforms, adj_offsets, adj, labels, new_labels, errors):
+    wp.launch(
+        _reassign_local,
+        dim=rest.shape[0],
+        inputs=[frames, rest, transforms, adj_offsets, adj, labels, new_labels, errors],
+        device=rest.device,
+    )
+
+
+def fit_errors(frames, rest, transforms, labels, errors):
+    wp.launch(_fit_errors, dim=rest.shape[0], inputs=[frames, rest, transforms, labels, errors], device=rest.device)
+
+
+def best_bones(frames, rest, transforms, out):
+    """For each vertex, the ``out.shape[1]`` (<= 8) bones with the smallest single-bone error."""
+    wp.launch(_best_bones, dim=rest.shape[0], inputs=[frames, rest, transforms, out], device=rest.device)
+
+
+def trajectory_distance(frames, rest, labels, seed_of_label, out):
+    wp.launch(
+        _trajectory_distance, dim=rest.shape[0], inputs=[frames, rest, labels, seed_of_label, out], device=rest.device
+    )
+
+
+def jittered(values, seed: int, out):
+    wp.launch(_jittered, dim=values.shape[0], inputs=[values, seed, out], device=values.device)
+
+
+def segment_argmax(values, order, offsets, active, out):
+    wp.launch(_segment_argmax, dim=active.shape[0], inputs=[values, order, offsets, active, out], device=values.device)
+
+
+def segment_sum(values, order, offsets, out):
+    wp.launch(_segment_sum, dim=out.shape[0], inputs=[values, order, offsets, out], device=values.device)
+
+
+def split(dist_a, dist_b, new_label_of, labels):
+    wp.launch(_split, dim=labels.shape[0], inputs=[dist_a, dist_b, new_label_of, labels], device=labels.device)
+
+
+def relabel(labels, mapping):
+    wp.launch(_relabel, dim=labels.shape[0], inputs=[labels, mapping], device=labels.device)

@@ -1,0 +1,146 @@
+"""Per-bone moments: the sums that make the transform update independent of N.
+
+With weights fixed, every quantity the rigid transform update needs is a
+product of bone transforms with two moment tables (DESIGN.md, Part I):
+
+* frame moments ``Y[t, j] = sum_i w_ij v'_ti [v_i; 1]^T`` (3x4, one per frame and bone),
+* pair moments ``P[j, k] = sum_i w_ij w_ik [v_i; 1][v_i; 1]^T`` (4x4, one per bone pair).
+
+and the weight update needs ``Q[j, k] = sum_t M_tj^T M_tk``. All are float64.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def _frame_moments(
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    weights: wp.array2d(dtype=wp.float64),
+    order: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    t, j = wp.tid()
+    k_count = weights.shape[1]
+    a = wp.mat33d()
+    b = wp.vec3d()
+    for e in range(offsets[j], offsets[j + 1]):
+        slot = order[e]
+        i = slot // k_count
+        w = weights[i, slot - i * k_count]
+        p = wp.vec3d(frames[t, i]) * w
+        a += wp.outer(p, rest[i])
+        b += p
+    out[t, j] = wp.mat44d(
+        a[0, 0], a[0, 1], a[0, 2], b[0],
+        a[1, 0], a[1, 1], a[1, 2], b[1],
+        a[2, 0], a[2, 1], a[2, 2], b[2],
+        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0),
+    )
+
+
+@wp.kernel
+def _pair_moments(
+    rest: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    order: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    # Thread j owns row j of the table: no two threads write the same entry.
+    j = wp.tid()
+    k_count = weights.shape[1]
+    for k in range(out.shape[1]):
+        out[j, k] = wp.mat44d()
+    for e in range(offsets[j], offsets[j + 1]):
+        slot = order[e]
+        i = slot // k_count
+        w = weights[i, slot - i * k_count]
+        v = rest[i]
+        vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+        o = wp.outer(vh, vh)
+        for s in range(k_count):
+            w2 = weights[i, s]
+            if w2 > wp.float64(0.0):
+                k = indices[i, s]
+                out[j, k] = out[j, k] + (w * w2) * o
+
+
+@wp.kernel
+def _pair_neighbours(
+    pair: wp.array2d(dtype=wp.mat44d),
+    counts: wp.array(dtype=wp.int32),
+    neighbours: wp.array2d(dtype=wp.int32),
+):
+    # Bones that share at least one vertex with bone j (j itself excluded).
+    j = wp.tid()
+    n = int(0)
+    for k in range(pair.shape[1]):
+        if k != j and pair[j, k][3, 3] > wp.float64(0.0):
+            neighbours[j, n] = k
+            n += 1
+    counts[j] = n
+
+
+@wp.kernel
+def _transform_gram(transforms: wp.array2d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.mat44d)):
+    j, k = wp.tid()
+    acc = wp.mat44d()
+    for t in range(transforms.shape[0]):
+        acc += wp.transpose(transforms[t, j]) * transforms[t, k]
+    # Only the three point rows count: drop the homogeneous row's 1 * 1 per frame.
+    acc[3, 3] = acc[3, 3] - wp.float64(transforms.shape[0])
+    out[j, k] = acc
+
+
+def frame_moments(frames, rest, weights, segments, bone_count: int, out=None):
+    """``Y[t, j]`` for every frame and bone, shape [T, B] of mat44d (row 3 zero)."""
+    t_count = frames.shape[0]
+    if out is None:
+        out = wp.empty((t_count, bone_count), dtype=wp.mat44d, device=frames.device)
+    wp.launch(
+        _frame_moments,
+        dim=(t_count, bone_count),
+        inputs=[frames, rest, weights, segments.order, segments.offsets, out],
+        device=frames.device,
+    )
+    return out
+
+
+def pair_moments(rest, indices, weights, segments, bone_count: int, out=None):
+    """``P[j, k]`` for every bone pair, shape [B, B] of mat44d."""
+    if out is None:
+        out = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=rest.device)
+    wp.launch(
+        _pair_moments,
+        dim=bone_count,
+        inputs=[rest, indices, weights, segments.order, segments.offsets, out],
+        device=rest.device,
+    )
+    return out
+
+
+def pair_neighbours(pair, counts=None, neighbours=None):
+    """Per bone, the other bones it shares vertices with: (counts [B], neighbours [B, B])."""
+    b = pair.shape[0]
+    if counts is None:
+        counts = wp.empty(b, dtype=wp.int32, device=pair.device)
+    if neighbours is None:
+        neighbours = wp.empty((b, b), dtype=wp.int32, device=pair.device)
+    wp.launch(_pair_neighbours, dim=b, inputs=[pair, counts, neighbours], device=pair.device)
+    return counts, neighbours
+
+
+def transform_gram(transforms, out=None):
+    """``Q[j, k] = sum_t M_tj^T M_tk``, shape [B, B] of mat44d."""
+    b = transforms.shape[1]
+    if out is None:
+        out = wp.empty((b, b), dtype=wp.mat44d, device=transforms.device)
+    wp.launch(_transform_gram, dim=(b, b), inputs=[transforms, out], device=transforms.device)
+    return out

@@ -1,0 +1,371 @@
+"""Per-vertex skinning weights: a small constrained least-squares solve each.
+
+Vertex i minimises ``|A_i w - b_i|^2`` (A_i's columns ``stack_t(M_tj ṽ_i)``,
+b_i the vertex's trajectory) subject to ``w >= 0``, ``sum w = 1`` and at most
+K nonzeros. The normal equations come without touching the frames twice:
+``G_jk = ṽ_i^T Q_jk ṽ_i`` from the transform Gram ``Q``, and ``g_j = sum_t
+(M_tj ṽ_i) . v'_ti`` in one pass over the vertex's frames.
+
+Candidates are the bones the vertex and its mesh neighbours already use (plus
+optional extra bones per vertex, e.g. the best single-bone fits); the solve
+keeps the vertex's current bones and fills up with the best single-bone fits.
+The constrained problem is solved exactly by an active-set method
+(Lawson-Hanson with the affinity constraint carried by a Lagrange multiplier),
+so the KKT conditions hold to round-off. One thread per vertex; neighbours'
+old weights are read, new ones written elsewhere (Jacobi), so the result does
+not depend on thread order.
+"""
+
+
+import functools
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@functools.cache
+def _weight_kernel(solve_size: int, cand_size: int):
+    """Build the per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates."""
+    S = solve_size
+    C = cand_size
+    vec_s = wp.types.vector(length=S, dtype=wp.float64)
+    ivec_s = wp.types.vector(length=S, dtype=wp.int32)
+    mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
+    vec_c = wp.types.vector(length=C, dtype=wp.float64)
+    ivec_c = wp.types.vector(length=C, dtype=wp.int32)
+
+    @wp.func
+    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64) -> vec_s:
+        # min w^T G w - 2 g^T w  s.t. sum(w) = 1 over the passive set:
+        # w = G^-1 (g - lam 1), lam from the constraint; G by Cholesky.
+        a = mat_s()
+        for r in range(S):
+            for c in range(S):
+                if passive[r] != 0 and passive[c] != 0:
+                    a[r, c] = gram[r, c]
+            if passive[r] != 0:
+                a[r, r] = a[r, r] + ridge
+            else:
+                a[r, r] = wp.float64(1.0)
+        low = mat_s()
+        for c in range(S):
+            d = a[c, c]
+            for k in range(c):
+                d -= low[c, k] * low[c, k]
+            d = wp.sqrt(wp.max(d, ridge))
+            low[c, c] = d
+            for r in range(c + 1, S):
+                x = a[r, c]
+                for k in range(c):
+                    x -= low[r, k] * low[c, k]
+                low[r, c] = x / d
+        y1 = vec_s()
+        y2 = vec_s()
+        for r in range(S):
+            x1 = wp.float64(0.0)
+            x2 = wp.float64(0.0)
+            if passive[r] != 0:
+                x1 = rhs[r]
+                x2 = wp.float64(1.0)
+            for k in range(r):
+                x1 -= low[r, k] * y1[k]
+                x2 -= low[r, k] * y2[k]
+            y1[r] = x1 / low[r, r]
+            y2[r] = x2 / low[r, r]
+        z1 = vec_s()
+        z2 = vec_s()
+        for rr in range(S):
+            r = S - 1 - rr
+            x1 = y1[r]
+            x2 = y2[r]
+            for k in range(r + 1, S):
+                x1 -= low[k, r] * z1[k]
+                x2 -= low[k, r] * z2[k]
+            z1[r] = x1 / low[r, r]
+            z2[r] = x2 / low[r, r]
+        s1 = wp.float64(0.0)
+        s2 = wp.float64(0.0)
+        for r in range(S):
+            if passive[r] != 0:
+                s1 += z1[r]
+                s2 += z2[r]
+        lam = (s1 - wp.float64(1.0)) / s2
+        out = vec_s()
+        for r in range(S):
+            if passive[r] != 0:
+                out[r] = z1[r] - lam * z2[r]
+        return out
+
+    @wp.func
+    def simplex_qp(gram: mat_s, rhs: vec_s, allowed: ivec_s, ridge: wp.float64, tol: wp.float64) -> vec_s:
+        # Active set on {w >= 0, sum w = 1}, started from the best single bone.
+        best = int(-1)
+        best_val = wp.float64(0.0)
+        for c in range(S):
+            if allowed[c] != 0:
+                val = gram[c, c] - wp.float64(2.0) * rhs[c]
+                if best < 0 or val < best_val:
+                    best = c
+                    best_val = val
+        w = vec_s()
+        passive = ivec_s()
+        if best < 0:
+            return w
+        w[best] = wp.float64(1.0)
+        passive[best] = 1
+        for outer in range(2 * S + 2):
+            # Multiplier of sum(w) = 1 from the passive set; KKT: grad_c + lam >= 0.
+            grad = gram * w - rhs
+            lam = wp.float64(0.0)
+            n_passive = wp.float64(0.0)
+            for c in range(S):
+                if passive[c] != 0:
+                    lam -= grad[c]
+                    n_passive += wp.float64(1.0)
+            lam = lam / n_passive
+            enter = int(-1)
+            worst = -tol
+            for c in range(S):
+                if allowed[c] != 0 and passive[c] == 0:
+                    mu = grad[c] + lam
+                    if mu < worst:
+                        worst = mu
+                        enter = c
+            if enter < 0:
+                break
+            passive[enter] = 1
+            for inner in range(S + 1):
+                z = equality_solve(gram, rhs, passive, ridge)
+                feasible = int(1)
+                alpha = wp.float64(1.0)
+                for c in range(S):
+                    if passive[c] != 0 and z[c] <= wp.float64(0.0):
+                        feasible = 0
+                        step = w[c] / (w[c] - z[c])
+                        alpha = wp.min(alpha, step)
+                if feasible != 0:
+                    w = z
+                    break
+                for c in range(S):
+                    if passive[c] != 0:
+                        w[c] = w[c] + alpha * (z[c] - w[c])
+                        if w[c] <= wp.float64(1e-14):
+                            w[c] = wp.float64(0.0)
+                            passive[c] = 0
+        return w
+
+    @wp.func
+    def objective(gram: mat_s, rhs: vec_s, w: vec_s) -> wp.float64:
+        return wp.dot(w, gram * w) - wp.float64(2.0) * wp.dot(rhs, w)
+
+    @wp.kernel
+    def solve_weights(
+        frames: wp.array2d(dtype=wp.vec3),
+        rest: wp.array(dtype=wp.vec3d),
+        transforms: wp.array2d(dtype=wp.mat44d),
+        gram_q: wp.array2d(dtype=wp.mat44d),
+        traj_sq: wp.array(dtype=wp.float64),
+        adj_offsets: wp.array(dtype=wp.int32),
+        adj: wp.array(dtype=wp.int32),
+        extra: wp.array2d(dtype=wp.int32),
+        old_indices: wp.array2d(dtype=wp.int32),
+        old_weights: wp.array2d(dtype=wp.float64),
+        adj_weights: wp.array(dtype=wp.float64),
+        ridge_rel: wp.float64,
+        new_indices: wp.array2d(dtype=wp.int32),
+        new_weights: wp.array2d(dtype=wp.float64),
+        errors: wp.array(dtype=wp.float64),
+    ):
+        i = wp.tid()
+        k_count = old_indices.shape[1]
+        cand = ivec_c()
+        n_cand = int(0)
+        n_own = int(0)
+        # Gather candidates: own bones first (they always enter the solve), then
+        # neighbours' bones, then the extra list; no duplicates, at most C.
+        for s in range(k_count):
+            if old_weights[i, s] > wp.float64(0.0):
+                b = old_indices[i, s]
+                dup = int(0)
+                for c in range(n_cand):
+                    if cand[c] == b:
+                        dup = 1
+                if dup == 0:
+                    cand[n_cand] = b
+                    n_cand += 1
+        n_own = n_cand
+        for e in range(adj_offsets[i], adj_offsets[i + 1]):
+            nb = adj[e]
+            for s in range(k_count):
+                if old_weights[nb, s] > wp.float64(0.0) and n_cand < C:
+                    b = old_indices[nb, s]
+                    dup = int(0)
+                    for c in range(n_cand):
+                        if cand[c] == b:
+                            dup = 1
+                    if dup == 0:
+                        cand[n_cand] = b
+                        n_cand += 1
+        for s in range(extra.shape[1]):
+            b = extra[i, s]
+            if b >= 0 and n_cand < C:
+                dup = int(0)
+                for c in range(n_cand):
+                    if cand[c] == b:
+                        dup = 1
+                if dup == 0:
+                    cand[n_cand] = b
+                    n_cand += 1
+
+        # g_c = sum_t (M_t,c ṽ) . v'_t for every candidate: the one pass over frames.
+        v = rest[i]
+        vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+        g_all = vec_c()
+        for t in range(frames.shape[0]):
+            p = wp.vec3d(frames[t, i])
+            for c in range(n_cand):
+                g_all[c] += wp.dot(p, wp.transform_point(transforms[t, cand[c]], v))
+
+        # Smoothness (optional): sum_k a_ik (w - w_k)^2 with a_ik = adj_weights (omega d_ik
+        # already folded in) adds sum_k a_ik to G's diagonal and sum_k a_ik w_k to g.
+        lap = wp.float64(0.0)
+        for e in range(adj_offsets[i], adj_offsets[i + 1]):
+            lap += adj_weights[e]
+
+        # Pick the unknowns: own bones, then the best single-bone fits.
+        single = vec_c()
+        taken = ivec_c()
+        for c in range(n_cand):
+            b = cand[c]
+            single[c] = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * g_all[c]
+        pick = ivec_s()
+        n_pick = int(0)
+        for c in range(n_own):
+            if n_pick < S:
+                pick[n_pick] = c
+                taken[c] = 1
+                n_pick += 1
+        while n_pick < S and n_pick < n_cand:
+            best = int(-1)
+            for c in range(n_cand):
+                if taken[c] == 0:
+                    if best < 0 or single[c] < single[best]:
+                        best = c
+            taken[best] = 1
+            pick[n_pick] = best
+            n_pick += 1
+
+        gram = mat_s()
+        rhs = vec_s()
+        bones = ivec_s()
+        allowed = ivec_s()
+        own = ivec_s()
+        tgt = vec_s()
+        scale = wp.float64(0.0)
+        for a in range(n_pick):
+            ba = cand[pick[a]]
+            bones[a] = ba
+            allowed[a] = 1
+            if a < n_own:
+                own[a] = 1
+            if lap > wp.float64(0.0):
+                for e in range(adj_offsets[i], adj_offsets[i + 1]):
+                    nb = adj[e]
+                    for s in range(k_count):
+                        if old_indices[nb, s] == ba:
+                            tgt[a] = tgt[a] + adj_weights[e] * old_weights[nb, s]
+            rhs[a] = g_all[pick[a]] + tgt[a]
+            for c in range(n_pick):
+                gram[a, c] = wp.dot(vh, gram_q[ba, cand[pick[c]]] * vh)
+            gram[a, a] = gram[a, a] + lap
+            scale += gram[a, a]
+        scale = scale / wp.float64(wp.max(n_pick, 1))
+        ridge = ridge_rel * scale + wp.float64(1e-300)
+        tol = wp.float64(1e-12) * scale
+
+        w = simplex_qp(gram, rhs, allowed, ridge, tol)
+        nnz = int(0)
+        for a in range(S):
+            if w[a] > wp.float64(0.0):
+                nnz += 1
+        if nnz > k_count:
+            # Sparseness: keep the K bones contributing most, solve again on them.
+            keep = ivec_s()
+            for r in range(k_count):
+                best = int(-1)
+                best_val = wp.float64(0.0)
+                for a in range(S):
+                    if keep[a] == 0 and w[a] > wp.float64(0.0):
+                        val = w[a] * w[a] * gram[a, a]
+                        if best < 0 or val > best_val:
+                            best = a
+                            best_val = val
+                keep[best] = 1
+            w = simplex_qp(gram, rhs, keep, ridge, tol)
+            # The truncation is a heuristic: never end worse than the old support.
+            if n_own > 0:
+                w_own = simplex_qp(gram, rhs, own, ridge, tol)
+                if objective(gram, rhs, w_own) < objective(gram, rhs, w):
+                    w = w_own
+
+        # Write the K largest weights, largest first; renormalise against round-off.
+        total = wp.float64(0.0)
+        for a in range(S):
+            total += w[a]
+        used = ivec_s()
+        for s in range(k_count):
+            best = int(-1)
+            for a in range(S):
+                if used[a] == 0 and w[a] > wp.float64(0.0):
+                    if best < 0 or w[a] > w[best]:
+                        best = a
+            if best >= 0:
+                used[best] = 1
+                new_indices[i, s] = bones[best]
+                new_weights[i, s] = w[best] / total
+            else:
+                new_indices[i, s] = bones[0]
+                new_weights[i, s] = wp.float64(0.0)
+        # The fit error alone, without the smoothness term.
+        err = objective(gram, rhs, w) - lap * wp.dot(w, w) + wp.float64(2.0) * wp.dot(tgt, w) + traj_sq[i]
+        errors[i] = wp.max(err, wp.float64(0.0))
+
+    return solve_weights
+
+
+def solve_size_for(max_influences: int) -> int:
+    """Unknowns per vertex solve: room for the K current bones plus 4 new candidates."""
+    return max(8, max_influences + 4)
+
+
+def solve_weights(
+    frames,
+    rest,
+    transforms,
+    gram_q,
+    traj_sq,
+    adj_offsets,
+    adj,
+    extra,
+    old_indices,
+    old_weights,
+    adj_weights,
+    new_indices,
+    new_weights,
+    errors,
+    ridge_rel: float = 1e-10,
+    cand_size: int = 24,
+):
+    """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N]."""
+    kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
+    wp.launch(
+        kernel,
+        dim=rest.shape[0],
+        inputs=[
+            frames, rest, transforms, gram_q, traj_sq, adj_offsets, adj, extra,
+            old_indices, old_weights, adj_weights, ridge_rel,
+            new_indices, new_weights, errors,
+        ],
+        device=rest.device,
+    )
