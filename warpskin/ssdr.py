@@ -21,6 +21,7 @@ from .kernels import clustering as kc
 from .kernels import moments as km
 from .kernels import prep
 from .kernels import skinning as ks
+from .kernels import subspace as kss
 from .kernels import transforms as kt
 from .kernels import weights as kw
 from .kernels.segments import build_segments
@@ -83,6 +84,39 @@ def upload(anim: MeshAnimation, device) -> DeviceAnimation:
     )
 
 
+@dataclass
+class Subspace:
+    """Principal directions of the vertex trajectories (see kernels/subspace.py).
+
+    Attributes:
+        basis: U, [T, r] of vec3 (float32).
+        coeffs: ``U^T f_i`` per vertex, [N, r] float32.
+    """
+
+    basis: wp.array
+    coeffs: wp.array
+
+    @property
+    def rank(self) -> int:
+        return self.basis.shape[1]
+
+
+def build_subspace(data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048) -> Subspace:
+    """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``)."""
+    n, t = data.vertex_count, data.frame_count
+    # Evenly spaced vertices: enough to find the directions, deterministic.
+    picks = np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
+    gram = kss.trajectory_gram(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
+    gram = gram.transpose(0, 2, 1, 3).reshape(3 * t, 3 * t)
+    values, vectors = np.linalg.eigh(gram)
+    values, vectors = values[::-1], vectors[:, ::-1]
+    left = 1.0 - np.cumsum(np.maximum(values, 0.0)) / max(values.clip(min=0.0).sum(), 1e-300)
+    rank = int(min(max_rank, 3 * t, 1 + np.searchsorted(-left, -residual)))
+    basis_np = vectors[:, :rank].reshape(t, 3, rank).transpose(0, 2, 1)
+    basis = wp.array(np.ascontiguousarray(basis_np, dtype=np.float32), dtype=wp.vec3, device=data.device)
+    return Subspace(basis=basis, coeffs=kss.project(data.frames, basis))
+
+
 class TransformFitter:
     """Fits rigid bone transforms to fixed weights; owns the moment buffers."""
 
@@ -118,16 +152,22 @@ def _identity_transforms(frame_count: int, bone_count: int, device) -> wp.array:
 
 
 def cluster_bones(
-    data: DeviceAnimation, bone_count: int, seed: int = 0, rounds: int = 4, fitter: TransformFitter | None = None
+    data: DeviceAnimation,
+    bone_count: int,
+    seed: int = 0,
+    rounds: int = 10,
+    fitter: TransformFitter | None = None,
+    subspace: Subspace | None = None,
 ):
     """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
 
     Starts from one cluster; at each level splits the clusters that explain
     their vertices worst (seeds: two far-apart vertices in trajectory space,
     the first chosen with a ``seed``-dependent jitter), then runs ``rounds``
-    k-means rounds (fit each cluster's rigid motion per frame, move vertices to
-    the neighbouring cluster that predicts them best). Empty clusters are
-    dropped and re-split, never left to produce NaNs.
+    k-means rounds (fit each cluster's rigid motion per frame by Kabsch, move
+    every vertex to the bone that predicts its trajectory best, ranked in the
+    trajectory subspace). Empty clusters are dropped and re-split, never left
+    to produce NaNs.
 
     Returns:
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
@@ -135,16 +175,24 @@ def cluster_bones(
     d = data.device
     n = data.vertex_count
     fitter = fitter or TransformFitter(data, bone_count)
+    subspace = subspace or build_subspace(data)
     labels = wp.zeros(n, dtype=wp.int32, device=d)
     spare = wp.zeros(n, dtype=wp.int32, device=d)
     ones = wp.array(np.ones((n, 1)), dtype=wp.float64, device=d)
     errors = wp.zeros(n, dtype=wp.float64, device=d)
     scratch = [wp.zeros(n, dtype=wp.float64, device=d) for _ in range(3)]
     transforms = _identity_transforms(data.frame_count, bone_count, d)
+    gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
+    basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
     unsplittable: set[int] = set()
 
     def fit(nb: int) -> None:
         fitter.fit(labels.reshape((n, 1)), ones, nb, transforms, sweeps=1)
+
+    def reassign(nb: int) -> None:
+        km.transform_gram(transforms, nb, out=gram_q)
+        kss.bone_basis(subspace.basis, transforms, nb, out=basis)
+        kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, nb, spare.reshape((n, 1)))
 
     nb = 1
     fit(nb)
@@ -213,7 +261,7 @@ def cluster_bones(
         nb += made
         for _ in range(rounds):
             fit(nb)
-            kc.reassign_local(data.frames, data.rest, transforms, data.adj_offsets, data.adj, labels, spare, errors)
+            reassign(nb)
             labels, spare = spare, labels
         fit(nb)
         kc.fit_errors(data.frames, data.rest, transforms, labels, errors)
@@ -241,9 +289,9 @@ def decompose(
     seed: int = 0,
     *,
     transform_sweeps: int = 3,
-    init_rounds: int = 4,
-    global_candidates: int = 2,
-    global_every: int = 5,
+    init_rounds: int = 10,
+    global_candidates: int = 4,
+    global_every: int = 1,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -282,9 +330,10 @@ def decompose(
     with wp.ScopedDevice(dev):
         data = upload(anim, dev)
         fitter = TransformFitter(data, bones)
-        labels, transforms = cluster_bones(data, bones, seed=seed, rounds=init_rounds, fitter=fitter)
+        subspace = build_subspace(data)
+        labels, transforms = cluster_bones(data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace)
         indices, weights, history, rounds = _alternate(
-            data, fitter, labels, transforms, bones, k, iterations, tolerance,
+            data, fitter, subspace, labels, transforms, bones, k, iterations, tolerance,
             transform_sweeps, global_candidates, global_every, callback,
         )
         sq_sum, sq_max = ks.skin_errors(data.frames, data.rest, indices, weights, transforms)
@@ -315,7 +364,7 @@ def decompose(
 
 
 def _alternate(
-    data, fitter, labels, transforms, bones, k, iterations, tolerance, sweeps, global_candidates, global_every, callback
+    data, fitter, subspace, labels, transforms, bones, k, iterations, tolerance, sweeps, global_candidates, global_every, callback
 ):
     d = data.device
     n = data.vertex_count
@@ -333,6 +382,7 @@ def _alternate(
     extra = wp.full((n, max(global_candidates, 1)), -1, dtype=wp.int32, device=d)
     adj_weights = wp.zeros(max(data.adj.shape[0], 1), dtype=wp.float64, device=d)
     gram_q = wp.empty((bones, bones), dtype=wp.mat44d, device=d)
+    basis = wp.empty((bones, subspace.rank), dtype=wp.vec4, device=d)
     history: list[float] = []
     prev = None
     rounds = 0
@@ -340,10 +390,12 @@ def _alternate(
         if it > 0:
             fitter.fit(indices, weights, bones, transforms, sweeps)
         km.transform_gram(transforms, out=gram_q)
+        kss.bone_basis(subspace.basis, transforms, bones, out=basis)
         if global_candidates > 0 and it % max(global_every, 1) == 0:
-            kc.best_bones(data.frames, data.rest, transforms, extra)
+            kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, bones, extra)
         kw.solve_weights(
-            data.frames, data.rest, transforms, gram_q, data.traj_sq, data.adj_offsets, data.adj, extra,
+            data.frames, data.rest, transforms, gram_q, subspace.coeffs, basis, data.traj_sq,
+            data.adj_offsets, data.adj, extra,
             indices, weights, adj_weights, new_indices, new_weights, errors,
         )
         indices, new_indices = new_indices, indices
@@ -357,7 +409,8 @@ def _alternate(
         rounds = it + 1
         if callback is not None:
             callback(rounds, e_rms)
-        if prev is not None and prev - sq <= tolerance * prev:
+        # Relative progress, or nothing left to fit (an exact rig: E_RMS ~ 1e-4 is float32 round-off).
+        if (prev is not None and prev - sq <= tolerance * prev) or e_rms < 1e-4:
             break
         prev = sq
     return indices, weights, history, rounds

@@ -81,6 +81,7 @@ def _best_bones(
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
     transforms: wp.array2d(dtype=wp.mat44d),
+    bone_count: int,
     out: wp.array2d(dtype=wp.int32),
 ):
     # The out.shape[1] bones that alone predict vertex i best (all bones scanned).
@@ -90,7 +91,7 @@ def _best_bones(
     for s in range(n_out):
         out[i, s] = -1
     errs = _vec8d()
-    for b in range(transforms.shape[1]):
+    for b in range(bone_count):
         e = trajectory_error(frames, transforms, i, b, v)
         # Insertion into the short sorted list.
         pos = n_out
@@ -205,9 +206,9 @@ def fit_errors(frames, rest, transforms, labels, errors):
     wp.launch(_fit_errors, dim=rest.shape[0], inputs=[frames, rest, transforms, labels, errors], device=rest.device)
 
 
-def best_bones(frames, rest, transforms, out):
-    """For each vertex, the ``out.shape[1]`` (<= 8) bones with the smallest single-bone error."""
-    wp.launch(_best_bones, dim=rest.shape[0], inputs=[frames, rest, transforms, out], device=rest.device)
+def best_bones(frames, rest, transforms, bone_count: int, out):
+    """For each vertex, the ``out.shape[1]`` (<= 8) of the first ``bone_count`` bones that fit it best alone."""
+    wp.launch(_best_bones, dim=rest.shape[0], inputs=[frames, rest, transforms, bone_count, out], device=rest.device)
 
 
 def trajectory_distance(frames, rest, labels, seed_of_label, out):

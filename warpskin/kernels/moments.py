@@ -137,10 +137,10 @@ def pair_neighbours(pair, counts=None, neighbours=None):
     return counts, neighbours
 
 
-def transform_gram(transforms, out=None):
-    """``Q[j, k] = sum_t M_tj^T M_tk``, shape [B, B] of mat44d."""
-    b = transforms.shape[1]
+def transform_gram(transforms, bone_count: int | None = None, out=None):
+    """``Q[j, k] = sum_t M_tj^T M_tk`` for the first ``bone_count`` bones, [B, B] of mat44d."""
+    b = transforms.shape[1] if bone_count is None else bone_count
     if out is None:
-        out = wp.empty((b, b), dtype=wp.mat44d, device=transforms.device)
+        out = wp.empty((transforms.shape[1], transforms.shape[1]), dtype=wp.mat44d, device=transforms.device)
     wp.launch(_transform_gram, dim=(b, b), inputs=[transforms, out], device=transforms.device)
     return out

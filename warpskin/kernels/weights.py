@@ -165,6 +165,8 @@ def _weight_kernel(solve_size: int, cand_size: int):
         rest: wp.array(dtype=wp.vec3d),
         transforms: wp.array2d(dtype=wp.mat44d),
         gram_q: wp.array2d(dtype=wp.mat44d),
+        coeffs: wp.array2d(dtype=wp.float32),
+        bone_basis: wp.array2d(dtype=wp.vec4),
         traj_sq: wp.array(dtype=wp.float64),
         adj_offsets: wp.array(dtype=wp.int32),
         adj: wp.array(dtype=wp.int32),
@@ -218,14 +220,9 @@ def _weight_kernel(solve_size: int, cand_size: int):
                     cand[n_cand] = b
                     n_cand += 1
 
-        # g_c = sum_t (M_t,c ṽ) . v'_t for every candidate: the one pass over frames.
         v = rest[i]
         vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-        g_all = vec_c()
-        for t in range(frames.shape[0]):
-            p = wp.vec3d(frames[t, i])
-            for c in range(n_cand):
-                g_all[c] += wp.dot(p, wp.transform_point(transforms[t, cand[c]], v))
+        vh32 = wp.vec4(wp.float32(v[0]), wp.float32(v[1]), wp.float32(v[2]), wp.float32(1.0))
 
         # Smoothness (optional): sum_k a_ik (w - w_k)^2 with a_ik = adj_weights (omega d_ik
         # already folded in) adds sum_k a_ik to G's diagonal and sum_k a_ik w_k to g.
@@ -233,12 +230,17 @@ def _weight_kernel(solve_size: int, cand_size: int):
         for e in range(adj_offsets[i], adj_offsets[i + 1]):
             lap += adj_weights[e]
 
-        # Pick the unknowns: own bones, then the best single-bone fits.
+        # Pick the unknowns: own bones, then the best single-bone fits, ranked
+        # cheaply in the trajectory subspace (the exact fit follows).
         single = vec_c()
         taken = ivec_c()
-        for c in range(n_cand):
+        rank = coeffs.shape[1]
+        for c in range(n_own, n_cand):
             b = cand[c]
-            single[c] = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * g_all[c]
+            acc = wp.vec4()
+            for k in range(rank):
+                acc += coeffs[i, k] * bone_basis[b, k]
+            single[c] = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
         pick = ivec_s()
         n_pick = int(0)
         for c in range(n_own):
@@ -255,6 +257,13 @@ def _weight_kernel(solve_size: int, cand_size: int):
             taken[best] = 1
             pick[n_pick] = best
             n_pick += 1
+
+        # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
+        g_pick = vec_s()
+        for t in range(frames.shape[0]):
+            p = wp.vec3d(frames[t, i])
+            for a in range(n_pick):
+                g_pick[a] += wp.dot(p, wp.transform_point(transforms[t, cand[pick[a]]], v))
 
         gram = mat_s()
         rhs = vec_s()
@@ -275,7 +284,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
                     for s in range(k_count):
                         if old_indices[nb, s] == ba:
                             tgt[a] = tgt[a] + adj_weights[e] * old_weights[nb, s]
-            rhs[a] = g_all[pick[a]] + tgt[a]
+            rhs[a] = g_pick[a] + tgt[a]
             for c in range(n_pick):
                 gram[a, c] = wp.dot(vh, gram_q[ba, cand[pick[c]]] * vh)
             gram[a, a] = gram[a, a] + lap
@@ -336,7 +345,8 @@ def _weight_kernel(solve_size: int, cand_size: int):
 
 def solve_size_for(max_influences: int) -> int:
     """Unknowns per vertex solve: room for the K current bones plus 4 new candidates."""
-    return max(8, max_influences + 4)
+    import os
+    return int(os.environ.get("SOLVE", max(8, max_influences + 4)))
 
 
 def solve_weights(
@@ -344,6 +354,8 @@ def solve_weights(
     rest,
     transforms,
     gram_q,
+    coeffs,
+    bone_basis,
     traj_sq,
     adj_offsets,
     adj,
@@ -363,7 +375,7 @@ def solve_weights(
         kernel,
         dim=rest.shape[0],
         inputs=[
-            frames, rest, transforms, gram_q, traj_sq, adj_offsets, adj, extra,
+            frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
             old_indices, old_weights, adj_weights, ridge_rel,
             new_indices, new_weights, errors,
         ],

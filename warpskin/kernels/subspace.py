@@ -1,0 +1,129 @@
+"""A low-rank trajectory subspace for cheap bone screening.
+
+Stack vertex i's frames into one 3T vector f_i. A few principal directions U
+(3T x r, r << 3T) hold almost all of their energy, so ``f_i ~ U c_i`` and the
+cross term of a single-bone fit error, ``<f_i, A_j ṽ_i>`` with A_j the bone's
+stacked 3x4 transforms, costs O(r) instead of O(T):
+``<f_i, A_j ṽ_i> ~ sum_k c_ik <Z_jk, ṽ_i>`` with ``Z_jk = U_k^T A_j`` (a 4-vector).
+Used to rank bones for a vertex (clustering, weight candidates); every fit
+that is kept is then computed exactly.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+_vec8d = wp.types.vector(length=8, dtype=wp.float64)
+
+
+@wp.kernel
+def _trajectory_gram(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.mat33d)):
+    # Block (t, s) of sum_i f_i f_i^T over the sampled vertices.
+    t, s = wp.tid()
+    if s < t:
+        return
+    acc = wp.mat33d()
+    for e in range(samples.shape[0]):
+        i = samples[e]
+        acc += wp.outer(wp.vec3d(frames[t, i]), wp.vec3d(frames[s, i]))
+    out[t, s] = acc
+    out[s, t] = wp.transpose(acc)
+
+
+@wp.kernel
+def _project(frames: wp.array2d(dtype=wp.vec3), basis: wp.array2d(dtype=wp.vec3), out: wp.array2d(dtype=wp.float32)):
+    i, k = wp.tid()
+    acc = float(0.0)
+    for t in range(frames.shape[0]):
+        acc += wp.dot(frames[t, i], basis[t, k])
+    out[i, k] = acc
+
+
+@wp.kernel
+def _bone_basis(basis: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.vec4)):
+    j, k = wp.tid()
+    acc = wp.vec4d()
+    for t in range(basis.shape[0]):
+        u = wp.vec3d(basis[t, k])
+        m = transforms[t, j]
+        # u^T [R | T]: one entry per column of the 3x4 transform.
+        for c in range(4):
+            acc[c] = acc[c] + u[0] * m[0, c] + u[1] * m[1, c] + u[2] * m[2, c]
+    out[j, k] = wp.vec4(acc)
+
+
+@wp.kernel
+def _screen_bones(
+    coeffs: wp.array2d(dtype=wp.float32),
+    rest: wp.array(dtype=wp.vec3d),
+    bone_basis: wp.array2d(dtype=wp.vec4),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    bone_count: int,
+    out: wp.array2d(dtype=wp.int32),
+):
+    # The out.shape[1] bones with the smallest approximate single-bone error
+    # |A_j ṽ|^2 - 2 <f, A_j ṽ> (the |f|^2 term is the same for every bone).
+    i = wp.tid()
+    v = rest[i]
+    vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+    vh32 = wp.vec4(vh)
+    n_out = out.shape[1]
+    rank = coeffs.shape[1]
+    for s in range(n_out):
+        out[i, s] = -1
+    errs = _vec8d()
+    for b in range(bone_count):
+        acc = wp.vec4()
+        for k in range(rank):
+            acc += coeffs[i, k] * bone_basis[b, k]
+        e = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
+        pos = n_out
+        for s in range(n_out):
+            if pos == n_out and (out[i, s] < 0 or e < errs[s]):
+                pos = s
+        if pos < n_out:
+            for ss in range(n_out - 1 - pos):
+                s = n_out - 1 - ss
+                out[i, s] = out[i, s - 1]
+                errs[s] = errs[s - 1]
+            out[i, pos] = b
+            errs[pos] = e
+
+
+
+def trajectory_gram(frames, samples, out=None):
+    """``sum_i f_i f_i^T`` over the sample vertices, as [T, T] 3x3 blocks (float64)."""
+    t = frames.shape[0]
+    if out is None:
+        out = wp.empty((t, t), dtype=wp.mat33d, device=frames.device)
+    wp.launch(_trajectory_gram, dim=(t, t), inputs=[frames, samples, out], device=frames.device)
+    return out
+
+
+def project(frames, basis, out=None):
+    """Coefficients ``c_i = U^T f_i``, [N, r] float32, for a basis [T, r] of vec3."""
+    n = frames.shape[1]
+    r = basis.shape[1]
+    if out is None:
+        out = wp.empty((n, r), dtype=wp.float32, device=frames.device)
+    wp.launch(_project, dim=(n, r), inputs=[frames, basis, out], device=frames.device)
+    return out
+
+
+def bone_basis(basis, transforms, bone_count: int, out=None):
+    """``Z[j, k] = U_k^T [R_j | T_j]`` stacked over frames, [B, r] of vec4 (float32: ranking only)."""
+    r = basis.shape[1]
+    if out is None:
+        out = wp.empty((transforms.shape[1], r), dtype=wp.vec4, device=basis.device)
+    wp.launch(_bone_basis, dim=(bone_count, r), inputs=[basis, transforms, out], device=basis.device)
+    return out
+
+
+def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out):
+    """Per vertex, the ``out.shape[1]`` (<= 8) bones that alone fit it best, approximately."""
+    wp.launch(
+        _screen_bones,
+        dim=rest.shape[0],
+        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, out],
+        device=rest.device,
+    )
