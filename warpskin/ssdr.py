@@ -158,6 +158,7 @@ def cluster_bones(
     rounds: int = 10,
     fitter: TransformFitter | None = None,
     subspace: Subspace | None = None,
+    screen_rank: int = 12,
 ):
     """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
 
@@ -167,7 +168,8 @@ def cluster_bones(
     k-means rounds (fit each cluster's rigid motion per frame by Kabsch, move
     every vertex to the bone that predicts its trajectory best, ranked in the
     trajectory subspace). Empty clusters are dropped and re-split, never left
-    to produce NaNs.
+    to produce NaNs. ``screen_rank`` leading subspace directions rank the bones
+    (a coarse ranking is enough to assign clusters, and it is the costly step).
 
     Returns:
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
@@ -192,7 +194,7 @@ def cluster_bones(
     def reassign(nb: int) -> None:
         km.transform_gram(transforms, nb, out=gram_q)
         kss.bone_basis(subspace.basis, transforms, nb, out=basis)
-        kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, nb, spare.reshape((n, 1)))
+        kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, nb, spare.reshape((n, 1)), rank=screen_rank)
 
     nb = 1
     fit(nb)
@@ -291,7 +293,7 @@ def decompose(
     transform_sweeps: int = 3,
     init_rounds: int = 10,
     global_candidates: int = 4,
-    global_every: int = 1,
+    global_every: int = 2,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -328,14 +330,24 @@ def decompose(
     k = int(min(max_influences, bones))
     dev = init_warp(device)
     with wp.ScopedDevice(dev):
+        phases = {}
+        mark = time.perf_counter()
         data = upload(anim, dev)
         fitter = TransformFitter(data, bones)
         subspace = build_subspace(data)
+        wp.synchronize_device(dev)
+        phases["upload_seconds"] = time.perf_counter() - mark
+        mark = time.perf_counter()
         labels, transforms = cluster_bones(data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace)
-        indices, weights, history, rounds = _alternate(
+        wp.synchronize_device(dev)
+        phases["init_seconds"] = time.perf_counter() - mark
+        mark = time.perf_counter()
+        indices, weights, history, clock, rounds = _alternate(
             data, fitter, subspace, labels, transforms, bones, k, iterations, tolerance,
             transform_sweeps, global_candidates, global_every, callback,
         )
+        wp.synchronize_device(dev)
+        phases["iterate_seconds"] = time.perf_counter() - mark
         sq_sum, sq_max = ks.skin_errors(data.frames, data.rest, indices, weights, transforms)
         skinning = Skinning(
             rest=anim.rest.copy(),
@@ -350,6 +362,7 @@ def decompose(
         "max_error": stats.max_error,
         "frame_e_rms": [float(x) for x in stats.frame_e_rms],
         "history": history,
+        "history_seconds": clock,
         "vertices": anim.vertex_count,
         "frames": anim.frame_count,
         "bones": bones,
@@ -359,6 +372,7 @@ def decompose(
         "seed": seed,
         "device": str(dev),
         "seconds": time.perf_counter() - start,
+        **phases,
     }
     return Decomposition(anim, skinning, skeleton, report)
 
@@ -384,6 +398,8 @@ def _alternate(
     gram_q = wp.empty((bones, bones), dtype=wp.mat44d, device=d)
     basis = wp.empty((bones, subspace.rank), dtype=wp.vec4, device=d)
     history: list[float] = []
+    clock: list[float] = []
+    start = time.perf_counter()
     prev = None
     rounds = 0
     for it in range(max(int(iterations), 1)):
@@ -406,6 +422,7 @@ def _alternate(
         if not np.isfinite(e_rms):
             raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
         history.append(e_rms)
+        clock.append(time.perf_counter() - start)
         rounds = it + 1
         if callback is not None:
             callback(rounds, e_rms)
@@ -413,7 +430,7 @@ def _alternate(
         if (prev is not None and prev - sq <= tolerance * prev) or e_rms < 1e-4:
             break
         prev = sq
-    return indices, weights, history, rounds
+    return indices, weights, history, clock, rounds
 
 
 def _to_world(transforms: np.ndarray, center: np.ndarray, scale: float) -> np.ndarray:

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
-MAX_LOCAL = wp.constant(32)
-_ivec_local = wp.types.vector(length=32, dtype=wp.int32)
 _vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 
@@ -27,57 +27,21 @@ def trajectory_error(frames: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(d
 
 
 @wp.kernel
-def _reassign_local(
-    frames: wp.array2d(dtype=wp.vec3),
-    rest: wp.array(dtype=wp.vec3d),
-    transforms: wp.array2d(dtype=wp.mat44d),
-    adj_offsets: wp.array(dtype=wp.int32),
-    adj: wp.array(dtype=wp.int32),
-    labels: wp.array(dtype=wp.int32),
-    new_labels: wp.array(dtype=wp.int32),
-    errors: wp.array(dtype=wp.float64),
-):
-    # Own cluster and the clusters of mesh neighbours compete; ties keep the own.
-    i = wp.tid()
-    v = rest[i]
-    own = labels[i]
-    best = own
-    best_err = trajectory_error(frames, transforms, i, own, v)
-    seen = _ivec_local()
-    n_seen = int(0)
-    for e in range(adj_offsets[i], adj_offsets[i + 1]):
-        b = labels[adj[e]]
-        dup = int(0)
-        if b == own:
-            dup = 1
-        for c in range(n_seen):
-            if seen[c] == b:
-                dup = 1
-        if dup == 0 and n_seen < MAX_LOCAL:
-            seen[n_seen] = b
-            n_seen += 1
-            err = trajectory_error(frames, transforms, i, b, v)
-            if err < best_err:
-                best_err = err
-                best = b
-    new_labels[i] = best
-    errors[i] = best_err
-
-
-@wp.kernel
 def _fit_errors(
+    offset: int,
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
     transforms: wp.array2d(dtype=wp.mat44d),
     labels: wp.array(dtype=wp.int32),
     errors: wp.array(dtype=wp.float64),
 ):
-    i = wp.tid()
+    i = wp.tid() + offset
     errors[i] = trajectory_error(frames, transforms, i, labels[i], rest[i])
 
 
 @wp.kernel
 def _best_bones(
+    offset: int,
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
     transforms: wp.array2d(dtype=wp.mat44d),
@@ -85,7 +49,7 @@ def _best_bones(
     out: wp.array2d(dtype=wp.int32),
 ):
     # The out.shape[1] bones that alone predict vertex i best (all bones scanned).
-    i = wp.tid()
+    i = wp.tid() + offset
     v = rest[i]
     n_out = out.shape[1]
     for s in range(n_out):
@@ -109,6 +73,7 @@ def _best_bones(
 
 @wp.kernel
 def _trajectory_distance(
+    offset: int,
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
     labels: wp.array(dtype=wp.int32),
@@ -117,7 +82,7 @@ def _trajectory_distance(
 ):
     # Squared distance in trajectory space (rest pose and every frame) to the
     # seed vertex of the vertex's cluster; -1 where the cluster has no seed.
-    i = wp.tid()
+    i = wp.tid() + offset
     s = seed_of_label[labels[i]]
     if s < 0:
         out[i] = wp.float64(-1.0)
@@ -193,26 +158,17 @@ def _relabel(labels: wp.array(dtype=wp.int32), mapping: wp.array(dtype=wp.int32)
     labels[i] = mapping[labels[i]]
 
 
-def reassign_local(frames, rest, transforms, adj_offsets, adj, labels, new_labels, errors):
-    wp.launch(
-        _reassign_local,
-        dim=rest.shape[0],
-        inputs=[frames, rest, transforms, adj_offsets, adj, labels, new_labels, errors],
-        device=rest.device,
-    )
-
-
 def fit_errors(frames, rest, transforms, labels, errors):
-    wp.launch(_fit_errors, dim=rest.shape[0], inputs=[frames, rest, transforms, labels, errors], device=rest.device)
+    launch(_fit_errors, dim=rest.shape[0], inputs=[frames, rest, transforms, labels, errors], device=rest.device)
 
 
 def best_bones(frames, rest, transforms, bone_count: int, out):
     """For each vertex, the ``out.shape[1]`` (<= 8) of the first ``bone_count`` bones that fit it best alone."""
-    wp.launch(_best_bones, dim=rest.shape[0], inputs=[frames, rest, transforms, bone_count, out], device=rest.device)
+    launch(_best_bones, dim=rest.shape[0], inputs=[frames, rest, transforms, bone_count, out], device=rest.device)
 
 
 def trajectory_distance(frames, rest, labels, seed_of_label, out):
-    wp.launch(
+    launch(
         _trajectory_distance, dim=rest.shape[0], inputs=[frames, rest, labels, seed_of_label, out], device=rest.device
     )
 

@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
 def _frame_moments(
+    offset: int,
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
     weights: wp.array2d(dtype=wp.float64),
@@ -26,6 +29,7 @@ def _frame_moments(
     out: wp.array2d(dtype=wp.mat44d),
 ):
     t, j = wp.tid()
+    t += offset
     k_count = weights.shape[1]
     a = wp.mat33d()
     b = wp.vec3d()
@@ -104,7 +108,7 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None):
     t_count = frames.shape[0]
     if out is None:
         out = wp.empty((t_count, bone_count), dtype=wp.mat44d, device=frames.device)
-    wp.launch(
+    launch(
         _frame_moments,
         dim=(t_count, bone_count),
         inputs=[frames, rest, weights, segments.order, segments.offsets, out],

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -14,8 +16,8 @@ def _normalise(points: wp.array2d(dtype=wp.vec3), center: wp.vec3, inv_scale: fl
 
 
 @wp.kernel
-def _trajectory_norms(frames: wp.array2d(dtype=wp.vec3), out: wp.array(dtype=wp.float64)):
-    i = wp.tid()
+def _trajectory_norms(offset: int, frames: wp.array2d(dtype=wp.vec3), out: wp.array(dtype=wp.float64)):
+    i = wp.tid() + offset
     acc = wp.float64(0.0)
     for t in range(frames.shape[0]):
         p = wp.vec3d(frames[t, i])
@@ -32,5 +34,5 @@ def trajectory_norms(frames, out=None):
     """``sum_t |v'_ti|^2`` per vertex, float64 [N]."""
     if out is None:
         out = wp.empty(frames.shape[1], dtype=wp.float64, device=frames.device)
-    wp.launch(_trajectory_norms, dim=frames.shape[1], inputs=[frames, out], device=frames.device)
+    launch(_trajectory_norms, dim=frames.shape[1], inputs=[frames, out], device=frames.device)
     return out

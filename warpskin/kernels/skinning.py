@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -27,6 +29,7 @@ def skin_point(
 
 @wp.kernel
 def _skin_sparse(
+    offset: int,
     rest: wp.array(dtype=wp.vec3d),
     indices: wp.array2d(dtype=wp.int32),
     weights: wp.array2d(dtype=wp.float64),
@@ -34,11 +37,13 @@ def _skin_sparse(
     out: wp.array2d(dtype=wp.vec3),
 ):
     t, i = wp.tid()
+    t += offset
     out[t, i] = wp.vec3(skin_point(rest, indices, weights, transforms, t, i))
 
 
 @wp.kernel
 def _skin_error_blocks(
+    offset: int,
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
     indices: wp.array2d(dtype=wp.int32),
@@ -50,6 +55,7 @@ def _skin_error_blocks(
 ):
     # Partial sums over fixed vertex blocks: deterministic, no atomics.
     t, blk = wp.tid()
+    t += offset
     n = rest.shape[0]
     acc = wp.float64(0.0)
     mx = wp.float64(0.0)
@@ -68,7 +74,7 @@ def skin_sparse(rest, indices, weights, transforms, out=None):
     n = rest.shape[0]
     if out is None:
         out = wp.empty((t_count, n), dtype=wp.vec3, device=rest.device)
-    wp.launch(_skin_sparse, dim=(t_count, n), inputs=[rest, indices, weights, transforms, out], device=rest.device)
+    launch(_skin_sparse, dim=(t_count, n), inputs=[rest, indices, weights, transforms, out], device=rest.device)
     return out
 
 
@@ -79,7 +85,7 @@ def skin_errors(frames, rest, indices, weights, transforms, block: int = 4096):
     blocks = (n + block - 1) // block
     sq_sum = wp.empty((t_count, blocks), dtype=wp.float64, device=rest.device)
     sq_max = wp.empty((t_count, blocks), dtype=wp.float64, device=rest.device)
-    wp.launch(
+    launch(
         _skin_error_blocks,
         dim=(t_count, blocks),
         inputs=[frames, rest, indices, weights, transforms, block, sq_sum, sq_max],

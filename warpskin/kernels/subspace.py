@@ -11,15 +11,18 @@ that is kept is then computed exactly.
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
 _vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 
 @wp.kernel
-def _trajectory_gram(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.mat33d)):
+def _trajectory_gram(offset: int, frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.mat33d)):
     # Block (t, s) of sum_i f_i f_i^T over the sampled vertices.
     t, s = wp.tid()
+    t += offset
     if s < t:
         return
     acc = wp.mat33d()
@@ -31,8 +34,9 @@ def _trajectory_gram(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=
 
 
 @wp.kernel
-def _project(frames: wp.array2d(dtype=wp.vec3), basis: wp.array2d(dtype=wp.vec3), out: wp.array2d(dtype=wp.float32)):
+def _project(offset: int, frames: wp.array2d(dtype=wp.vec3), basis: wp.array2d(dtype=wp.vec3), out: wp.array2d(dtype=wp.float32)):
     i, k = wp.tid()
+    i += offset
     acc = float(0.0)
     for t in range(frames.shape[0]):
         acc += wp.dot(frames[t, i], basis[t, k])
@@ -54,21 +58,22 @@ def _bone_basis(basis: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(dtype=w
 
 @wp.kernel
 def _screen_bones(
+    offset: int,
     coeffs: wp.array2d(dtype=wp.float32),
     rest: wp.array(dtype=wp.vec3d),
     bone_basis: wp.array2d(dtype=wp.vec4),
     gram_q: wp.array2d(dtype=wp.mat44d),
     bone_count: int,
+    rank: int,
     out: wp.array2d(dtype=wp.int32),
 ):
     # The out.shape[1] bones with the smallest approximate single-bone error
     # |A_j ṽ|^2 - 2 <f, A_j ṽ> (the |f|^2 term is the same for every bone).
-    i = wp.tid()
+    i = wp.tid() + offset
     v = rest[i]
     vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
     vh32 = wp.vec4(vh)
     n_out = out.shape[1]
-    rank = coeffs.shape[1]
     for s in range(n_out):
         out[i, s] = -1
     errs = _vec8d()
@@ -96,7 +101,7 @@ def trajectory_gram(frames, samples, out=None):
     t = frames.shape[0]
     if out is None:
         out = wp.empty((t, t), dtype=wp.mat33d, device=frames.device)
-    wp.launch(_trajectory_gram, dim=(t, t), inputs=[frames, samples, out], device=frames.device)
+    launch(_trajectory_gram, dim=(t, t), inputs=[frames, samples, out], device=frames.device)
     return out
 
 
@@ -106,7 +111,7 @@ def project(frames, basis, out=None):
     r = basis.shape[1]
     if out is None:
         out = wp.empty((n, r), dtype=wp.float32, device=frames.device)
-    wp.launch(_project, dim=(n, r), inputs=[frames, basis, out], device=frames.device)
+    launch(_project, dim=(n, r), inputs=[frames, basis, out], device=frames.device)
     return out
 
 
@@ -119,11 +124,15 @@ def bone_basis(basis, transforms, bone_count: int, out=None):
     return out
 
 
-def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out):
-    """Per vertex, the ``out.shape[1]`` (<= 8) bones that alone fit it best, approximately."""
-    wp.launch(
+def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None):
+    """Per vertex, the ``out.shape[1]`` (<= 8) bones that alone fit it best, approximately.
+
+    ``rank`` uses only the leading directions of the subspace (default: all).
+    """
+    rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
+    launch(
         _screen_bones,
         dim=rest.shape[0],
-        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, out],
+        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, out],
         device=rest.device,
     )

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -60,6 +62,7 @@ def rigid_from_moments(x: wp.mat44d, pjj: wp.mat44d, previous: wp.mat44d, proxim
 
 @wp.kernel
 def _update_transforms(
+    offset: int,
     frame_mom: wp.array2d(dtype=wp.mat44d),
     pair_mom: wp.array2d(dtype=wp.mat44d),
     neighbour_counts: wp.array(dtype=wp.int32),
@@ -69,7 +72,7 @@ def _update_transforms(
     min_mass: wp.float64,
     transforms: wp.array2d(dtype=wp.mat44d),
 ):
-    t = wp.tid()
+    t = wp.tid() + offset
     bone_count = frame_mom.shape[1]
     for sweep in range(sweeps):
         for j in range(bone_count):
@@ -93,7 +96,7 @@ def update_transforms(
     min_mass: float = 1e-12,
 ) -> wp.array:
     """Update ``transforms`` [T, B] in place; bones with ``sum w^2 <= min_mass`` keep theirs."""
-    wp.launch(
+    launch(
         _update_transforms,
         dim=transforms.shape[0],
         inputs=[frame_mom, pair_mom, neighbour_counts, neighbours, sweeps, proximal, min_mass, transforms],

@@ -21,6 +21,8 @@ import functools
 
 import warp as wp
 
+from .launch import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -32,6 +34,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
     vec_s = wp.types.vector(length=S, dtype=wp.float64)
     ivec_s = wp.types.vector(length=S, dtype=wp.int32)
     mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
+    mat_s4 = wp.types.matrix(shape=(S, 4), dtype=wp.float64)
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
 
@@ -161,6 +164,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
 
     @wp.kernel
     def solve_weights(
+        offset: int,
         frames: wp.array2d(dtype=wp.vec3),
         rest: wp.array(dtype=wp.vec3d),
         transforms: wp.array2d(dtype=wp.mat44d),
@@ -179,7 +183,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         new_weights: wp.array2d(dtype=wp.float64),
         errors: wp.array(dtype=wp.float64),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         k_count = old_indices.shape[1]
         cand = ivec_c()
         n_cand = int(0)
@@ -259,11 +263,17 @@ def _weight_kernel(solve_size: int, cand_size: int):
             n_pick += 1
 
         # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
-        g_pick = vec_s()
+        # Accumulate h_a = sum_t M_ta^T [v'_t; 0] (12 FMAs a frame), then g_a = h_a . ṽ.
+        h = mat_s4()
         for t in range(frames.shape[0]):
             p = wp.vec3d(frames[t, i])
             for a in range(n_pick):
-                g_pick[a] += wp.dot(p, wp.transform_point(transforms[t, cand[pick[a]]], v))
+                m = transforms[t, cand[pick[a]]]
+                for c in range(4):
+                    h[a, c] = h[a, c] + m[0, c] * p[0] + m[1, c] * p[1] + m[2, c] * p[2]
+        g_pick = vec_s()
+        for a in range(n_pick):
+            g_pick[a] = h[a, 0] * vh[0] + h[a, 1] * vh[1] + h[a, 2] * vh[2] + h[a, 3]
 
         gram = mat_s()
         rhs = vec_s()
@@ -345,8 +355,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
 
 def solve_size_for(max_influences: int) -> int:
     """Unknowns per vertex solve: room for the K current bones plus 4 new candidates."""
-    import os
-    return int(os.environ.get("SOLVE", max(8, max_influences + 4)))
+    return max(8, max_influences + 4)
 
 
 def solve_weights(
@@ -371,7 +380,7 @@ def solve_weights(
 ):
     """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N]."""
     kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
-    wp.launch(
+    launch(
         kernel,
         dim=rest.shape[0],
         inputs=[

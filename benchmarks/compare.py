@@ -1,0 +1,285 @@
+"""warpskin against Dem Bones (py-dem-bones) on the same data, side by side.
+
+For each sequence and bone count, in one run on one machine:
+
+* warpskin: the whole ``warpskin decompose`` command in a subprocess (start-up,
+  loading, solving and writing included); its E_RMS is measured by re-skinning
+  the written file with OpenUSD's own ``UsdSkel.BakeSkinning``.
+* Dem Bones: ``py_dem_bones`` in a subprocess; the time is its compute alone
+  (the call to ``solve_skinning``), E_RMS from its weights and transforms.
+
+Both with the same bone count, K influences and iteration count; peak memory
+is each subprocess's maximum resident set. Writes ``results.json``,
+``results.md`` and PNG plots into ``--out``.
+
+    pip install -e .[bench]
+    python benchmarks/compare.py --sets horse_gallop samba --bones 30
+    python benchmarks/compare.py            # the full sweep of issue 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE.parents[1] / "shared" / "data"
+SETS = ("horse_gallop", "samba", "dembones_bone")
+BONES = (10, 20, 30, 50, 100)
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cpu}, {cores} cores, Python {platform.python_version()}"
+
+
+def run_measured(cmd: list[str]) -> tuple[float, float, str, int]:
+    """Run ``cmd``; returns (wall seconds, its peak RSS in MiB, stdout, exit status)."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        start = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        if proc.returncode != 0:
+            sys.stderr.write(err.read())
+        return wall, usage.ru_maxrss / 1024.0, out.read(), proc.returncode
+
+
+def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, workdir: Path) -> dict:
+    out = workdir / f"{path.stem}_{bones}.usdc"
+    report = workdir / f"{path.stem}_{bones}.json"
+    cmd = [
+        sys.executable, "-m", "warpskin", "decompose", str(path), "-o", str(out), "--bones", str(bones),
+        "--max-influences", str(k), "--iterations", str(iterations), "--device", device,
+        "--report", str(report), "--quiet",
+    ]
+    wall, peak, _, rc = run_measured(cmd)
+    if rc != 0:
+        return {"error": f"exit {rc}"}
+    rep = json.loads(report.read_text())
+    from warpskin.io import bake_points, load_animation
+    from warpskin.metrics import reconstruction_error
+
+    anim = load_animation(path)
+    _, baked = bake_points(out, anim.time_codes)
+    stats = reconstruction_error(anim.frames, baked, anim.bbox_diagonal())
+    return {
+        "seconds": wall,
+        "solve_seconds": rep["seconds"],
+        "e_rms": stats.e_rms,
+        "e_rms_report": rep["e_rms"],
+        "max_error": stats.max_error,
+        "iterations": rep["iterations"],
+        "history": rep["history"],
+        "history_seconds": rep["history_seconds"],
+        "peak_mib": peak,
+        "device": rep["device"],
+    }
+
+
+def run_dembones(path: Path, bones: int, k: int, iterations: int) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "dembones", str(path), str(bones), str(k), str(iterations)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _peak_mib() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def worker(argv: list[str]) -> None:
+    """Subprocess entry: one measured job, one JSON line on stdout."""
+    kind, path, bones, k, iterations = argv[0], Path(argv[1]), int(argv[2]), int(argv[3]), int(argv[4])
+    from warpskin.io import load_animation
+
+    anim = load_animation(path)
+    import py_dem_bones as pdb
+    from py_dem_bones import portable
+
+    counts = anim.face_counts
+    faces = np.split(anim.face_indices, np.cumsum(counts)[:-1])
+    rest = anim.rest.astype(np.float64)
+    frames = anim.frames.astype(np.float64)
+    # Per-iteration curve: the same solver run one iteration at a time.
+    solver = portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1)
+    curve, clock = [], []
+    start = time.perf_counter()
+    for _ in range(iterations):
+        solver.compute()
+        clock.append(time.perf_counter() - start)
+        r = portable._read_skinning_result(solver)
+        curve.append(_erms(anim, rest, frames, r))
+    start = time.perf_counter()
+    result = pdb.solve_skinning(rest, frames, bones, faces=faces, max_influences=k, iterations=iterations)
+    seconds = time.perf_counter() - start
+    e = _erms(anim, rest, frames, result, full=True)
+    print(json.dumps({
+        "seconds": seconds, "e_rms": e[0], "max_error": e[1], "bones_used": int(result.weights.shape[0]),
+        "history": curve, "history_seconds": clock, "peak_mib": _peak_mib(),
+    }))
+
+
+def _erms(anim, rest, frames, result, full=False):
+    from warpskin.metrics import reconstruction_error
+
+    w = result.weights  # [B, N]
+    m = result.transforms[:, :, :3, :]  # [T, B, 3, 4]
+    vh = np.concatenate([rest, np.ones((rest.shape[0], 1))], axis=1)
+    pred = np.zeros_like(frames)
+    # Dem Bones' weights are sparse: loop over bones, not vertices.
+    for j in range(w.shape[0]):
+        nz = np.flatnonzero(w[j])
+        if nz.size:
+            pred[:, nz] += w[j, nz, None] * np.einsum("tij,nj->tni", m[:, j], vh[nz])
+    stats = reconstruction_error(frames, pred, anim.bbox_diagonal())
+    return (stats.e_rms, stats.max_error) if full else stats.e_rms
+
+
+def table(rows: list[dict], title: str) -> str:
+    lines = [
+        f"### {title}",
+        "",
+        "| sequence | V | T | bones | warpskin E_RMS | Dem Bones E_RMS | warpskin s (whole command) | Dem Bones s (compute) | speed-up | warpskin MiB | Dem Bones MiB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        w, d = r["warpskin"], r.get("dembones", {})
+        if "error" in w:
+            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['error']} | | | | | | |")
+            continue
+        de = f"{d['e_rms']:.3f}" if "e_rms" in d else d.get("error", "-")
+        ds = f"{d['seconds']:.2f}" if "seconds" in d else "-"
+        ratio = f"{d['seconds'] / w['seconds']:.1f}x" if "seconds" in d else "-"
+        dm = f"{d['peak_mib']:.0f}" if d.get("peak_mib") else "-"
+        wm = f"{w['peak_mib']:.0f}" if w.get("peak_mib") else "-"
+        lines.append(
+            f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['e_rms']:.3f} | {de} | "
+            f"{w['seconds']:.2f} | {ds} | {ratio} | {wm} | {dm} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plots(rows: list[dict], out: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib missing: no plots (pip install -e .[bench])")
+        return
+    sets = sorted({r["set"] for r in rows})
+    for key, ylabel, name in (("seconds", "seconds", "seconds_vs_bones.png"), ("e_rms", "E_RMS", "erms_vs_bones.png")):
+        fig, axes = plt.subplots(1, len(sets), figsize=(5 * len(sets), 4), squeeze=False)
+        for ax, s in zip(axes[0], sets):
+            sub = [r for r in rows if r["set"] == s]
+            for tool, style in (("warpskin", "o-"), ("dembones", "s--")):
+                pts = [(r["bones"], r[tool][key]) for r in sub if key in r.get(tool, {})]
+                if pts:
+                    ax.plot(*zip(*pts), style, label=tool)
+            ax.set_title(s)
+            ax.set_xlabel("bones")
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+    fig, axes = plt.subplots(1, len(sets), figsize=(5 * len(sets), 4), squeeze=False)
+    for ax, s in zip(axes[0], sets):
+        for r in (r for r in rows if r["set"] == s):
+            for tool, style in (("warpskin", "-"), ("dembones", "--")):
+                res = r.get(tool, {})
+                if res.get("history"):
+                    ax.plot(res["history_seconds"], res["history"], style, label=f"{tool} B={r['bones']}")
+        ax.set_title(f"{s}: E_RMS against time")
+        ax.set_xlabel("seconds into the iterations")
+        ax.set_ylabel("E_RMS")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "erms_vs_time.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--worker":
+        worker(argv[1:])
+        return 0
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, default=DATA, help="folder of the sequences (default ../shared/data)")
+    p.add_argument("--sets", nargs="+", default=list(SETS))
+    p.add_argument("--bones", nargs="+", type=int, default=list(BONES))
+    p.add_argument("--max-influences", type=int, default=4)
+    p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-dembones", action="store_true", help="skip the peer (e.g. when py-dem-bones is missing)")
+    p.add_argument("--out", type=Path, default=HERE / "results")
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    from warpskin.io import load_animation
+
+    # One throw-away run so that Warp's kernel cache is warm, as for any installed user.
+    first = args.data / f"{args.sets[0]}.usdc"
+    with tempfile.TemporaryDirectory() as tmp:
+        run_warpskin(first, min(args.bones), args.max_influences, 2, args.device, Path(tmp))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.sets:
+            path = args.data / f"{name}.usdc"
+            if not path.exists():
+                print(f"skip {name}: {path} not found")
+                continue
+            anim = load_animation(path)
+            for b in args.bones:
+                row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": b}
+                row["warpskin"] = run_warpskin(path, b, args.max_influences, args.iterations, args.device, Path(tmp))
+                if not args.no_dembones:
+                    row["dembones"] = run_dembones(path, b, args.max_influences, args.iterations)
+                rows.append(row)
+                w, d = row["warpskin"], row.get("dembones", {})
+                print(
+                    f"{name} B={b}: warpskin E_RMS {w.get('e_rms', float('nan')):.3f} in {w.get('seconds', float('nan')):.2f} s"
+                    + (f" | Dem Bones E_RMS {d['e_rms']:.3f} in {d['seconds']:.2f} s" if "e_rms" in d else ""),
+                    flush=True,
+                )
+    title = (
+        f"K={args.max_influences}, {args.iterations} iterations, warpskin on {args.device}; "
+        f"machine: {machine()}"
+    )
+    md = table(rows, title)
+    (args.out / "results.md").write_text(md)
+    (args.out / "results.json").write_text(json.dumps({"machine": machine(), "args": vars(args) | {"data": str(args.data), "out": str(args.out)}, "rows": rows}, indent=1, default=str))
+    plots(rows, args.out)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

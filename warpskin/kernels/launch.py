@@ -1,0 +1,61 @@
+"""Launching big kernels on every CPU core.
+
+Warp runs a CPU launch on one thread. The heavy per-vertex and per-frame
+kernels take a leading ``offset`` argument (added to their first thread
+index), so a launch can be cut into contiguous chunks that run at the same
+time on a thread pool (Warp releases the GIL while a kernel runs). Chunks
+write disjoint outputs, so results do not depend on the split. On CUDA it is
+one ordinary launch with offset 0.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import warp as wp
+
+_pool: ThreadPoolExecutor | None = None
+_loaded: set = set()
+_MIN_CHUNK = 256
+
+
+def cpu_threads() -> int:
+    """Threads for CPU launches: ``WARPSKIN_THREADS`` or the usable cores."""
+    env = os.environ.get("WARPSKIN_THREADS")
+    if env:
+        return max(1, int(env))
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def launch(kernel, dim, inputs, device) -> None:
+    """``wp.launch(kernel, dim, [offset] + inputs)``, split over CPU threads on the CPU."""
+    dims = (dim,) if isinstance(dim, int) else tuple(dim)
+    first = dims[0]
+    threads = cpu_threads()
+    device = wp.get_device(device)
+    if first == 0:
+        return
+    small = len(dims) == 1 and first < 2 * _MIN_CHUNK
+    if device.is_cuda or threads == 1 or small or first < threads:
+        wp.launch(kernel, dim=dims, inputs=[0, *inputs], device=device)
+        return
+    global _pool
+    if _pool is None or _pool._max_workers != threads:
+        _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="warpskin")
+    # Compile/load once here: module loading is not something to race on.
+    key = (kernel.module.name, device.alias)
+    if key not in _loaded:
+        wp.load_module(kernel.module, device=device)
+        _loaded.add(key)
+    step = (first + threads - 1) // threads
+    chunks = [(s, min(first, s + step)) for s in range(0, first, step)]
+    futures = [
+        _pool.submit(wp.launch, kernel, dim=(e - s, *dims[1:]), inputs=[s, *inputs], device=device)
+        for s, e in chunks
+    ]
+    for f in futures:
+        f.result()
