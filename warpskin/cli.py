@@ -139,10 +139,11 @@ def _cmd_decompose(args) -> int:
 
     from .device import init_warp
     from .io import load_animation, write_usd
-    from .ssdr import decompose
+    from .ssdr import check_problem, decompose
 
     init_warp(args.device)
     anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
+    check_problem(anim, args.bones, args.max_influences)
     progress = _Progress(args.iterations, enabled=not (args.quiet or args.json))
     try:
         result = decompose(
@@ -188,14 +189,17 @@ def _summary(args, report: dict, out: Path) -> None:
 
 
 class _Progress:
-    """A tqdm bar on stderr showing the iteration and the current E_RMS."""
+    """A tqdm bar on stderr showing the iteration and the current E_RMS (terminals only:
+    logs and pipes get the summary line alone)."""
 
     def __init__(self, total: int, enabled: bool):
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, desc="decompose", unit="it", file=sys.stderr, leave=False, dynamic_ncols=True)
+            self.bar = tqdm(
+                total=total, desc="decompose", unit="it", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None
+            )
 
     def update(self, iteration: int, e_rms: float) -> None:
         if self.bar is not None:

@@ -194,13 +194,15 @@ def cluster_bones(
     def reassign(nb: int) -> None:
         km.transform_gram(transforms, nb, out=gram_q)
         kss.bone_basis(subspace.basis, transforms, nb, out=basis)
-        kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, nb, spare.reshape((n, 1)), rank=screen_rank)
+        kss.reassign(subspace.coeffs, data.rest, basis, gram_q, nb, labels, spare, rank=screen_rank)
 
     nb = 1
     fit(nb)
     kc.fit_errors(data.frames, data.rest, transforms, labels, errors)
     for _level in range(4 * bone_count + 16):
         segments = build_segments(labels.reshape((n, 1)), ones, nb)
+        if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
+            return labels, transforms
         counts = np.diff(segments.offsets.numpy())
         if (counts == 0).any():
             # Drop empty clusters; their slots are refilled by the next splits.
@@ -214,8 +216,6 @@ def cluster_bones(
             unsplittable = {int(mapping[c]) for c in unsplittable if mapping[c] >= 0}
             nb = int(keep.size)
             continue
-        if nb >= bone_count:
-            return labels, transforms
         cluster_err = wp.zeros(nb, dtype=wp.float64, device=d)
         kc.segment_sum(errors, segments.order, segments.offsets, cluster_err)
         err_host = cluster_err.numpy()
@@ -267,7 +267,7 @@ def cluster_bones(
             labels, spare = spare, labels
         fit(nb)
         kc.fit_errors(data.frames, data.rest, transforms, labels, errors)
-    raise SolveError(f"clustering did not reach {bone_count} bones (stuck at {nb})")
+    raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
 
 
 def check_problem(anim: MeshAnimation, bones: int, max_influences: int) -> None:
@@ -326,6 +326,8 @@ def decompose(
     start = time.perf_counter()
     anim.validate()
     check_problem(anim, bones, max_influences)
+    if not 0 <= int(global_candidates) <= 8:
+        raise ValueError(f"global_candidates must be in [0, 8], got {global_candidates}")
     bones = int(bones)
     k = int(min(max_influences, bones))
     dev = init_warp(device)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from .launch import launch
@@ -82,6 +83,8 @@ def skin_errors(frames, rest, indices, weights, transforms, block: int = 4096):
     """Per-frame sum and max of squared vertex errors, as numpy arrays [T]."""
     t_count = frames.shape[0]
     n = rest.shape[0]
+    if n == 0:
+        return np.zeros(t_count), np.zeros(t_count)
     blocks = (n + block - 1) // block
     sq_sum = wp.empty((t_count, blocks), dtype=wp.float64, device=rest.device)
     sq_max = wp.empty((t_count, blocks), dtype=wp.float64, device=rest.device)

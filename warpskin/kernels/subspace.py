@@ -96,6 +96,47 @@ def _screen_bones(
 
 
 
+@wp.kernel
+def _reassign(
+    offset: int,
+    coeffs: wp.array2d(dtype=wp.float32),
+    rest: wp.array(dtype=wp.vec3d),
+    bone_basis: wp.array2d(dtype=wp.vec4),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    bone_count: int,
+    rank: int,
+    labels: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.int32),
+):
+    # k-means assignment: the best bone, but a vertex only leaves its cluster for
+    # a clearly better one, so clusters of identical motion do not drain each other.
+    i = wp.tid() + offset
+    v = rest[i]
+    vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+    vh32 = wp.vec4(vh)
+    own = labels[i]
+    own_err = wp.float64(0.0)
+    own_scale = wp.float64(0.0)
+    best = int(-1)
+    best_err = wp.float64(0.0)
+    for b in range(bone_count):
+        acc = wp.vec4()
+        for k in range(rank):
+            acc += coeffs[i, k] * bone_basis[b, k]
+        qq = wp.dot(vh, gram_q[b, b] * vh)
+        e = qq - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
+        if b == own:
+            own_err = e
+            own_scale = qq
+        if best < 0 or e < best_err:
+            best = b
+            best_err = e
+    if own >= 0 and own < bone_count:
+        if best_err >= own_err - wp.float64(1e-6) * (wp.abs(own_err) + own_scale):
+            best = own
+    out[i] = best
+
+
 def trajectory_gram(frames, samples, out=None):
     """``sum_i f_i f_i^T`` over the sample vertices, as [T, T] 3x3 blocks (float64)."""
     t = frames.shape[0]
@@ -124,11 +165,24 @@ def bone_basis(basis, transforms, bone_count: int, out=None):
     return out
 
 
+def reassign(coeffs, rest, bone_basis_, gram_q, bone_count: int, labels, out, rank: int | None = None):
+    """k-means step: each vertex to the bone that fits it best (approximately), ties kept home."""
+    rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
+    launch(
+        _reassign,
+        dim=rest.shape[0],
+        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, labels, out],
+        device=rest.device,
+    )
+
+
 def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None):
     """Per vertex, the ``out.shape[1]`` (<= 8) bones that alone fit it best, approximately.
 
     ``rank`` uses only the leading directions of the subspace (default: all).
     """
+    if out.shape[1] > 8:
+        raise ValueError(f"at most 8 bones per vertex, asked for {out.shape[1]}")
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     launch(
         _screen_bones,

@@ -1,0 +1,554 @@
+"""Warp kernels against small, obviously-correct numpy references.
+
+Every test goes through the launchers in ``warpskin.kernels.*`` (never the raw
+kernels), is seeded, and runs once per available device (``device`` fixture).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from warpskin.kernels import clustering as kc
+from warpskin.kernels import moments as km
+from warpskin.kernels import prep
+from warpskin.kernels import skinning as ks
+from warpskin.kernels import subspace as kss
+from warpskin.kernels.segments import build_segments
+from warpskin.model import Skinning
+
+DEVICES = ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])  # as the ``device`` fixture
+
+# --------------------------------------------------------------------- helpers
+
+
+def rigid_transforms(frame_count: int, bone_count: int, rng, shift: float = 1.0) -> np.ndarray:
+    """Random rotations and translations, [T, B, 4, 4] float64."""
+    m = np.tile(np.eye(4), (frame_count, bone_count, 1, 1))
+    seed = int(rng.integers(1 << 30))
+    m[..., :3, :3] = Rotation.random(frame_count * bone_count, random_state=seed).as_matrix().reshape(
+        frame_count, bone_count, 3, 3
+    )
+    m[..., :3, 3] = shift * rng.normal(size=(frame_count, bone_count, 3))
+    return m
+
+
+def affine_transforms(frame_count: int, bone_count: int, rng) -> np.ndarray:
+    """Random affine maps (every 3x4 entry matters), last row (0, 0, 0, 1)."""
+    m = np.tile(np.eye(4), (frame_count, bone_count, 1, 1))
+    m[..., :3, :] = rng.normal(size=(frame_count, bone_count, 3, 4))
+    return m
+
+
+def sparse_weights(vertex_count: int, bone_count: int, k: int, rng, empty: float = 0.25, unused_bone: int | None = None):
+    """K distinct bones per vertex, random affine weights, some slots empty (weight 0).
+
+    Slot 0 is never empty; ``unused_bone`` (if given) gets no weight at all.
+    """
+    choices = [b for b in range(bone_count) if b != unused_bone]
+    indices = np.stack([rng.permutation(choices)[:k] for _ in range(vertex_count)]).astype(np.int32)
+    weights = rng.random((vertex_count, k)) + 0.05
+    weights[:, 1:][rng.random((vertex_count, k - 1)) < empty] = 0.0
+    weights /= weights.sum(axis=1, keepdims=True)
+    return indices, weights
+
+
+def dense(indices: np.ndarray, weights: np.ndarray, bone_count: int) -> np.ndarray:
+    out = np.zeros((indices.shape[0], bone_count))
+    np.add.at(out, (np.repeat(np.arange(indices.shape[0]), indices.shape[1]), indices.reshape(-1)), weights.reshape(-1))
+    return out
+
+
+def homogeneous(points: np.ndarray) -> np.ndarray:
+    return np.concatenate([points, np.ones((points.shape[0], 1))], axis=1)
+
+
+def orthonormal_basis(frame_count: int, rank: int, rng) -> np.ndarray:
+    """Random orthonormal columns of R^{3T}, as the [T, rank, 3] layout the subspace kernels use."""
+    q, _ = np.linalg.qr(rng.normal(size=(3 * frame_count, rank)))
+    return np.ascontiguousarray(q.reshape(frame_count, 3, rank).transpose(0, 2, 1), dtype=np.float32)
+
+
+def single_bone_errors(frames: np.ndarray, rest: np.ndarray, transforms: np.ndarray) -> np.ndarray:
+    """sum_t |v'_ti - M_tb [v_i; 1]|^2 for every vertex and bone, [N, B] (float64)."""
+    pred = np.einsum("tbij,nj->tnbi", transforms[..., :3, :], homogeneous(rest))
+    return ((frames.astype(np.float64)[:, :, None, :] - pred) ** 2).sum(axis=(0, 3))
+
+
+def wp_vec3(a, device):
+    return wp.array(np.asarray(a, np.float32), dtype=wp.vec3, device=device)
+
+
+def wp_vec3d(a, device):
+    return wp.array(np.asarray(a, np.float64), dtype=wp.vec3d, device=device)
+
+
+def wp_mat44d(a, device):
+    return wp.array(np.asarray(a, np.float64), dtype=wp.mat44d, device=device)
+
+
+def wp_i32(a, device):
+    return wp.array(np.asarray(a, np.int32), dtype=wp.int32, device=device)
+
+
+def wp_f64(a, device):
+    return wp.array(np.asarray(a, np.float64), dtype=wp.float64, device=device)
+
+
+# -------------------------------------------------------------------- skinning
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_skin_sparse_matches_numpy_lbs(device, k):
+    rng = np.random.default_rng(10 + k)
+    n, t, b = 57, 4, 6
+    rest = rng.normal(size=(n, 3))
+    indices, weights = sparse_weights(n, b, k, rng)
+    transforms = affine_transforms(t, b, rng)
+    expected = Skinning(rest, indices, weights, transforms).skin()
+    out = ks.skin_sparse(
+        wp_vec3d(rest, device), wp_i32(indices, device), wp_f64(weights, device), wp_mat44d(transforms, device)
+    )
+    assert out.shape == (t, n) and out.dtype == wp.vec3
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_skin_sparse_writes_into_out_and_handles_no_vertices(device):
+    rng = np.random.default_rng(1)
+    rest = rng.normal(size=(5, 3))
+    indices, weights = sparse_weights(5, 3, 2, rng)
+    transforms = rigid_transforms(2, 3, rng)
+    buffer = wp.full((2, 5), wp.vec3(1e9, 1e9, 1e9), dtype=wp.vec3, device=device)
+    out = ks.skin_sparse(
+        wp_vec3d(rest, device), wp_i32(indices, device), wp_f64(weights, device), wp_mat44d(transforms, device), out=buffer
+    )
+    assert out is buffer
+    np.testing.assert_allclose(buffer.numpy(), Skinning(rest, indices, weights, transforms).skin(), atol=1e-5)
+    empty = ks.skin_sparse(
+        wp.zeros(0, dtype=wp.vec3d, device=device),
+        wp.zeros((0, 2), dtype=wp.int32, device=device),
+        wp.zeros((0, 2), dtype=wp.float64, device=device),
+        wp_mat44d(transforms, device),
+    )
+    assert empty.shape == (2, 0)
+
+
+@pytest.mark.parametrize("block", [7, 4096])
+def test_skin_errors_match_numpy(device, block):
+    rng = np.random.default_rng(3)
+    n, t, b, k = 50, 5, 4, 2
+    rest = rng.normal(size=(n, 3))
+    indices, weights = sparse_weights(n, b, k, rng)
+    transforms = rigid_transforms(t, b, rng)
+    model = Skinning(rest, indices, weights, transforms).skin()
+    frames = (model + 0.01 * rng.normal(size=model.shape)).astype(np.float32)
+    d2 = ((frames.astype(np.float64) - model) ** 2).sum(axis=2)
+    sq_sum, sq_max = ks.skin_errors(
+        wp_vec3(frames, device),
+        wp_vec3d(rest, device),
+        wp_i32(indices, device),
+        wp_f64(weights, device),
+        wp_mat44d(transforms, device),
+        block=block,
+    )
+    assert sq_sum.shape == (t,) and sq_max.shape == (t,)
+    np.testing.assert_allclose(sq_sum, d2.sum(axis=1), rtol=1e-6)
+    np.testing.assert_allclose(sq_max, d2.max(axis=1), rtol=1e-6)
+
+
+def test_skin_errors_of_exact_model_are_float32_round_off(device):
+    rng = np.random.default_rng(4)
+    rest = rng.normal(size=(40, 3))
+    indices, weights = sparse_weights(40, 3, 2, rng)
+    transforms = rigid_transforms(3, 3, rng)
+    frames = Skinning(rest, indices, weights, transforms).skin().astype(np.float32)
+    sq_sum, sq_max = ks.skin_errors(
+        wp_vec3(frames, device), wp_vec3d(rest, device), wp_i32(indices, device), wp_f64(weights, device),
+        wp_mat44d(transforms, device),
+    )
+    assert (sq_sum < 40 * 1e-12).all() and (sq_max < 1e-12).all()
+
+
+def test_skin_errors_with_no_vertices_are_zero(device):
+    transforms = np.tile(np.eye(4), (3, 2, 1, 1))
+    sq_sum, sq_max = ks.skin_errors(
+        wp.zeros((3, 0), dtype=wp.vec3, device=device),
+        wp.zeros(0, dtype=wp.vec3d, device=device),
+        wp.zeros((0, 2), dtype=wp.int32, device=device),
+        wp.zeros((0, 2), dtype=wp.float64, device=device),
+        wp_mat44d(transforms, device),
+    )
+    np.testing.assert_array_equal(sq_sum, np.zeros(3))
+    np.testing.assert_array_equal(sq_max, np.zeros(3))
+
+
+# -------------------------------------------------------------------- segments
+
+
+def check_segments(segments, indices: np.ndarray, weights: np.ndarray, bone_count: int) -> None:
+    """Every non-empty slot exactly once, in its bone's segment, ascending inside it."""
+    k = indices.shape[1]
+    offsets = segments.offsets.numpy()
+    order = segments.order.numpy()
+    flat_idx, flat_w = indices.reshape(-1), weights.reshape(-1)
+    nonempty = np.flatnonzero(flat_w > 0.0)
+    assert offsets.shape == (bone_count + 1,)
+    assert offsets[0] == 0 and offsets[-1] == nonempty.size
+    assert (np.diff(offsets) >= 0).all()
+    seen = []
+    for j in range(bone_count):
+        slots = order[offsets[j] : offsets[j + 1]]
+        assert (np.diff(slots) > 0).all(), f"bone {j}: slots not ascending"
+        np.testing.assert_array_equal(slots, nonempty[flat_idx[nonempty] == j])
+        assert (slots // k < indices.shape[0]).all()
+        seen.append(slots)
+    all_slots = np.concatenate(seen) if seen else np.zeros(0, np.int64)
+    np.testing.assert_array_equal(np.sort(all_slots), nonempty)
+
+
+@pytest.mark.parametrize("n, b, k", [(1, 1, 1), (40, 5, 3), (300, 12, 4)])
+def test_build_segments_groups_every_nonempty_slot_once(device, n, b, k):
+    rng = np.random.default_rng(n + b + k)
+    indices, weights = sparse_weights(n, b, k, rng, empty=0.4, unused_bone=(b - 1 if b > 2 else None))
+    segments = build_segments(wp_i32(indices, device), wp_f64(weights, device), b)
+    check_segments(segments, indices, weights, b)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(0, 40),
+    k=st.integers(1, 5),
+    b=st.integers(1, 9),
+    empty=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_build_segments_property(n, k, b, empty, seed):
+    # Any shape, any share of empty slots, repeated bones inside a vertex allowed.
+    rng = np.random.default_rng(seed)
+    indices = rng.integers(0, b, (n, k)).astype(np.int32)
+    weights = np.where(rng.random((n, k)) < empty, 0.0, rng.random((n, k)) + 1e-3)
+    for name in DEVICES:
+        d = wp.get_device(name)
+        check_segments(build_segments(wp_i32(indices, d), wp_f64(weights, d), b), indices, weights, b)
+
+
+def test_build_segments_all_empty_and_no_vertices(device):
+    indices = np.zeros((6, 2), np.int32)
+    weights = np.zeros((6, 2))
+    segments = build_segments(wp_i32(indices, device), wp_f64(weights, device), 3)
+    np.testing.assert_array_equal(segments.offsets.numpy(), [0, 0, 0, 0])
+    none = build_segments(
+        wp.zeros((0, 2), dtype=wp.int32, device=device), wp.zeros((0, 2), dtype=wp.float64, device=device), 3
+    )
+    np.testing.assert_array_equal(none.offsets.numpy(), [0, 0, 0, 0])
+
+
+def test_build_segments_reuses_out_and_overwrites_it(device):
+    rng = np.random.default_rng(8)
+    first = sparse_weights(30, 4, 2, rng)
+    second = sparse_weights(30, 4, 2, rng, empty=0.6)
+    seg = build_segments(wp_i32(first[0], device), wp_f64(first[1], device), 4)
+    again = build_segments(wp_i32(second[0], device), wp_f64(second[1], device), 4, out=seg)
+    assert again.order is seg.order and again.offsets is seg.offsets
+    check_segments(again, *second, 4)
+    # A different bone count cannot reuse the buffers: new ones, still right.
+    other = build_segments(wp_i32(second[0], device), wp_f64(second[1], device), 6, out=seg)
+    check_segments(other, *second, 6)
+
+
+# --------------------------------------------------------------------- moments
+
+
+def moment_problem(device, seed: int = 0, n: int = 60, t: int = 4, b: int = 5, k: int = 3):
+    rng = np.random.default_rng(seed)
+    rest = rng.normal(size=(n, 3))
+    frames = rng.normal(size=(t, n, 3)).astype(np.float32)
+    indices, weights = sparse_weights(n, b, k, rng, unused_bone=b - 1)
+    idx_d, w_d = wp_i32(indices, device), wp_f64(weights, device)
+    segments = build_segments(idx_d, w_d, b)
+    return rest, frames, indices, weights, segments, idx_d, w_d
+
+
+def test_frame_moments_match_einsum(device):
+    rest, frames, indices, weights, segments, _, w_d = moment_problem(device)
+    b = 5
+    wd = dense(indices, weights, b)
+    expected = np.zeros((frames.shape[0], b, 4, 4))
+    expected[:, :, :3, :] = np.einsum("ij,tia,ib->tjab", wd, frames.astype(np.float64), homogeneous(rest))
+    out = km.frame_moments(wp_vec3(frames, device), wp_vec3d(rest, device), w_d, segments, b)
+    assert out.shape == (frames.shape[0], b)
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(out.numpy()[:, b - 1], 0.0)  # the unused bone
+
+
+def test_pair_moments_match_einsum(device):
+    rest, _, indices, weights, segments, idx_d, w_d = moment_problem(device, seed=1)
+    b = 5
+    wd = dense(indices, weights, b)
+    vh = homogeneous(rest)
+    expected = np.einsum("ij,ik,ia,ib->jkab", wd, wd, vh, vh)
+    buffer = wp.full((b, b), wp.mat44d(*([7.0] * 16)), dtype=wp.mat44d, device=device)  # stale values
+    out = km.pair_moments(wp_vec3d(rest, device), idx_d, w_d, segments, b, out=buffer)
+    assert out is buffer
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out.numpy(), out.numpy().transpose(1, 0, 3, 2), rtol=1e-12, atol=1e-12)
+
+
+def test_pair_neighbours_are_the_bones_sharing_vertices(device):
+    rest, _, indices, weights, segments, idx_d, w_d = moment_problem(device, seed=2, b=6, k=2)
+    b = 6
+    pair = km.pair_moments(wp_vec3d(rest, device), idx_d, w_d, segments, b)
+    counts, neighbours = km.pair_neighbours(pair)
+    wd = dense(indices, weights, b)
+    share = (wd.T @ wd) > 0
+    counts, neighbours = counts.numpy(), neighbours.numpy()
+    for j in range(b):
+        expected = [kk for kk in range(b) if kk != j and share[j, kk]]
+        assert counts[j] == len(expected)
+        assert neighbours[j, : counts[j]].tolist() == expected
+    assert counts[b - 1] == 0  # the unused bone
+
+
+@pytest.mark.parametrize("rigid", [True, False])
+def test_transform_gram_matches_einsum_without_homogeneous_term(device, rigid):
+    rng = np.random.default_rng(5)
+    t, b = 6, 4
+    m = rigid_transforms(t, b, rng) if rigid else affine_transforms(t, b, rng)
+    # Q_jk = sum_t A_tj^T A_tk over the three point rows A = M[:3, :] (the 1 * 1 of row 3 dropped).
+    expected = np.einsum("tjab,tkac->jkbc", m[:, :, :3, :], m[:, :, :3, :])
+    full = np.einsum("tjab,tkac->jkbc", m, m)
+    np.testing.assert_allclose(full[..., 3, 3] - t, expected[..., 3, 3])  # what the docstring says
+    out = km.transform_gram(wp_mat44d(m, device))
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
+    # G_jk(v) = [v;1]^T Q_jk [v;1] is the inner product of the two bones' stacked predictions.
+    v = np.array([0.3, -1.2, 0.7, 1.0])
+    pred = np.einsum("tjab,b->jta", m[:, :, :3, :], v).reshape(b, -1)
+    np.testing.assert_allclose(np.einsum("a,jkab,b->jk", v, out.numpy(), v), pred @ pred.T, rtol=1e-12)
+
+
+def test_transform_gram_first_bones_only(device):
+    rng = np.random.default_rng(6)
+    m = rigid_transforms(3, 5, rng)
+    out = km.transform_gram(wp_mat44d(m, device), 3)
+    assert out.shape == (5, 5)
+    expected = np.einsum("tjab,tkac->jkbc", m[:, :3, :3, :], m[:, :3, :3, :])
+    np.testing.assert_allclose(out.numpy()[:3, :3], expected, rtol=1e-12, atol=1e-12)
+
+
+# -------------------------------------------------------------------- subspace
+
+
+def test_trajectory_gram_matches_numpy(device):
+    rng = np.random.default_rng(7)
+    t, n = 5, 30
+    frames = rng.normal(size=(t, n, 3)).astype(np.float32)
+    samples = np.array([0, 3, 4, 11, 29], np.int32)
+    f = frames[:, samples].astype(np.float64)
+    expected = np.einsum("tia,sib->tsab", f, f)
+    out = kss.trajectory_gram(wp_vec3(frames, device), wp_i32(samples, device))
+    assert out.shape == (t, t)
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
+    none = kss.trajectory_gram(wp_vec3(frames, device), wp.zeros(0, dtype=wp.int32, device=device))
+    np.testing.assert_array_equal(none.numpy(), 0.0)
+
+
+def test_project_and_bone_basis_match_numpy(device):
+    rng = np.random.default_rng(8)
+    t, n, b, r = 6, 25, 4, 7
+    frames = rng.normal(size=(t, n, 3)).astype(np.float32)
+    basis = orthonormal_basis(t, r, rng)
+    transforms = rigid_transforms(t, b, rng)
+    coeffs = kss.project(wp_vec3(frames, device), wp_vec3(basis, device))
+    assert coeffs.shape == (n, r)
+    np.testing.assert_allclose(coeffs.numpy(), np.einsum("tia,tka->ik", frames, basis), rtol=1e-5, atol=1e-5)
+    z = kss.bone_basis(wp_vec3(basis, device), wp_mat44d(transforms, device), b)
+    assert z.shape == (b, r)
+    expected = np.einsum("tka,tjac->jkc", basis.astype(np.float64), transforms[:, :, :3, :])
+    np.testing.assert_allclose(z.numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
+def screening_problem(device, seed: int, t: int = 5, n: int = 80, b: int = 6):
+    rng = np.random.default_rng(seed)
+    rest = rng.normal(size=(n, 3))
+    transforms = rigid_transforms(t, b, rng)
+    labels = rng.integers(0, b, n)
+    frames = np.einsum("tnij,nj->tni", transforms[:, labels, :3, :], homogeneous(rest))
+    frames = (frames + 0.3 * rng.normal(size=frames.shape)).astype(np.float32)
+    return rest, frames, transforms
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_screen_bones_with_full_rank_is_exact(device, seed):
+    t, b = 5, 6
+    rest, frames, transforms = screening_problem(device, seed, t=t, b=b)
+    n = rest.shape[0]
+    rng = np.random.default_rng(100 + seed)
+    basis = orthonormal_basis(t, 3 * t, rng)  # r = 3T: the subspace is everything
+    frames_d, rest_d, m_d = wp_vec3(frames, device), wp_vec3d(rest, device), wp_mat44d(transforms, device)
+    basis_d = wp_vec3(basis, device)
+    coeffs = kss.project(frames_d, basis_d)
+    z = kss.bone_basis(basis_d, m_d, b)
+    gram_q = km.transform_gram(m_d)
+    screened = wp.zeros((n, 3), dtype=wp.int32, device=device)
+    kss.screen_bones(coeffs, rest_d, z, gram_q, b, screened)
+    exact = wp.zeros((n, 3), dtype=wp.int32, device=device)
+    kc.best_bones(frames_d, rest_d, m_d, b, exact)
+
+    errors = single_bone_errors(frames, rest, transforms)
+    ranking = np.argsort(errors, axis=1, kind="stable")[:, :3]
+    np.testing.assert_array_equal(exact.numpy(), ranking)  # best_bones is exact
+    gap = np.diff(np.sort(errors, axis=1)[:, :3], axis=1).min()
+    assert gap > 1e-4 * errors.max()  # no near-ties: float32 round-off (~1e-6 relative) cannot swap bones
+    np.testing.assert_array_equal(screened.numpy()[:, 0], exact.numpy()[:, 0])
+    np.testing.assert_array_equal(screened.numpy(), exact.numpy())
+
+
+def test_screen_and_best_bones_respect_bone_count(device):
+    t, b = 4, 5
+    rest, frames, transforms = screening_problem(device, 3, t=t, b=b)
+    n = rest.shape[0]
+    basis = orthonormal_basis(t, 3 * t, np.random.default_rng(0))
+    frames_d, rest_d, m_d = wp_vec3(frames, device), wp_vec3d(rest, device), wp_mat44d(transforms, device)
+    basis_d = wp_vec3(basis, device)
+    coeffs = kss.project(frames_d, basis_d)
+    z = kss.bone_basis(basis_d, m_d, b)
+    gram_q = km.transform_gram(m_d)
+    errors = single_bone_errors(frames, rest, transforms)[:, :2]
+    for launch in ("screen", "best"):
+        out = wp.full((n, 3), 99, dtype=wp.int32, device=device)
+        if launch == "screen":
+            kss.screen_bones(coeffs, rest_d, z, gram_q, 2, out)
+        else:
+            kc.best_bones(frames_d, rest_d, m_d, 2, out)
+        got = out.numpy()
+        np.testing.assert_array_equal(got[:, :2], np.argsort(errors, axis=1, kind="stable"))
+        np.testing.assert_array_equal(got[:, 2], -1)  # fewer bones than slots
+
+
+# ------------------------------------------------------------------ clustering
+
+
+def label_problem(device, seed: int = 0, n: int = 60, t: int = 4, b: int = 4):
+    rest, frames, transforms = screening_problem(device, seed, t=t, n=n, b=b)
+    labels = np.random.default_rng(seed + 50).integers(0, b, n).astype(np.int32)
+    return rest, frames, transforms, labels
+
+
+def test_fit_errors_match_numpy(device):
+    rest, frames, transforms, labels = label_problem(device)
+    out = wp.zeros(rest.shape[0], dtype=wp.float64, device=device)
+    kc.fit_errors(wp_vec3(frames, device), wp_vec3d(rest, device), wp_mat44d(transforms, device), wp_i32(labels, device), out)
+    expected = single_bone_errors(frames, rest, transforms)[np.arange(rest.shape[0]), labels]
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-10)
+
+
+def test_trajectory_distance_matches_numpy(device):
+    rest, frames, transforms, labels = label_problem(device, seed=2)
+    seed_of_label = np.array([5, -1, 17, 0], np.int32)
+    out = wp.zeros(rest.shape[0], dtype=wp.float64, device=device)
+    kc.trajectory_distance(wp_vec3(frames, device), wp_vec3d(rest, device), wp_i32(labels, device), wp_i32(seed_of_label, device), out)
+    s = seed_of_label[labels]
+    f = frames.astype(np.float64)
+    expected = ((rest - rest[s]) ** 2).sum(1) + ((f - f[:, s]) ** 2).sum(axis=(0, 2))
+    expected[s < 0] = -1.0
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-10)
+
+
+def test_segment_sum_argmax_split_relabel(device):
+    rng = np.random.default_rng(9)
+    n, b = 50, 5
+    labels = rng.integers(0, b - 1, n).astype(np.int32)  # cluster b-1 is empty
+    values = rng.random(n)
+    values[7] = values[8] = 2.0  # a tie: the first (lower) vertex wins
+    labels[7] = labels[8] = 0
+    labels_d = wp_i32(labels, device)
+    ones = wp_f64(np.ones((n, 1)), device)
+    seg = build_segments(labels_d.reshape((n, 1)), ones, b)
+    values_d = wp_f64(values, device)
+
+    sums = wp.zeros(b, dtype=wp.float64, device=device)
+    kc.segment_sum(values_d, seg.order, seg.offsets, sums)
+    np.testing.assert_allclose(sums.numpy(), np.bincount(labels, weights=values, minlength=b), rtol=1e-12)
+
+    active = np.array([1, 1, 0, 1, 1], np.int32)
+    best = wp.zeros(b, dtype=wp.int32, device=device)
+    kc.segment_argmax(values_d, seg.order, seg.offsets, wp_i32(active, device), best)
+    expected = [int(np.flatnonzero(labels == j)[np.argmax(values[labels == j])]) if active[j] and (labels == j).any() else -1 for j in range(b)]
+    assert best.numpy().tolist() == expected
+    assert expected[0] == 7
+
+    dist_a, dist_b = rng.random(n), rng.random(n)
+    new_label_of = np.array([-1, 4, -1, -1, -1], np.int32)
+    split = wp_i32(labels, device)
+    kc.split(wp_f64(dist_a, device), wp_f64(dist_b, device), wp_i32(new_label_of, device), split)
+    expected_split = np.where((labels == 1) & (dist_b < dist_a), 4, labels)
+    np.testing.assert_array_equal(split.numpy(), expected_split)
+
+    mapping = np.array([3, 2, 1, 0, -1], np.int32)
+    kc.relabel(split, wp_i32(mapping, device))
+    np.testing.assert_array_equal(split.numpy(), mapping[expected_split])
+
+
+def test_jittered_is_a_seeded_factor_in_range(device):
+    values = np.linspace(1.0, 2.0, 200)
+    outs = []
+    for seed in (3, 3, 4):
+        out = wp.zeros(200, dtype=wp.float64, device=device)
+        kc.jittered(wp_f64(values, device), seed, out)
+        outs.append(out.numpy())
+    factor = outs[0] / values
+    assert (factor >= 0.5).all() and (factor < 1.5).all()
+    np.testing.assert_array_equal(outs[0], outs[1])
+    assert not np.array_equal(outs[0], outs[2])
+
+
+# ------------------------------------------------------------------------ prep
+
+
+def test_normalise_and_trajectory_norms(device):
+    rng = np.random.default_rng(11)
+    frames = (100.0 + 5.0 * rng.normal(size=(4, 20, 3))).astype(np.float32)
+    center = np.array([100.0, 101.0, 99.0], np.float32)
+    points = wp_vec3(frames, device)
+    prep.normalise_in_place(points, center, 0.2)
+    np.testing.assert_allclose(points.numpy(), (frames - center) * np.float32(0.2), rtol=1e-5, atol=1e-5)
+    norms = prep.trajectory_norms(points)
+    p = points.numpy().astype(np.float64)
+    np.testing.assert_allclose(norms.numpy(), (p**2).sum(axis=(0, 2)), rtol=1e-12)
+
+
+# ------------------------------------------------------ CPU launches in chunks
+
+
+@pytest.mark.parametrize("threads", ["1", "3"])
+def test_cpu_launches_split_over_threads_give_the_same_results(monkeypatch, threads):
+    # 700 vertices: the per-vertex launches are cut into chunks (WARPSKIN_THREADS of them);
+    # each chunk's offset must land on the right vertices and frames.
+    monkeypatch.setenv("WARPSKIN_THREADS", threads)
+    device = wp.get_device("cpu")
+    t, b = 5, 6
+    rest, frames, transforms = screening_problem(device, 12, t=t, n=700, b=b)
+    n = rest.shape[0]
+    rng = np.random.default_rng(13)
+    indices, weights = sparse_weights(n, b, 2, rng)
+    basis = orthonormal_basis(t, 3 * t, rng)
+    frames_d, rest_d, m_d = wp_vec3(frames, device), wp_vec3d(rest, device), wp_mat44d(transforms, device)
+    basis_d = wp_vec3(basis, device)
+
+    skinned = ks.skin_sparse(rest_d, wp_i32(indices, device), wp_f64(weights, device), m_d).numpy()
+    np.testing.assert_allclose(skinned, Skinning(rest, indices, weights, transforms).skin(), rtol=1e-5, atol=1e-5)
+    coeffs = kss.project(frames_d, basis_d)
+    np.testing.assert_allclose(coeffs.numpy(), np.einsum("tia,tka->ik", frames, basis), rtol=1e-4, atol=1e-4)
+    norms = prep.trajectory_norms(frames_d).numpy()
+    np.testing.assert_allclose(norms, (frames.astype(np.float64) ** 2).sum(axis=(0, 2)), rtol=1e-12)
+    screened = wp.zeros((n, 1), dtype=wp.int32, device=device)
+    kss.screen_bones(coeffs, rest_d, kss.bone_basis(basis_d, m_d, b), km.transform_gram(m_d), b, screened)
+    best = np.argmin(single_bone_errors(frames, rest, transforms), axis=1)
+    assert (screened.numpy()[:, 0] == best).mean() > 0.99  # full rank: exact up to float32 near-ties
+    errors = wp.zeros(n, dtype=wp.float64, device=device)
+    kc.fit_errors(frames_d, rest_d, m_d, wp_i32(best, device), errors)
+    np.testing.assert_allclose(errors.numpy(), single_bone_errors(frames, rest, transforms).min(axis=1), rtol=1e-10)

@@ -1,0 +1,294 @@
+"""SSDR end to end: ``warpskin.decompose`` and its clustering on ground-truth rigs.
+
+The synthetic rigs (``warpskin.synthetic``) are exact LBS, so the true bone
+count must be recovered to E_RMS well below 0.1; the report must agree with
+the numpy reference skinning and metrics; UsdSkel must play the result back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+from pxr import Sdf, Usd, UsdGeom, UsdSkel
+
+from warpskin import synthetic
+from warpskin.errors import InputError, SolveError
+from warpskin.io import load_animation, write_usd
+from warpskin.io.usd import validation_errors
+from warpskin.metrics import reconstruction_error
+from warpskin.ssdr import cluster_bones, decompose, upload
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+REPORT_KEYS = {
+    "e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device",
+    "frame_e_rms", "history",
+}
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return synthetic.tube(frames=12)
+
+
+def check_weights(skinning, bone_count: int, k: int) -> None:
+    n = skinning.vertex_count
+    assert skinning.indices.shape == (n, k) and skinning.weights.shape == (n, k)
+    assert skinning.transforms.shape[1] == bone_count
+    w = skinning.weights
+    assert np.isfinite(w).all() and (w >= 0.0).all()
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-9)
+    assert ((w > 0).sum(axis=1) <= k).all()
+    used = skinning.indices[w > 0]
+    assert used.min() >= 0 and used.max() < bone_count
+    r = skinning.transforms[..., :3, :3]
+    np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-6)
+
+
+def check_report(result, anim, bones: int, k: int) -> None:
+    report = result.report
+    assert REPORT_KEYS <= set(report)
+    assert report["vertices"] == anim.vertex_count and report["frames"] == anim.frame_count
+    assert report["bones"] == bones and report["max_influences"] == k
+    assert report["iterations"] == len(report["history"]) >= 1
+    assert len(report["frame_e_rms"]) == anim.frame_count
+    assert report["seconds"] > 0.0
+    stats = reconstruction_error(anim.frames, result.skinning.skin(), anim.bbox_diagonal())
+    # The solver measures in float32 frames and normalised units: agreement to 1e-4 relative
+    # (plus 1e-3 absolute for exact fits, where both are float32 round-off).
+    assert report["e_rms"] == pytest.approx(stats.e_rms, rel=1e-4, abs=1e-3)
+    assert report["max_error"] == pytest.approx(stats.max_error, rel=1e-4, abs=1e-2)
+    np.testing.assert_allclose(report["frame_e_rms"], stats.frame_e_rms, rtol=1e-4, atol=1e-3)
+    assert report["history"][-1] == pytest.approx(report["e_rms"], rel=1e-4, abs=1e-3)
+    history = np.array(report["history"])
+    assert (np.diff(history) <= 1e-9 * history[:-1]).all(), f"E_RMS rose: {history}"
+
+
+# ------------------------------------------------------------- recovering rigs
+
+
+def test_tube_rig_is_recovered(device, tube):
+    anim, truth, _ = tube
+    result = decompose(anim, bones=truth.bone_count, max_influences=2, iterations=30, device=str(device))
+    assert result.report["e_rms"] < 0.1
+    assert result.report["device"] == str(device)
+    check_weights(result.skinning, truth.bone_count, 2)
+    check_report(result, anim, truth.bone_count, 2)
+    assert result.skeleton.joint_count == truth.bone_count
+    np.testing.assert_array_equal(result.skinning.rest, anim.rest)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_articulated_rig_is_recovered(device, seed):
+    anim, truth, _ = synthetic.articulated(300, 16, 4, seed=seed, max_influences=2)
+    result = decompose(anim, bones=4, max_influences=2, iterations=30, device=str(device))
+    assert result.report["e_rms"] < 0.1
+    check_weights(result.skinning, 4, 2)
+    check_report(result, anim, 4, 2)
+
+
+@pytest.mark.parametrize("variant", ["far and large", "no faces"])
+def test_units_and_topology_do_not_matter(tube, variant):
+    # The solver works in normalised units: metres 1e5 from the origin fit as well as centimetres
+    # near it; without faces (a point cloud) the candidates come from the global screening alone.
+    anim, truth, _ = tube
+    if variant == "far and large":
+        frames = (anim.frames.astype(np.float64) * 1000.0 + 1e5).astype(np.float32)
+        anim = dataclasses.replace(anim, rest=anim.rest * 1000.0 + 1e5, frames=frames)
+    else:
+        anim = dataclasses.replace(anim, face_counts=np.zeros(0, np.int32), face_indices=np.zeros(0, np.int32))
+    result = decompose(anim, bones=truth.bone_count, max_influences=2, iterations=30)
+    assert result.report["e_rms"] < 0.1
+    check_weights(result.skinning, truth.bone_count, 2)
+    check_report(result, anim, truth.bone_count, 2)
+
+
+def test_underfit_report_matches_numpy_metrics(device, tube):
+    # Two bones for a four-bone tube: a real error, so the report is checked at full precision.
+    anim, _, _ = tube
+    result = decompose(anim, bones=2, max_influences=2, iterations=6, device=str(device))
+    stats = reconstruction_error(anim.frames, result.skinning.skin(), anim.bbox_diagonal())
+    assert stats.e_rms > 1.0
+    assert result.report["e_rms"] == pytest.approx(stats.e_rms, rel=1e-5)
+    assert result.report["max_error"] == pytest.approx(stats.max_error, rel=1e-5)
+    check_report(result, anim, 2, 2)
+
+
+def test_more_influences_than_bones_and_a_single_bone(tube):
+    anim, _, _ = tube
+    result = decompose(anim, bones=3, max_influences=8, iterations=3)
+    assert result.report["max_influences"] == 3
+    check_weights(result.skinning, 3, 3)
+    one = decompose(anim, bones=1, max_influences=4, iterations=3)
+    check_weights(one.skinning, 1, 1)
+    np.testing.assert_array_equal(one.skinning.indices, 0)
+    assert np.isfinite(one.report["e_rms"]) and one.report["e_rms"] > 1.0  # one rigid motion cannot bend
+    check_report(one, anim, 1, 1)
+
+
+def test_callback_sees_every_round(tube):
+    anim, _, _ = tube
+    seen = []
+    result = decompose(anim, bones=4, max_influences=2, iterations=5, callback=lambda it, e: seen.append((it, e)))
+    assert [it for it, _ in seen] == list(range(1, result.report["iterations"] + 1))
+    np.testing.assert_allclose([e for _, e in seen], result.report["history"])
+
+
+def test_tolerance_stops_early():
+    anim, _, _ = synthetic.articulated(300, 12, 5, seed=1, max_influences=4)
+    loose = decompose(anim, bones=5, iterations=30, tolerance=0.5)
+    tight = decompose(anim, bones=5, iterations=30, tolerance=0.0)
+    assert loose.report["iterations"] < tight.report["iterations"]
+    assert tight.report["e_rms"] <= loose.report["e_rms"]
+
+
+# ------------------------------------------------------------------ clustering
+
+
+@pytest.mark.parametrize("bones", [1, 3, 7])
+def test_cluster_bones_gives_exactly_b_nonempty_clusters(device, tube, bones):
+    anim, _, _ = tube
+    with wp.ScopedDevice(device):
+        data = upload(anim, device)
+        labels, transforms = cluster_bones(data, bones, seed=0)
+        labels, transforms = labels.numpy(), transforms.numpy()
+    assert labels.shape == (anim.vertex_count,)
+    np.testing.assert_array_equal(np.unique(labels), np.arange(bones))
+    assert transforms.shape == (anim.frame_count, bones, 4, 4)
+    r = transforms[..., :3, :3]
+    assert np.isfinite(transforms).all()
+    np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-6)
+
+
+def test_cluster_bones_on_the_true_count_separates_the_rigid_parts(tube):
+    # Away from the joints the tube is rigid per bone: those vertices must share a cluster
+    # with each other and with no vertex of another bone's rigid part.
+    anim, truth, _ = tube
+    data = upload(anim, wp.get_device("cpu"))
+    labels, _ = cluster_bones(data, truth.bone_count, seed=0)
+    labels = labels.numpy()
+    rigid = truth.weights[:, 0] > 0.999
+    true_bone = truth.indices[:, 0]
+    for j in range(truth.bone_count):
+        mine = labels[rigid & (true_bone == j)]
+        assert np.unique(mine).size == 1
+    owners = [labels[rigid & (true_bone == j)][0] for j in range(truth.bone_count)]
+    assert sorted(owners) == list(range(truth.bone_count))
+
+
+def test_as_many_bones_as_vertices():
+    anim, _, _ = synthetic.tube(segments=2, rings_per_segment=2, sides=4, frames=6)
+    result = decompose(anim, bones=anim.vertex_count, max_influences=2, iterations=3)
+    check_weights(result.skinning, anim.vertex_count, 2)
+    assert result.report["e_rms"] < 0.1
+
+
+# ----------------------------------------------------------------- determinism
+
+
+def test_same_seed_gives_identical_arrays(device, tube):
+    anim, _, _ = tube
+    runs = [decompose(anim, bones=5, max_influences=3, iterations=4, seed=3, device=str(device)) for _ in range(2)]
+    a, b = (r.skinning for r in runs)
+    np.testing.assert_array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    np.testing.assert_array_equal(a.transforms, b.transforms)
+    assert runs[0].report["history"] == runs[1].report["history"]
+    other = decompose(anim, bones=5, max_influences=3, iterations=4, seed=4, device=str(device))
+    check_weights(other.skinning, 5, 3)  # may differ from seed 3; must still be a valid rig
+    check_report(other, anim, 5, 3)
+
+
+def test_result_does_not_depend_on_the_cpu_thread_count(monkeypatch):
+    # Big enough (588 vertices) that the per-vertex launches are split over threads.
+    anim, _, _ = synthetic.tube(rings_per_segment=12, frames=10)
+    results = []
+    for threads in ("1", "3"):
+        monkeypatch.setenv("WARPSKIN_THREADS", threads)
+        results.append(decompose(anim, bones=6, max_influences=3, iterations=4, seed=1))
+    a, b = (r.skinning for r in results)
+    np.testing.assert_array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    np.testing.assert_array_equal(a.transforms, b.transforms)
+
+
+# ---------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (dict(bones=301), "only 300 vertices"),
+        (dict(bones=0), "--bones must be at least 1"),
+        (dict(bones=-3), "--bones must be at least 1"),
+        (dict(bones=4, max_influences=0), "--max-influences must be at least 1"),
+    ],
+)
+def test_bad_counts_raise_input_error(options, message):
+    anim, _, _ = synthetic.tube(frames=3)
+    with pytest.raises(InputError, match=message):
+        decompose(anim, **options)
+
+
+def test_bad_animation_raises_input_error():
+    anim, _, _ = synthetic.tube(frames=3)
+    anim.frames[1, 7] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        decompose(anim, bones=2)
+
+
+@pytest.mark.skipif(wp.is_cuda_available(), reason="a CUDA GPU is present")
+def test_cuda_without_gpu_raises_input_error():
+    anim, _, _ = synthetic.tube(frames=3)
+    with pytest.raises(InputError, match="no CUDA GPU"):
+        decompose(anim, bones=2, device="cuda:0")
+
+
+# -------------------------------------------------------------------- USD out
+
+
+def baked_points(path: Path, prim_name: str, times: np.ndarray) -> np.ndarray:
+    """Points UsdSkel.BakeSkinning computes for /<name>/mesh, on an in-memory copy of the file."""
+    copy = Sdf.Layer.CreateAnonymous(".usda")
+    copy.TransferContent(Sdf.Layer.FindOrOpen(str(path)))
+    stage = Usd.Stage.Open(copy)
+    assert UsdSkel.BakeSkinning(stage.Traverse())
+    points = UsdGeom.Mesh(stage.GetPrimAtPath(f"/{prim_name}/mesh")).GetPointsAttr()
+    return np.stack([np.asarray(points.Get(float(t))) for t in times])
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
+def test_usd_round_trip_bakes_to_the_model(tmp_path, tube, suffix):
+    anim, _, _ = tube
+    result = decompose(anim, bones=4, max_influences=2, iterations=10)
+    out = write_usd(result, tmp_path / f"tube_rig{suffix}")
+    assert validation_errors(out) == []
+    expected = result.skinning.skin()
+    baked = baked_points(out, anim.name, anim.time_codes)
+    tolerance = 1e-4 * anim.bbox_diagonal()
+    assert np.abs(baked - expected).max() < tolerance
+    # And the rig still reproduces the animation it was fitted to.
+    stats = reconstruction_error(anim.frames, baked, anim.bbox_diagonal())
+    assert stats.e_rms < 0.1 + result.report["e_rms"]
+
+
+# ---------------------------------------------------------------- real data
+
+
+@pytest.mark.skipif(not (DATA / "dembones_bone.usdc").exists(), reason=f"shared data not found at {DATA}")
+def test_dembones_bone_sample(tmp_path):
+    anim = load_animation(DATA / "dembones_bone.usdc")
+    assert anim.vertex_count == 754
+    result = decompose(anim, bones=10, max_influences=4, iterations=5)
+    check_weights(result.skinning, 10, 4)
+    check_report(result, anim, 10, 4)
+    # Dem Bones itself reaches 1.07 with 27 bones and 30 iterations; 10 bones in 5 rounds land near 1.1-1.5.
+    assert result.report["e_rms"] < 2.5
+    out = write_usd(result, tmp_path / "bone_rig.usdc")
+    assert validation_errors(out) == []

@@ -1,0 +1,429 @@
+"""The per-vertex weight solve (``kernels.weights.solve_weights``) against exact references.
+
+Vertex i minimises ``|A_i w - b_i|^2`` over ``w >= 0, sum w = 1``, at most K
+nonzeros, over its candidate bones; ``A_i[:, j] = stack_t(M_tj [v_i; 1])`` is
+built here explicitly in numpy (the kernel never forms it). The reference
+optimum enumerates every support of at most K candidates and solves the
+equality-constrained least squares on each (exact for these small sizes: the
+optimum's support is one of them), cross-checked once against scipy's SLSQP.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import warp as wp
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
+
+from warpskin.kernels import moments as km
+from warpskin.kernels import subspace as kss
+from warpskin.kernels import weights as kw
+
+# --------------------------------------------------------------------- helpers
+
+
+def near_transforms(frame_count: int, bone_count: int, rng, spread: float = 0.3) -> np.ndarray:
+    """Per frame a common rigid motion, each bone a random rigid deviation from it: blends matter."""
+    m = np.tile(np.eye(4), (frame_count, bone_count, 1, 1))
+    for t in range(frame_count):
+        base = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        for j in range(bone_count):
+            m[t, j, :3, :3] = base @ Rotation.from_rotvec(spread * rng.normal(size=3)).as_matrix()
+            m[t, j, :3, 3] = rng.normal(size=3) + spread * rng.normal(size=3)
+    return m
+
+
+def system(rest: np.ndarray, frames: np.ndarray, transforms: np.ndarray, i: int):
+    """A (3T x B) and b (3T) of vertex i, float64."""
+    vh = np.append(rest[i], 1.0)
+    pred = np.einsum("tjab,b->tja", transforms[:, :, :3, :], vh)  # [T, B, 3]
+    t, b = pred.shape[:2]
+    a = pred.transpose(0, 2, 1).reshape(3 * t, b)
+    return a, frames[:, i, :].astype(np.float64).reshape(-1)
+
+
+def exact_optimum(a: np.ndarray, b: np.ndarray, candidates, k: int):
+    """min |A w - b|^2 over w >= 0, sum w = 1, at most k nonzeros, support within candidates."""
+    g_full, r_full = a.T @ a, a.T @ b
+    best, best_w = np.inf, None
+    for size in range(1, min(k, len(candidates)) + 1):
+        for support in itertools.combinations(candidates, size):
+            s = list(support)
+            kkt = np.zeros((size + 1, size + 1))
+            kkt[:size, :size] = g_full[np.ix_(s, s)]
+            kkt[:size, size] = kkt[size, :size] = 1.0
+            sol = np.linalg.lstsq(kkt, np.append(r_full[s], 1.0), rcond=None)[0]
+            w = np.zeros(a.shape[1])
+            w[s] = sol[:size]
+            if (w >= -1e-12).all():
+                w = np.maximum(w, 0.0)
+                w /= w.sum()
+                value = float(np.sum((a @ w - b) ** 2))
+                if value < best:
+                    best, best_w = value, w
+    return best, best_w
+
+
+def dense_row(indices: np.ndarray, weights: np.ndarray, bone_count: int) -> np.ndarray:
+    w = np.zeros(bone_count)
+    np.add.at(w, indices, weights)
+    return w
+
+
+class Problem:
+    """A weight problem on the device, solved by the launcher; numpy copies kept for checking."""
+
+    def __init__(self, rest, frames, transforms, old_indices, old_weights, extra, device, adj=None, adj_weights=None):
+        self.rest = np.asarray(rest, np.float64)
+        self.frames = np.asarray(frames, np.float32)
+        self.transforms = np.asarray(transforms, np.float64)
+        self.old_indices = np.asarray(old_indices, np.int32)
+        self.old_weights = np.asarray(old_weights, np.float64)
+        self.extra = np.asarray(extra, np.int32)
+        n = self.rest.shape[0]
+        t = self.frames.shape[0]
+        self.adj = adj if adj is not None else [[] for _ in range(n)]
+        offsets = np.concatenate([[0], np.cumsum([len(x) for x in self.adj])]).astype(np.int32)
+        flat = np.array([j for x in self.adj for j in x] or [0], np.int32)
+        if adj_weights is None:
+            adj_weights = np.zeros(max(int(offsets[-1]), 1))
+        self.adj_weights = np.asarray(adj_weights, np.float64)
+        d = device
+        frames_d = wp.array(self.frames, dtype=wp.vec3, device=d)
+        transforms_d = wp.array(self.transforms, dtype=wp.mat44d, device=d)
+        # A full-rank trajectory subspace (r = 3T): candidate ranking is exact.
+        eye = np.eye(3 * t, dtype=np.float32).reshape(t, 3, 3 * t).transpose(0, 2, 1)
+        basis = wp.array(np.ascontiguousarray(eye), dtype=wp.vec3, device=d)
+        bone_count = self.transforms.shape[1]
+        self.bone_count = bone_count
+        self.new_indices = wp.empty(self.old_indices.shape, dtype=wp.int32, device=d)
+        self.new_weights = wp.empty(self.old_weights.shape, dtype=wp.float64, device=d)
+        self.errors = wp.empty(n, dtype=wp.float64, device=d)
+        kw.solve_weights(
+            frames_d,
+            wp.array(self.rest, dtype=wp.vec3d, device=d),
+            transforms_d,
+            km.transform_gram(transforms_d),
+            kss.project(frames_d, basis),
+            kss.bone_basis(basis, transforms_d, bone_count),
+            wp.array((self.frames.astype(np.float64) ** 2).sum(axis=(0, 2)), dtype=wp.float64, device=d),
+            wp.array(offsets, dtype=wp.int32, device=d),
+            wp.array(flat, dtype=wp.int32, device=d),
+            wp.array(self.extra, dtype=wp.int32, device=d),
+            wp.array(self.old_indices, dtype=wp.int32, device=d),
+            wp.array(self.old_weights, dtype=wp.float64, device=d),
+            wp.array(self.adj_weights, dtype=wp.float64, device=d),
+            self.new_indices,
+            self.new_weights,
+            self.errors,
+        )
+        self.indices_np = self.new_indices.numpy()
+        self.weights_np = self.new_weights.numpy()
+        self.errors_np = self.errors.numpy()
+
+    @property
+    def vertex_count(self) -> int:
+        return self.rest.shape[0]
+
+    def candidates(self, i: int) -> list[int]:
+        own = {int(b) for b, w in zip(self.old_indices[i], self.old_weights[i]) if w > 0}
+        for nb in self.adj[i]:
+            own |= {int(b) for b, w in zip(self.old_indices[nb], self.old_weights[nb]) if w > 0}
+        own |= {int(b) for b in self.extra[i] if b >= 0}
+        return sorted(own)
+
+    def w(self, i: int) -> np.ndarray:
+        return dense_row(self.indices_np[i], self.weights_np[i], self.bone_count)
+
+    def fit_error(self, i: int, w: np.ndarray | None = None) -> float:
+        a, b = system(self.rest, self.frames, self.transforms, i)
+        w = self.w(i) if w is None else w
+        return float(np.sum((a @ w - b) ** 2))
+
+
+def random_problem(device, seed: int, k: int, own: int, extra: int, n: int = 40, t: int = 8, b: int = 6, noise: float = 0.05):
+    """Frames from random 3-bone blends plus noise (not exactly LBS); own + extra candidates per vertex."""
+    rng = np.random.default_rng(seed)
+    rest = rng.normal(size=(n, 3))
+    transforms = near_transforms(t, b, rng)
+    true_w = np.zeros((n, b))
+    for i in range(n):
+        bones = rng.permutation(b)[:3]
+        true_w[i, bones] = rng.dirichlet(np.ones(3))
+    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
+    frames = np.einsum("ij,tjab,ib->tia", true_w, transforms[:, :, :3, :], vh)
+    frames = (frames + noise * rng.normal(size=frames.shape)).astype(np.float32)
+    old_indices = np.zeros((n, k), np.int32)
+    old_weights = np.zeros((n, k))
+    extra_cols = np.full((n, max(extra, 1)), -1, np.int32)
+    for i in range(n):
+        bones = rng.permutation(b)
+        old_indices[i, :own] = bones[:own]
+        old_weights[i, :own] = rng.dirichlet(np.ones(own))
+        extra_cols[i, :extra] = bones[own : own + extra]
+    return Problem(rest, frames, transforms, old_indices, old_weights, extra_cols, device)
+
+
+def check_constraints(p: Problem, k: int) -> None:
+    w = p.weights_np
+    assert p.indices_np.shape == (p.vertex_count, k) and w.shape == (p.vertex_count, k)
+    assert np.isfinite(w).all() and np.isfinite(p.errors_np).all()
+    assert (w >= 0.0).all()
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+    assert ((w > 0).sum(axis=1) <= k).all()
+    assert (np.diff(w, axis=1) <= 0.0).all(), "slots are written largest weight first"
+    for i in range(p.vertex_count):
+        used = p.indices_np[i][w[i] > 0]
+        assert len(set(used.tolist())) == used.size, "a bone in two slots"
+        assert set(used.tolist()) <= set(p.candidates(i)), "a bone that was not a candidate"
+
+
+def kkt_violation(g: np.ndarray, r: np.ndarray, w: np.ndarray, allowed) -> float:
+    """Largest KKT violation of min w^T G w - 2 r^T w over the simplex on ``allowed``, relative to G's scale.
+
+    Stationarity: the gradient is the same on the support; dual feasibility:
+    no larger anywhere else in ``allowed`` (else moving weight there helps).
+    """
+    grad = g @ w - r
+    support = [j for j in allowed if w[j] > 0]
+    level = grad[support].mean()
+    scale = np.abs(np.diag(g)[list(allowed)]).max()
+    stationarity = np.abs(grad[support] - level).max()
+    others = [j for j in allowed if w[j] <= 0]
+    dual = max([level - grad[j] for j in others], default=0.0)
+    return max(stationarity, dual, 0.0) / scale
+
+
+# ----------------------------------------------------------------------- tests
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_all_candidates_fit_in_k_gives_the_exact_optimum(device, seed):
+    # 2 own bones + 2 extra = 4 candidates, K = 4: the solve is the convex simplex QP, exactly.
+    k = 4
+    p = random_problem(device, seed, k=k, own=2, extra=2)
+    check_constraints(p, k)
+    for i in range(p.vertex_count):
+        cand = p.candidates(i)
+        assert len(cand) == 4
+        a, b = system(p.rest, p.frames, p.transforms, i)
+        w = p.w(i)
+        assert kkt_violation(a.T @ a, a.T @ b, w, cand) < 1e-9
+        reference, _ = exact_optimum(a, b, cand, k)
+        ours = p.fit_error(i)
+        assert ours <= reference * (1 + 1e-9) + 1e-12
+        assert ours >= reference * (1 - 1e-9) - 1e-12
+        np.testing.assert_allclose(p.errors_np[i], ours, rtol=1e-9, atol=1e-12 * float(b @ b))
+
+
+def test_reference_agrees_with_slsqp():
+    """The enumeration reference itself, against a generic constrained optimiser."""
+    p_rng = np.random.default_rng(5)
+    a = p_rng.normal(size=(24, 5))
+    b = a @ np.array([0.5, 0.0, 0.3, 0.2, 0.0]) + 0.3 * p_rng.normal(size=24)
+    reference, w_ref = exact_optimum(a, b, list(range(5)), 5)
+    res = minimize(
+        lambda w: np.sum((a @ w - b) ** 2),
+        np.full(5, 0.2),
+        jac=lambda w: 2 * a.T @ (a @ w - b),
+        bounds=[(0, None)] * 5,
+        constraints=[{"type": "eq", "fun": lambda w: w.sum() - 1.0, "jac": lambda w: np.ones(5)}],
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+    assert res.success
+    assert abs(res.fun - reference) <= 1e-7 * reference
+    np.testing.assert_allclose(res.x, w_ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_sparse_solution_is_optimal_on_its_support_and_no_worse_than_before(device, k):
+    # 2 own bones + 3 extra = 5 candidates, K < 5: the support is chosen by the solver.
+    own = min(k, 2)
+    p = random_problem(device, 10 + k, k=k, own=own, extra=3)
+    check_constraints(p, k)
+    exact_hits = 0
+    for i in range(p.vertex_count):
+        a, b = system(p.rest, p.frames, p.transforms, i)
+        w = p.w(i)
+        support = [j for j in range(p.bone_count) if w[j] > 0]
+        # Optimal over the simplex of its own support (stationarity there) ...
+        assert kkt_violation(a.T @ a, a.T @ b, w, support) < 1e-9
+        ours = p.fit_error(i)
+        # ... never better than the best K-sparse choice (sanity), never worse than the old weights.
+        reference, _ = exact_optimum(a, b, p.candidates(i), k)
+        assert ours >= reference * (1 - 1e-9) - 1e-12
+        old = dense_row(p.old_indices[i], p.old_weights[i], p.bone_count)
+        assert ours <= p.fit_error(i, old) * (1 + 1e-9) + 1e-12
+        np.testing.assert_allclose(p.errors_np[i], ours, rtol=1e-9, atol=1e-12 * float(b @ b))
+        exact_hits += ours <= reference * (1 + 1e-6) + 1e-12
+    # The support heuristic (largest contributions, re-solved) usually finds the best support.
+    assert exact_hits >= 0.7 * p.vertex_count
+
+
+def test_candidates_come_from_own_bones_neighbours_and_extra(device):
+    # Vertex 0 moves exactly with bone 3, which only its neighbour uses; vertex 2 with bone 4 (extra only).
+    rng = np.random.default_rng(3)
+    t, b, n = 6, 5, 3
+    rest = rng.normal(size=(n, 3))
+    transforms = near_transforms(t, b, rng)
+    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
+    frames = np.einsum("tab,b->ta", transforms[:, 3, :3, :], vh[0])[:, None].repeat(n, axis=1)
+    frames[:, 2] = np.einsum("tab,b->ta", transforms[:, 4, :3, :], vh[2])
+    frames[:, 1] = np.einsum("tab,b->ta", transforms[:, 3, :3, :], vh[1])
+    old_indices = np.array([[0, 1], [3, 0], [2, 0]], np.int32)
+    old_weights = np.array([[0.5, 0.5], [1.0, 0.0], [1.0, 0.0]])
+    extra = np.array([[-1], [-1], [4]], np.int32)
+    adj = [[1], [0], []]
+    with_adj = Problem(rest, frames, transforms, old_indices, old_weights, extra, device, adj=adj)
+    check_constraints(with_adj, 2)
+    assert with_adj.candidates(0) == [0, 1, 3]
+    assert with_adj.indices_np[0, 0] == 3 and with_adj.weights_np[0, 0] == pytest.approx(1.0)
+    assert with_adj.indices_np[2, 0] == 4 and with_adj.weights_np[2, 0] == pytest.approx(1.0)
+    assert with_adj.errors_np[0] < 1e-9 and with_adj.errors_np[2] < 1e-9
+    alone = Problem(rest, frames, transforms, old_indices, old_weights, extra, device)
+    assert 3 not in alone.indices_np[0][alone.weights_np[0] > 0]
+    assert alone.errors_np[0] > 1e-3
+
+
+def test_identical_bones_make_a_singular_gram_without_nans(device):
+    # Bone 5 is a copy of bone 2: G has two equal rows; any split between them is optimal.
+    k = 4
+    rng = np.random.default_rng(7)
+    base = random_problem(device, 7, k=k, own=2, extra=2)
+    transforms = base.transforms.copy()
+    transforms[:, 5] = transforms[:, 2]
+    n = base.vertex_count
+    old_indices = np.zeros((n, k), np.int32)
+    old_weights = np.zeros((n, k))
+    old_indices[:, :2] = [2, 5]
+    old_weights[:, :2] = [0.5, 0.5]
+    extra = np.stack([rng.choice([0, 1, 3, 4], 2, replace=False) for _ in range(n)]).astype(np.int32)
+    p = Problem(base.rest, base.frames, transforms, old_indices, old_weights, extra, device)
+    check_constraints(p, k)
+    for i in range(n):
+        a, b = system(p.rest, p.frames, p.transforms, i)
+        cand = p.candidates(i)
+        assert 2 in cand and 5 in cand
+        reference, _ = exact_optimum(a, b, [c for c in cand if c != 5], k)  # the copy adds nothing
+        ours = p.fit_error(i)
+        assert abs(ours - reference) <= 1e-8 * reference + 1e-12
+        np.testing.assert_allclose(p.errors_np[i], ours, rtol=1e-8, atol=1e-12 * float(b @ b))
+
+
+def test_smoothness_pulls_towards_neighbours_and_errors_stay_the_fit_error(device):
+    k = 2
+    p0 = random_problem(device, 21, k=k, own=2, extra=2, n=6)
+    n = p0.vertex_count
+    ring = [[(i - 1) % n, (i + 1) % n] for i in range(n)]
+    # Neighbours all use bone 0 alone; a strong pull makes every vertex follow them.
+    old_indices = np.zeros((n, k), np.int32)
+    old_weights = np.zeros((n, k))
+    old_weights[:, 0] = 1.0
+    extra = np.tile(np.array([[1, 2]], np.int32), (n, 1))
+    for strength, expect_bone0 in ((1e-9, False), (1e6, True)):
+        p = Problem(
+            p0.rest, p0.frames, p0.transforms, old_indices, old_weights, extra, device,
+            adj=ring, adj_weights=np.full(2 * n, strength),
+        )
+        check_constraints(p, k)
+        for i in range(n):
+            # The reported error is the data term alone, without the smoothness term.
+            np.testing.assert_allclose(p.errors_np[i], p.fit_error(i), rtol=1e-8, atol=1e-10)
+        w0 = np.array([p.w(i)[0] for i in range(n)])
+        if expect_bone0:
+            np.testing.assert_allclose(w0, 1.0, atol=1e-4)
+        else:
+            assert (w0 < 0.999).any()
+
+
+def test_float64_normal_equations_far_from_the_origin(device):
+    """Why the normal equations are formed in float64.
+
+    Two bones that differ by a small rigid deviation, vertices ~1000 units from
+    the origin (raw scene units, before any normalisation). The Gram entries
+    are ~T * 1e6 while the curvature that decides the weight,
+    ``|A_1 v - A_2 v|^2``, is ~1: below float32's resolution of those entries
+    (ulp 2-4), so a float32 build of ``G = A^T A`` and ``g = A^T b`` gives
+    garbage weights; the kernel's float64 build recovers them from float32 frames.
+    (The weights are also exact to 2e-5 by float64 numpy, which isolates the
+    precision of the Gram build as the cause.)
+    """
+    rng = np.random.default_rng(0)
+    t, n = 10, 20
+    center = np.array([1000.0, -800.0, 600.0])
+    rest = center + rng.normal(size=(n, 3))
+    transforms = np.tile(np.eye(4), (t, 2, 1, 1))
+    for f in range(t):
+        base = Rotation.from_rotvec(0.5 * rng.normal(size=3)).as_matrix()
+        for j in range(2):
+            r = base @ Rotation.from_rotvec(0.03 * rng.normal(size=3)).as_matrix()
+            transforms[f, j, :3, :3] = r
+            transforms[f, j, :3, 3] = center - r @ center + 0.1 * rng.normal(size=3)
+    w_true = rng.uniform(0.2, 0.8, n)
+    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
+    pred = np.einsum("tjab,nb->tnja", transforms[:, :, :3, :], vh)
+    frames = ((1.0 - w_true)[None, :, None] * pred[:, :, 0] + w_true[None, :, None] * pred[:, :, 1]).astype(np.float32)
+
+    p = Problem(
+        rest, frames, transforms, np.tile([[0, 1]], (n, 1)), np.tile([[0.5, 0.5]], (n, 1)),
+        np.full((n, 1), -1), device,
+    )
+    check_constraints(p, 2)
+    ours = np.array([p.w(i)[1] for i in range(n)])
+    # Within 5e-3: the solve's ridge (1e-10 of the Gram diagonal, ~3e-3 here against a
+    # curvature ~0.6) biases it slightly at these raw coordinates; the solver itself
+    # works in normalised units, where the ridge is negligible.
+    np.testing.assert_allclose(ours, w_true, atol=5e-3)
+
+    f32_error = []
+    for i in range(n):
+        a, b = system(rest, frames, transforms, i)
+        a32, b32 = a.astype(np.float32), b.astype(np.float32)
+        g32, r32 = a32.T @ a32, a32.T @ b32
+        curvature = g32[0, 0] + g32[1, 1] - 2 * g32[0, 1]  # of w_1 on the segment w_0 = 1 - w_1
+        slope = r32[1] - r32[0] - (g32[0, 1] - g32[0, 0])
+        w1 = np.clip(slope / curvature, 0.0, 1.0) if curvature > 0 else 0.0  # best case: clipped
+        f32_error.append(abs(w1 - w_true[i]))
+        g64, r64 = a.T @ a, a.T @ b
+        w1_64 = (r64[1] - r64[0] - (g64[0, 1] - g64[0, 0])) / (g64[0, 0] + g64[1, 1] - 2 * g64[0, 1])
+        assert abs(w1_64 - w_true[i]) < 1e-4
+    assert np.median(f32_error) > 0.05
+
+
+def test_float64_error_bookkeeping_on_an_exact_rig(device):
+    """The fit error comes free as ``w^T G w - 2 g^T w + |b|^2``: a cancellation.
+
+    On an exact rig in the solver's normalised units the true residual is
+    float32 round-off (~1e-12), while |b|^2 ~ T. Evaluated in float32 the
+    formula's own rounding (~1e-7 |b|^2) would swamp the residual (and put a
+    floor of E_RMS ~ 0.1 under every fit); the kernel's float64 errors match
+    the direct residual.
+    """
+    rng = np.random.default_rng(2)
+    t, n, b = 12, 30, 4
+    rest = 0.3 * rng.normal(size=(n, 3))
+    transforms = near_transforms(t, b, rng)
+    transforms[..., :3, 3] *= 0.3
+    true_w = rng.dirichlet(np.ones(2), n)
+    idx = np.stack([rng.permutation(b)[:2] for _ in range(n)]).astype(np.int32)
+    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
+    pred = np.einsum("tjab,nb->tnja", transforms[:, :, :3, :], vh)
+    frames = np.stack([true_w[i, 0] * pred[:, i, idx[i, 0]] + true_w[i, 1] * pred[:, i, idx[i, 1]] for i in range(n)], 1)
+    frames = frames.astype(np.float32)
+    p = Problem(rest, frames, transforms, idx, np.full((n, 2), 0.5), np.full((n, 1), -1), device)
+    check_constraints(p, 2)
+    direct = np.array([p.fit_error(i) for i in range(n)])
+    assert direct.max() < 1e-9
+    np.testing.assert_allclose(p.errors_np, direct, rtol=0, atol=1e-11)
+    f32 = []
+    for i in range(n):
+        a, bb = system(rest, frames, transforms, i)
+        w = p.w(i).astype(np.float32)
+        a32, b32 = a.astype(np.float32), bb.astype(np.float32)
+        g32, r32 = a32.T @ a32, a32.T @ b32
+        f32.append(abs(float(w @ g32 @ w - 2 * r32 @ w + b32 @ b32) - direct[i]))
+    assert np.median(f32) > 100 * direct.max()
