@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
+
+from warpskin import ssdr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -342,18 +344,34 @@ def test_transform_gram_first_bones_only(device):
 # -------------------------------------------------------------------- subspace
 
 
-def test_trajectory_gram_matches_numpy(device):
+def test_gather_picks_sample_vertices(device):
     rng = np.random.default_rng(7)
     t, n = 5, 30
     frames = rng.normal(size=(t, n, 3)).astype(np.float32)
     samples = np.array([0, 3, 4, 11, 29], np.int32)
-    f = frames[:, samples].astype(np.float64)
-    expected = np.einsum("tia,sib->tsab", f, f)
-    out = kss.trajectory_gram(wp_vec3(frames, device), wp_i32(samples, device))
-    assert out.shape == (t, t)
-    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
-    none = kss.trajectory_gram(wp_vec3(frames, device), wp.zeros(0, dtype=wp.int32, device=device))
-    np.testing.assert_array_equal(none.numpy(), 0.0)
+    out = kss.gather(wp_vec3(frames, device), wp_i32(samples, device))
+    np.testing.assert_array_equal(out.numpy(), frames[:, samples])
+    none = kss.gather(wp_vec3(frames, device), wp.zeros(0, dtype=wp.int32, device=device))
+    assert none.shape == (t, 0)
+
+
+def test_build_subspace_finds_the_motion_subspace(device):
+    # Trajectories of exact rank 6: the basis must span them and be orthonormal.
+    rng = np.random.default_rng(9)
+    t, n = 12, 400
+    modes = rng.normal(size=(6, 3 * t))
+    frames = (rng.normal(size=(n, 6)) @ modes).reshape(n, t, 3).transpose(1, 0, 2).astype(np.float32)
+    data = ssdr.DeviceAnimation(
+        frames=wp_vec3(frames, device), rest=wp_vec3d(frames[0], device), traj_sq=None,
+        adj_offsets=None, adj=None, center=np.zeros(3), scale=1.0,
+    )
+    sub = ssdr.build_subspace(data, residual=1e-9)
+    u = sub.basis.numpy().transpose(0, 2, 1).reshape(3 * t, -1)
+    assert 6 <= sub.rank <= 8
+    np.testing.assert_allclose(u.T @ u, np.eye(sub.rank), atol=1e-5)
+    x = frames.transpose(1, 0, 2).reshape(n, 3 * t).astype(np.float64)
+    np.testing.assert_allclose(x @ u @ u.T, x, atol=1e-3 * np.abs(x).max())
+    np.testing.assert_allclose(sub.coeffs.numpy(), x @ u, atol=1e-3 * np.abs(x).max())
 
 
 def test_project_and_bone_basis_match_numpy(device):

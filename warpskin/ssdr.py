@@ -102,17 +102,29 @@ class Subspace:
 
 
 def build_subspace(data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048) -> Subspace:
-    """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``)."""
+    """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``).
+
+    Principal directions of the stacked trajectories of ``samples`` evenly
+    spaced vertices, by a randomised SVD (only the leading directions are
+    needed, and 3T can be in the thousands).
+    """
     n, t = data.vertex_count, data.frame_count
-    # Evenly spaced vertices: enough to find the directions, deterministic.
     picks = np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
-    gram = kss.trajectory_gram(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
-    gram = gram.transpose(0, 2, 1, 3).reshape(3 * t, 3 * t)
-    values, vectors = np.linalg.eigh(gram)
-    values, vectors = values[::-1], vectors[:, ::-1]
-    left = 1.0 - np.cumsum(np.maximum(values, 0.0)) / max(values.clip(min=0.0).sum(), 1e-300)
-    rank = int(min(max_rank, 3 * t, 1 + np.searchsorted(-left, -residual)))
-    basis_np = vectors[:, :rank].reshape(t, 3, rank).transpose(0, 2, 1)
+    sample = kss.gather(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
+    x = sample.astype(np.float64).transpose(1, 0, 2).reshape(picks.size, 3 * t)
+    width = min(max_rank + 10, *x.shape)
+    rng = np.random.default_rng(0)
+    y = x @ rng.standard_normal((3 * t, width))
+    for _ in range(2):
+        # Power iterations sharpen the leading directions; QR keeps them independent.
+        y, _ = np.linalg.qr(y)
+        y = x @ (x.T @ y)
+    q, _ = np.linalg.qr(y)
+    _, sigma, vt = np.linalg.svd(q.T @ x, full_matrices=False)
+    energy = max(float(np.sum(x * x)), 1e-300)
+    left = 1.0 - np.cumsum(sigma**2) / energy
+    rank = int(min(max_rank, sigma.size, 1 + np.searchsorted(-left, -residual)))
+    basis_np = vt[:rank].T.reshape(t, 3, rank).transpose(0, 2, 1)
     basis = wp.array(np.ascontiguousarray(basis_np, dtype=np.float32), dtype=wp.vec3, device=data.device)
     return Subspace(basis=basis, coeffs=kss.project(data.frames, basis))
 

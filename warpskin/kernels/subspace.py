@@ -19,18 +19,9 @@ _vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 
 @wp.kernel
-def _trajectory_gram(offset: int, frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.mat33d)):
-    # Block (t, s) of sum_i f_i f_i^T over the sampled vertices.
-    t, s = wp.tid()
-    t += offset
-    if s < t:
-        return
-    acc = wp.mat33d()
-    for e in range(samples.shape[0]):
-        i = samples[e]
-        acc += wp.outer(wp.vec3d(frames[t, i]), wp.vec3d(frames[s, i]))
-    out[t, s] = acc
-    out[s, t] = wp.transpose(acc)
+def _gather(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.vec3)):
+    t, e = wp.tid()
+    out[t, e] = frames[t, samples[e]]
 
 
 @wp.kernel
@@ -137,12 +128,12 @@ def _reassign(
     out[i] = best
 
 
-def trajectory_gram(frames, samples, out=None):
-    """``sum_i f_i f_i^T`` over the sample vertices, as [T, T] 3x3 blocks (float64)."""
-    t = frames.shape[0]
+def gather(frames, samples, out=None):
+    """The frames of the sample vertices, [T, len(samples)] vec3."""
     if out is None:
-        out = wp.empty((t, t), dtype=wp.mat33d, device=frames.device)
-    launch(_trajectory_gram, dim=(t, t), inputs=[frames, samples, out], device=frames.device)
+        out = wp.empty((frames.shape[0], samples.shape[0]), dtype=wp.vec3, device=frames.device)
+    if samples.shape[0]:
+        wp.launch(_gather, dim=out.shape, inputs=[frames, samples, out], device=frames.device)
     return out
 
 

@@ -308,7 +308,15 @@ def _weight_kernel(solve_size: int, cand_size: int):
         for a in range(S):
             if w[a] > wp.float64(0.0):
                 nnz += 1
-        if nnz > k_count:
+        if nnz > k_count and k_count == 1:
+            # One influence: the exact answer is the best single bone.
+            best = int(0)
+            for a in range(n_pick):
+                if gram[a, a] - wp.float64(2.0) * rhs[a] < gram[best, best] - wp.float64(2.0) * rhs[best]:
+                    best = a
+            w = vec_s()
+            w[best] = wp.float64(1.0)
+        elif nnz > k_count:
             # Sparseness: keep the K bones contributing most, solve again on them.
             keep = ivec_s()
             for r in range(k_count):
