@@ -18,34 +18,66 @@ from .launch import launch
 wp.set_module_options({"enable_backward": False})
 
 
+FRAME_BLOCK = 4
+
+
+@wp.func
+def _store_moment(out: wp.array2d(dtype=wp.mat44d), t: int, j: int, a: wp.mat33d, b: wp.vec3d):
+    if t < out.shape[0]:
+        out[t, j] = wp.mat44d(
+            a[0, 0], a[0, 1], a[0, 2], b[0],
+            a[1, 0], a[1, 1], a[1, 2], b[1],
+            a[2, 0], a[2, 1], a[2, 2], b[2],
+            wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0),
+        )
+
+
 @wp.kernel
 def _frame_moments(
     offset: int,
     frames: wp.array2d(dtype=wp.vec3),
     rest: wp.array(dtype=wp.vec3d),
-    weights: wp.array2d(dtype=wp.float64),
-    order: wp.array(dtype=wp.int32),
+    vertex: wp.array(dtype=wp.int32),
+    weight: wp.array(dtype=wp.float64),
     offsets: wp.array(dtype=wp.int32),
     out: wp.array2d(dtype=wp.mat44d),
 ):
-    t, j = wp.tid()
-    t += offset
-    k_count = weights.shape[1]
-    a = wp.mat33d()
-    b = wp.vec3d()
+    # Four frames per thread: each slot's vertex, weight and rest point are read
+    # once for all four (the loop is bound by these reads, not by arithmetic).
+    tb, j = wp.tid()
+    t0 = (tb + offset) * 4
+    last = frames.shape[0] - 1
+    t1 = wp.min(t0 + 1, last)
+    t2 = wp.min(t0 + 2, last)
+    t3 = wp.min(t0 + 3, last)
+    a0 = wp.mat33d()
+    a1 = wp.mat33d()
+    a2 = wp.mat33d()
+    a3 = wp.mat33d()
+    b0 = wp.vec3d()
+    b1 = wp.vec3d()
+    b2 = wp.vec3d()
+    b3 = wp.vec3d()
     for e in range(offsets[j], offsets[j + 1]):
-        slot = order[e]
-        i = slot // k_count
-        w = weights[i, slot - i * k_count]
-        p = wp.vec3d(frames[t, i]) * w
-        a += wp.outer(p, rest[i])
-        b += p
-    out[t, j] = wp.mat44d(
-        a[0, 0], a[0, 1], a[0, 2], b[0],
-        a[1, 0], a[1, 1], a[1, 2], b[1],
-        a[2, 0], a[2, 1], a[2, 2], b[2],
-        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0),
-    )
+        i = vertex[e]
+        w = weight[e]
+        r = rest[i]
+        p0 = wp.vec3d(frames[t0, i]) * w
+        p1 = wp.vec3d(frames[t1, i]) * w
+        p2 = wp.vec3d(frames[t2, i]) * w
+        p3 = wp.vec3d(frames[t3, i]) * w
+        a0 += wp.outer(p0, r)
+        a1 += wp.outer(p1, r)
+        a2 += wp.outer(p2, r)
+        a3 += wp.outer(p3, r)
+        b0 += p0
+        b1 += p1
+        b2 += p2
+        b3 += p3
+    _store_moment(out, t0, j, a0, b0)
+    _store_moment(out, t0 + 1, j, a1, b1)
+    _store_moment(out, t0 + 2, j, a2, b2)
+    _store_moment(out, t0 + 3, j, a3, b3)
 
 
 @wp.kernel
@@ -110,8 +142,8 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None):
         out = wp.empty((t_count, bone_count), dtype=wp.mat44d, device=frames.device)
     launch(
         _frame_moments,
-        dim=(t_count, bone_count),
-        inputs=[frames, rest, weights, segments.order, segments.offsets, out],
+        dim=((t_count + FRAME_BLOCK - 1) // FRAME_BLOCK, bone_count),
+        inputs=[frames, rest, segments.vertex, segments.weight, segments.offsets, out],
         device=frames.device,
     )
     return out

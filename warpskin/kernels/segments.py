@@ -46,6 +46,21 @@ def _lower_bounds(sorted_keys: wp.array(dtype=wp.int32), count: int, offsets: wp
     offsets[j] = lo
 
 
+@wp.kernel
+def _gather_entries(
+    order: wp.array(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    vertex: wp.array(dtype=wp.int32),
+    weight: wp.array(dtype=wp.float64),
+):
+    e = wp.tid()
+    slot = order[e]
+    k = weights.shape[1]
+    i = slot // k
+    vertex[e] = i
+    weight[e] = weights[i, slot - i * k]
+
+
 @dataclass
 class Segments:
     """Slots of each bone: bone j owns ``order[offsets[j]:offsets[j + 1]]``.
@@ -54,11 +69,15 @@ class Segments:
         order: slot ids (vertex * K + k) sorted by bone, shape [2 * N * K] (radix
             sort scratch doubles it; only the first N * K entries matter).
         offsets: segment starts, shape [bone_count + 1].
+        vertex, weight: the vertex and weight of each sorted slot, shape [N * K]
+            (so that per-bone loops read them in order).
     """
 
     order: wp.array
     offsets: wp.array
     keys: wp.array
+    vertex: wp.array
+    weight: wp.array
 
 
 def build_segments(indices: wp.array, weights: wp.array, bone_count: int, out: Segments | None = None) -> Segments:
@@ -71,8 +90,12 @@ def build_segments(indices: wp.array, weights: wp.array, bone_count: int, out: S
             order=wp.empty(2 * count, dtype=wp.int32, device=device),
             offsets=wp.empty(bone_count + 1, dtype=wp.int32, device=device),
             keys=wp.empty(2 * count, dtype=wp.int32, device=device),
+            vertex=wp.empty(count, dtype=wp.int32, device=device),
+            weight=wp.empty(count, dtype=wp.float64, device=device),
         )
     wp.launch(_slot_keys, dim=(n, k), inputs=[indices, weights, bone_count, out.keys, out.order], device=device)
     wp.utils.radix_sort_pairs(out.keys, out.order, count)
     wp.launch(_lower_bounds, dim=bone_count + 1, inputs=[out.keys, count, out.offsets], device=device)
+    if count:
+        wp.launch(_gather_entries, dim=count, inputs=[out.order, weights, out.vertex, out.weight], device=device)
     return out

@@ -34,7 +34,6 @@ def _weight_kernel(solve_size: int, cand_size: int):
     vec_s = wp.types.vector(length=S, dtype=wp.float64)
     ivec_s = wp.types.vector(length=S, dtype=wp.int32)
     mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
-    mat_s4 = wp.types.matrix(shape=(S, 4), dtype=wp.float64)
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
 
@@ -263,17 +262,21 @@ def _weight_kernel(solve_size: int, cand_size: int):
             n_pick += 1
 
         # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
-        # Accumulate h_a = sum_t M_ta^T [v'_t; 0] (12 FMAs a frame), then g_a = h_a . ṽ.
-        h = mat_s4()
-        for t in range(frames.shape[0]):
-            p = wp.vec3d(frames[t, i])
-            for a in range(n_pick):
-                m = transforms[t, cand[pick[a]]]
-                for c in range(4):
-                    h[a, c] = h[a, c] + m[0, c] * p[0] + m[1, c] * p[1] + m[2, c] * p[2]
+        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame into registers.
         g_pick = vec_s()
         for a in range(n_pick):
-            g_pick[a] = h[a, 0] * vh[0] + h[a, 1] * vh[1] + h[a, 2] * vh[2] + h[a, 3]
+            b = cand[pick[a]]
+            h = wp.vec4d()
+            for t in range(frames.shape[0]):
+                p = wp.vec3d(frames[t, i])
+                m = transforms[t, b]
+                h += wp.vec4d(
+                    m[0, 0] * p[0] + m[1, 0] * p[1] + m[2, 0] * p[2],
+                    m[0, 1] * p[0] + m[1, 1] * p[1] + m[2, 1] * p[2],
+                    m[0, 2] * p[0] + m[1, 2] * p[1] + m[2, 2] * p[2],
+                    m[0, 3] * p[0] + m[1, 3] * p[1] + m[2, 3] * p[2],
+                )
+            g_pick[a] = wp.dot(h, vh)
 
         gram = mat_s()
         rhs = vec_s()
