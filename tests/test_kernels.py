@@ -9,12 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-
-from warpskin import ssdr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from warpskin import ssdr
 from warpskin.kernels import clustering as kc
 from warpskin.kernels import moments as km
 from warpskin.kernels import prep
@@ -456,24 +455,71 @@ def label_problem(device, seed: int = 0, n: int = 60, t: int = 4, b: int = 4):
     return rest, frames, transforms, labels
 
 
-def test_fit_errors_match_numpy(device):
+def full_subspace(frames, device, rng):
+    """An exact (full-rank) subspace of the frames: coefficients then equal the trajectories."""
+    t = frames.shape[0]
+    basis = orthonormal_basis(t, 3 * t, rng)
+    basis_d = wp_vec3(basis, device)
+    return basis, basis_d, kss.project(wp_vec3(frames, device), basis_d)
+
+
+def test_reassign_picks_the_best_bone_and_reports_its_error(device):
     rest, frames, transforms, labels = label_problem(device)
-    out = wp.zeros(rest.shape[0], dtype=wp.float64, device=device)
-    kc.fit_errors(wp_vec3(frames, device), wp_vec3d(rest, device), wp_mat44d(transforms, device), wp_i32(labels, device), out)
-    expected = single_bone_errors(frames, rest, transforms)[np.arange(rest.shape[0]), labels]
-    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-10)
+    rng = np.random.default_rng(3)
+    _, basis_d, coeffs = full_subspace(frames, device, rng)
+    m_d = wp_mat44d(transforms, device)
+    n, b = rest.shape[0], transforms.shape[1]
+    traj = prep.trajectory_norms(wp_vec3(frames, device))
+    out = wp.zeros(n, dtype=wp.int32, device=device)
+    errors = wp.zeros(n, dtype=wp.float64, device=device)
+    kss.reassign(coeffs, wp_vec3d(rest, device), kss.bone_basis(basis_d, m_d, b), km.transform_gram(m_d), b,
+                 wp_i32(labels, device), traj, out, errors)
+    single = single_bone_errors(frames, rest, transforms)
+    best = np.argmin(single, axis=1)
+    assert (out.numpy() == best).mean() > 0.95  # full rank: exact up to float32 near-ties
+    np.testing.assert_allclose(errors.numpy(), single[np.arange(n), out.numpy()], rtol=1e-3, atol=1e-4)
 
 
-def test_trajectory_distance_matches_numpy(device):
+def test_reassign_keeps_vertices_home_on_ties(device):
+    # Two bones with the same motion: nobody may leave its cluster for the twin.
+    rest, frames, transforms, labels = label_problem(device, seed=4)
+    transforms = transforms.copy()
+    transforms[:, 1] = transforms[:, 0]
+    labels = np.where(labels < 2, labels, 0).astype(np.int32)
+    _, basis_d, coeffs = full_subspace(frames, device, np.random.default_rng(5))
+    m_d = wp_mat44d(transforms, device)
+    n = rest.shape[0]
+    out = wp.zeros(n, dtype=wp.int32, device=device)
+    errors = wp.zeros(n, dtype=wp.float64, device=device)
+    kss.reassign(coeffs, wp_vec3d(rest, device), kss.bone_basis(basis_d, m_d, 2), km.transform_gram(m_d), 2,
+                 wp_i32(labels, device), prep.trajectory_norms(wp_vec3(frames, device)), out, errors)
+    np.testing.assert_array_equal(out.numpy(), labels)
+
+
+def test_seed_distance_matches_numpy(device):
     rest, frames, transforms, labels = label_problem(device, seed=2)
+    _, _, coeffs = full_subspace(frames, device, np.random.default_rng(6))
     seed_of_label = np.array([5, -1, 17, 0], np.int32)
     out = wp.zeros(rest.shape[0], dtype=wp.float64, device=device)
-    kc.trajectory_distance(wp_vec3(frames, device), wp_vec3d(rest, device), wp_i32(labels, device), wp_i32(seed_of_label, device), out)
+    kss.seed_distance(coeffs, wp_vec3d(rest, device), wp_i32(labels, device), wp_i32(seed_of_label, device), out)
     s = seed_of_label[labels]
     f = frames.astype(np.float64)
     expected = ((rest - rest[s]) ** 2).sum(1) + ((f - f[:, s]) ** 2).sum(axis=(0, 2))
     expected[s < 0] = -1.0
-    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-10)
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-4, atol=1e-4)
+
+
+def test_subspace_frame_moments_equal_exact_ones_at_full_rank(device):
+    rest, frames, transforms, labels = label_problem(device, seed=7)
+    n, b = rest.shape[0], transforms.shape[1]
+    rng = np.random.default_rng(8)
+    indices, weights = sparse_weights(n, b, 2, rng)
+    _, basis_d, coeffs = full_subspace(frames, device, rng)
+    i_d, w_d, rest_d = wp_i32(indices, device), wp_f64(weights, device), wp_vec3d(rest, device)
+    segments = build_segments(i_d, w_d, b)
+    exact = km.frame_moments(wp_vec3(frames, device), rest_d, w_d, segments, b).numpy()
+    approx = kss.subspace_frame_moments(basis_d, coeffs, rest_d, segments, b).numpy()
+    np.testing.assert_allclose(approx, exact, rtol=1e-4, atol=1e-4 * np.abs(exact).max())
 
 
 def test_segment_sum_argmax_split_relabel(device):
@@ -567,6 +613,6 @@ def test_cpu_launches_split_over_threads_give_the_same_results(monkeypatch, thre
     kss.screen_bones(coeffs, rest_d, kss.bone_basis(basis_d, m_d, b), km.transform_gram(m_d), b, screened)
     best = np.argmin(single_bone_errors(frames, rest, transforms), axis=1)
     assert (screened.numpy()[:, 0] == best).mean() > 0.99  # full rank: exact up to float32 near-ties
-    errors = wp.zeros(n, dtype=wp.float64, device=device)
-    kc.fit_errors(frames_d, rest_d, m_d, wp_i32(best, device), errors)
-    np.testing.assert_allclose(errors.numpy(), single_bone_errors(frames, rest, transforms).min(axis=1), rtol=1e-10)
+    exact = wp.zeros((n, 1), dtype=wp.int32, device=device)
+    kc.best_bones(frames_d, rest_d, m_d, b, exact)
+    np.testing.assert_array_equal(exact.numpy()[:, 0], best)

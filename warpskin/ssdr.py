@@ -141,8 +141,20 @@ class TransformFitter:
         self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
         self.segments = None
 
-    def fit(self, indices: wp.array, weights: wp.array, bone_count: int, transforms: wp.array, sweeps: int) -> None:
-        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns)."""
+    def fit(
+        self,
+        indices: wp.array,
+        weights: wp.array,
+        bone_count: int,
+        transforms: wp.array,
+        sweeps: int,
+        subspace: "Subspace | None" = None,
+    ) -> None:
+        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns).
+
+        With ``subspace``, the frame moments are those of the subspace-projected
+        frames: O(N r) instead of O(N T), close enough for the clustering.
+        """
         data = self.data
         self.segments = build_segments(indices, weights, bone_count, out=self.segments)
         frame_mom = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
@@ -153,7 +165,12 @@ class TransformFitter:
             self.counts if bone_count == self.counts.shape[0] else None,
             self.neighbours if bone_count == self.neighbours.shape[0] else None,
         )
-        frame_mom = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=frame_mom)
+        if subspace is None:
+            frame_mom = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=frame_mom)
+        else:
+            frame_mom = kss.subspace_frame_moments(
+                subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=frame_mom
+            )
         # Only columns [0, bone_count) are read or written: the clustering grows into the array.
         kt.update_transforms(frame_mom, pair_mom, counts, neighbours, transforms, sweeps=sweeps)
 
@@ -171,6 +188,7 @@ def cluster_bones(
     fitter: TransformFitter | None = None,
     subspace: Subspace | None = None,
     screen_rank: int = 12,
+    subspace_fits: bool = False,
 ):
     """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
 
@@ -182,6 +200,8 @@ def cluster_bones(
     trajectory subspace). Empty clusters are dropped and re-split, never left
     to produce NaNs. ``screen_rank`` leading subspace directions rank the bones
     (a coarse ranking is enough to assign clusters, and it is the costly step).
+    ``subspace_fits`` also fits the clusters' motions to the subspace-projected
+    frames (O(N r) per fit instead of O(N T): for long sequences).
 
     Returns:
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
@@ -201,16 +221,19 @@ def cluster_bones(
     unsplittable: set[int] = set()
 
     def fit(nb: int) -> None:
-        fitter.fit(labels.reshape((n, 1)), ones, nb, transforms, sweeps=1)
+        fitter.fit(labels.reshape((n, 1)), ones, nb, transforms, sweeps=1, subspace=subspace if subspace_fits else None)
 
     def reassign(nb: int) -> None:
+        # New labels into `spare`, approximate fit errors into `errors`.
         km.transform_gram(transforms, nb, out=gram_q)
         kss.bone_basis(subspace.basis, transforms, nb, out=basis)
-        kss.reassign(subspace.coeffs, data.rest, basis, gram_q, nb, labels, spare, rank=screen_rank)
+        kss.reassign(
+            subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank
+        )
 
     nb = 1
     fit(nb)
-    kc.fit_errors(data.frames, data.rest, transforms, labels, errors)
+    reassign(nb)
     for _level in range(4 * bone_count + 16):
         segments = build_segments(labels.reshape((n, 1)), ones, nb)
         if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
@@ -244,19 +267,20 @@ def cluster_bones(
         kc.jittered(errors, seed + 7919 * nb, scratch[0])
         kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
         # Two passes of "farthest from" approximate the cluster's farthest pair.
-        kc.trajectory_distance(data.frames, data.rest, labels, seeds, scratch[0])
+        kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
         seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
         kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seed_a)
-        kc.trajectory_distance(data.frames, data.rest, labels, seed_a, scratch[1])
+        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
         seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
         kc.segment_argmax(scratch[1], segments.order, segments.offsets, active_d, seed_b)
-        kc.trajectory_distance(data.frames, data.rest, labels, seed_b, scratch[2])
+        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
         new_label_of = np.full(nb, -1, np.int32)
         a_host, b_host = seed_a.numpy(), seed_b.numpy()
+        dist_a = scratch[1].numpy()
         full = transforms.numpy()
         made = 0
         for c in chosen:
-            if a_host[c] == b_host[c] or scratch[1].numpy()[b_host[c]] <= 0.0:
+            if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
                 unsplittable.add(c)
                 continue
             new_label_of[c] = nb + made
@@ -278,7 +302,6 @@ def cluster_bones(
             reassign(nb)
             labels, spare = spare, labels
         fit(nb)
-        kc.fit_errors(data.frames, data.rest, transforms, labels, errors)
     raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
 
 
@@ -306,6 +329,7 @@ def decompose(
     init_rounds: int = 10,
     global_candidates: int = 4,
     global_every: int = 2,
+    fast_init: bool = False,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -329,6 +353,8 @@ def decompose(
         global_candidates: per vertex, this many best single-bone fits over all
             bones join its weight candidates (0: mesh neighbours' bones only).
         global_every: refresh those global candidates every this many rounds.
+        fast_init: fit the clustering's motions in the trajectory subspace
+            (much cheaper for long sequences; a slightly different start).
         callback: called as ``callback(iteration, e_rms)`` after every round.
 
     Returns:
@@ -352,7 +378,9 @@ def decompose(
         wp.synchronize_device(dev)
         phases["upload_seconds"] = time.perf_counter() - mark
         mark = time.perf_counter()
-        labels, transforms = cluster_bones(data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace)
+        labels, transforms = cluster_bones(
+            data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace, subspace_fits=fast_init
+        )
         wp.synchronize_device(dev)
         phases["init_seconds"] = time.perf_counter() - mark
         mark = time.perf_counter()

@@ -27,19 +27,6 @@ def trajectory_error(frames: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(d
 
 
 @wp.kernel
-def _fit_errors(
-    offset: int,
-    frames: wp.array2d(dtype=wp.vec3),
-    rest: wp.array(dtype=wp.vec3d),
-    transforms: wp.array2d(dtype=wp.mat44d),
-    labels: wp.array(dtype=wp.int32),
-    errors: wp.array(dtype=wp.float64),
-):
-    i = wp.tid() + offset
-    errors[i] = trajectory_error(frames, transforms, i, labels[i], rest[i])
-
-
-@wp.kernel
 def _best_bones(
     offset: int,
     frames: wp.array2d(dtype=wp.vec3),
@@ -69,30 +56,6 @@ def _best_bones(
                 errs[s] = errs[s - 1]
             out[i, pos] = b
             errs[pos] = e
-
-
-@wp.kernel
-def _trajectory_distance(
-    offset: int,
-    frames: wp.array2d(dtype=wp.vec3),
-    rest: wp.array(dtype=wp.vec3d),
-    labels: wp.array(dtype=wp.int32),
-    seed_of_label: wp.array(dtype=wp.int32),
-    out: wp.array(dtype=wp.float64),
-):
-    # Squared distance in trajectory space (rest pose and every frame) to the
-    # seed vertex of the vertex's cluster; -1 where the cluster has no seed.
-    i = wp.tid() + offset
-    s = seed_of_label[labels[i]]
-    if s < 0:
-        out[i] = wp.float64(-1.0)
-        return
-    d = rest[i] - rest[s]
-    acc = wp.dot(d, d)
-    for t in range(frames.shape[0]):
-        dt = wp.vec3d(frames[t, i]) - wp.vec3d(frames[t, s])
-        acc += wp.dot(dt, dt)
-    out[i] = acc
 
 
 @wp.kernel
@@ -158,19 +121,9 @@ def _relabel(labels: wp.array(dtype=wp.int32), mapping: wp.array(dtype=wp.int32)
     labels[i] = mapping[labels[i]]
 
 
-def fit_errors(frames, rest, transforms, labels, errors):
-    launch(_fit_errors, dim=rest.shape[0], inputs=[frames, rest, transforms, labels, errors], device=rest.device)
-
-
 def best_bones(frames, rest, transforms, bone_count: int, out):
     """For each vertex, the ``out.shape[1]`` (<= 8) of the first ``bone_count`` bones that fit it best alone."""
     launch(_best_bones, dim=rest.shape[0], inputs=[frames, rest, transforms, bone_count, out], device=rest.device)
-
-
-def trajectory_distance(frames, rest, labels, seed_of_label, out):
-    launch(
-        _trajectory_distance, dim=rest.shape[0], inputs=[frames, rest, labels, seed_of_label, out], device=rest.device
-    )
 
 
 def jittered(values, seed: int, out):

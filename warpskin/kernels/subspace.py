@@ -97,7 +97,9 @@ def _reassign(
     bone_count: int,
     rank: int,
     labels: wp.array(dtype=wp.int32),
+    traj_sq: wp.array(dtype=wp.float64),
     out: wp.array(dtype=wp.int32),
+    errors: wp.array(dtype=wp.float64),
 ):
     # k-means assignment: the best bone, but a vertex only leaves its cluster for
     # a clearly better one, so clusters of identical motion do not drain each other.
@@ -125,7 +127,70 @@ def _reassign(
     if own >= 0 and own < bone_count:
         if best_err >= own_err - wp.float64(1e-6) * (wp.abs(own_err) + own_scale):
             best = own
+            best_err = own_err
     out[i] = best
+    errors[i] = wp.max(best_err + traj_sq[i], wp.float64(0.0))
+
+
+@wp.kernel
+def _subspace_moments(
+    coeffs: wp.array2d(dtype=wp.float32),
+    rest: wp.array(dtype=wp.vec3d),
+    vertex: wp.array(dtype=wp.int32),
+    weight: wp.array(dtype=wp.float64),
+    offsets: wp.array(dtype=wp.int32),
+    out: wp.array2d(dtype=wp.vec4d),
+):
+    # C[j, k] = sum_i w_ij c_ik [v_i; 1]: the frame moments' factor in the subspace.
+    j, k = wp.tid()
+    acc = wp.vec4d()
+    for e in range(offsets[j], offsets[j + 1]):
+        i = vertex[e]
+        v = rest[i]
+        acc += (weight[e] * wp.float64(coeffs[i, k])) * wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+    out[j, k] = acc
+
+
+@wp.kernel
+def _expand_moments(
+    offset: int,
+    basis: wp.array2d(dtype=wp.vec3),
+    factors: wp.array2d(dtype=wp.vec4d),
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    # Y[t, j] ~ sum_k U[t, k] C[j, k]^T (rows 0-2; row 3 stays zero).
+    t, j = wp.tid()
+    t += offset
+    y = wp.mat44d()
+    for k in range(basis.shape[1]):
+        u = wp.vec3d(basis[t, k])
+        c = factors[j, k]
+        y += wp.outer(wp.vec4d(u[0], u[1], u[2], wp.float64(0.0)), c)
+    out[t, j] = y
+
+
+@wp.kernel
+def _seed_distance(
+    offset: int,
+    coeffs: wp.array2d(dtype=wp.float32),
+    rest: wp.array(dtype=wp.vec3d),
+    labels: wp.array(dtype=wp.int32),
+    seed_of_label: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.float64),
+):
+    # Squared trajectory-space distance (rest pose and frames) to the seed of the
+    # vertex's cluster, measured in the subspace; -1 where the cluster has no seed.
+    i = wp.tid() + offset
+    s = seed_of_label[labels[i]]
+    if s < 0:
+        out[i] = wp.float64(-1.0)
+        return
+    d = rest[i] - rest[s]
+    acc = wp.dot(d, d)
+    for k in range(coeffs.shape[1]):
+        dc = wp.float64(coeffs[i, k] - coeffs[s, k])
+        acc += dc * dc
+    out[i] = acc
 
 
 def gather(frames, samples, out=None):
@@ -156,15 +221,44 @@ def bone_basis(basis, transforms, bone_count: int, out=None):
     return out
 
 
-def reassign(coeffs, rest, bone_basis_, gram_q, bone_count: int, labels, out, rank: int | None = None):
-    """k-means step: each vertex to the bone that fits it best (approximately), ties kept home."""
+def reassign(
+    coeffs, rest, bone_basis_, gram_q, bone_count: int, labels, traj_sq, out, errors, rank: int | None = None
+):
+    """k-means step: each vertex to the bone that fits it best (approximately), ties kept home.
+
+    Writes the new labels to ``out`` and the approximate squared fit error to ``errors``.
+    """
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     launch(
         _reassign,
         dim=rest.shape[0],
-        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, labels, out],
+        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, labels, traj_sq, out, errors],
         device=rest.device,
     )
+
+
+def subspace_frame_moments(basis, coeffs, rest, segments, bone_count: int, factors=None, out=None):
+    """Frame moments ``Y[t, j]`` [T, B] of the subspace-projected frames (approximate, O(N r))."""
+    r = basis.shape[1]
+    t = basis.shape[0]
+    device = rest.device
+    if factors is None or factors.shape[0] < bone_count:
+        factors = wp.empty((bone_count, r), dtype=wp.vec4d, device=device)
+    if out is None:
+        out = wp.empty((t, bone_count), dtype=wp.mat44d, device=device)
+    wp.launch(
+        _subspace_moments,
+        dim=(bone_count, r),
+        inputs=[coeffs, rest, segments.vertex, segments.weight, segments.offsets, factors],
+        device=device,
+    )
+    launch(_expand_moments, dim=(t, bone_count), inputs=[basis, factors, out], device=device)
+    return out
+
+
+def seed_distance(coeffs, rest, labels, seed_of_label, out):
+    """Per vertex, squared trajectory distance to its cluster's seed (subspace measure)."""
+    launch(_seed_distance, dim=rest.shape[0], inputs=[coeffs, rest, labels, seed_of_label, out], device=rest.device)
 
 
 def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None):
