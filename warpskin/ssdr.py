@@ -330,6 +330,7 @@ def decompose(
     global_candidates: int = 4,
     global_every: int = 2,
     fast_init: bool = False,
+    screen_rank: int = 12,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -355,6 +356,8 @@ def decompose(
         global_every: refresh those global candidates every this many rounds.
         fast_init: fit the clustering's motions in the trajectory subspace
             (much cheaper for long sequences; a slightly different start).
+        screen_rank: leading trajectory-subspace directions used to rank bones
+            for a vertex (rankings only: every kept fit is exact).
         callback: called as ``callback(iteration, e_rms)`` after every round.
 
     Returns:
@@ -379,14 +382,15 @@ def decompose(
         phases["upload_seconds"] = time.perf_counter() - mark
         mark = time.perf_counter()
         labels, transforms = cluster_bones(
-            data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace, subspace_fits=fast_init
+            data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace,
+            screen_rank=screen_rank, subspace_fits=fast_init,
         )
         wp.synchronize_device(dev)
         phases["init_seconds"] = time.perf_counter() - mark
         mark = time.perf_counter()
         indices, weights, history, clock, rounds = _alternate(
             data, fitter, subspace, labels, transforms, bones, k, iterations, tolerance,
-            transform_sweeps, global_candidates, global_every, callback,
+            transform_sweeps, global_candidates, global_every, screen_rank, callback,
         )
         wp.synchronize_device(dev)
         phases["iterate_seconds"] = time.perf_counter() - mark
@@ -420,7 +424,8 @@ def decompose(
 
 
 def _alternate(
-    data, fitter, subspace, labels, transforms, bones, k, iterations, tolerance, sweeps, global_candidates, global_every, callback
+    data, fitter, subspace, labels, transforms, bones, k, iterations, tolerance, sweeps, global_candidates,
+    global_every, screen_rank, callback,
 ):
     d = data.device
     n = data.vertex_count
@@ -450,11 +455,11 @@ def _alternate(
         km.transform_gram(transforms, out=gram_q)
         kss.bone_basis(subspace.basis, transforms, bones, out=basis)
         if global_candidates > 0 and it % max(global_every, 1) == 0:
-            kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, bones, extra)
+            kss.screen_bones(subspace.coeffs, data.rest, basis, gram_q, bones, extra, rank=screen_rank)
         kw.solve_weights(
             data.frames, data.rest, transforms, gram_q, subspace.coeffs, basis, data.traj_sq,
             data.adj_offsets, data.adj, extra,
-            indices, weights, adj_weights, new_indices, new_weights, errors,
+            indices, weights, adj_weights, new_indices, new_weights, errors, rank=screen_rank,
         )
         indices, new_indices = new_indices, indices
         weights, new_weights = new_weights, weights

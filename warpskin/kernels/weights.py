@@ -177,6 +177,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         old_indices: wp.array2d(dtype=wp.int32),
         old_weights: wp.array2d(dtype=wp.float64),
         adj_weights: wp.array(dtype=wp.float64),
+        rank: int,
         ridge_rel: wp.float64,
         new_indices: wp.array2d(dtype=wp.int32),
         new_weights: wp.array2d(dtype=wp.float64),
@@ -237,7 +238,6 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # cheaply in the trajectory subspace (the exact fit follows).
         single = vec_c()
         taken = ivec_c()
-        rank = coeffs.shape[1]
         for c in range(n_own, n_cand):
             b = cand[c]
             acc = wp.vec4()
@@ -388,6 +388,7 @@ def solve_weights(
     errors,
     ridge_rel: float = 1e-10,
     cand_size: int = 24,
+    rank: int | None = None,
 ):
     """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N]."""
     kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
@@ -396,7 +397,8 @@ def solve_weights(
         dim=rest.shape[0],
         inputs=[
             frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
-            old_indices, old_weights, adj_weights, ridge_rel,
+            old_indices, old_weights, adj_weights,
+            coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1]), ridge_rel,
             new_indices, new_weights, errors,
         ],
         device=rest.device,
