@@ -40,63 +40,54 @@ def _weight_kernel(solve_size: int, cand_size: int):
     @wp.func
     def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64) -> vec_s:
         # min w^T G w - 2 g^T w  s.t. sum(w) = 1 over the passive set:
-        # w = G^-1 (g - lam 1), lam from the constraint; G by Cholesky.
-        a = mat_s()
+        # w = G^-1 (g - lam 1), lam from the constraint; Cholesky of the m x m
+        # passive block only (m is usually 1-4).
+        idx = ivec_s()
+        m = int(0)
         for r in range(S):
-            for c in range(S):
-                if passive[r] != 0 and passive[c] != 0:
-                    a[r, c] = gram[r, c]
             if passive[r] != 0:
-                a[r, r] = a[r, r] + ridge
-            else:
-                a[r, r] = wp.float64(1.0)
+                idx[m] = r
+                m += 1
         low = mat_s()
-        for c in range(S):
-            d = a[c, c]
+        for c in range(m):
+            d = gram[idx[c], idx[c]] + ridge
             for k in range(c):
                 d -= low[c, k] * low[c, k]
             d = wp.sqrt(wp.max(d, ridge))
             low[c, c] = d
-            for r in range(c + 1, S):
-                x = a[r, c]
+            for r in range(c + 1, m):
+                x = gram[idx[r], idx[c]]
                 for k in range(c):
                     x -= low[r, k] * low[c, k]
                 low[r, c] = x / d
         y1 = vec_s()
         y2 = vec_s()
-        for r in range(S):
-            x1 = wp.float64(0.0)
-            x2 = wp.float64(0.0)
-            if passive[r] != 0:
-                x1 = rhs[r]
-                x2 = wp.float64(1.0)
+        for r in range(m):
+            x1 = rhs[idx[r]]
+            x2 = wp.float64(1.0)
             for k in range(r):
                 x1 -= low[r, k] * y1[k]
                 x2 -= low[r, k] * y2[k]
             y1[r] = x1 / low[r, r]
             y2[r] = x2 / low[r, r]
-        z1 = vec_s()
-        z2 = vec_s()
-        for rr in range(S):
-            r = S - 1 - rr
-            x1 = y1[r]
-            x2 = y2[r]
-            for k in range(r + 1, S):
-                x1 -= low[k, r] * z1[k]
-                x2 -= low[k, r] * z2[k]
-            z1[r] = x1 / low[r, r]
-            z2[r] = x2 / low[r, r]
         s1 = wp.float64(0.0)
         s2 = wp.float64(0.0)
-        for r in range(S):
-            if passive[r] != 0:
-                s1 += z1[r]
-                s2 += z2[r]
+        for rr in range(m):
+            r = m - 1 - rr
+            x1 = y1[r]
+            x2 = y2[r]
+            for k in range(r + 1, m):
+                x1 -= low[k, r] * y1[k]
+                x2 -= low[k, r] * y2[k]
+            # Back substitution in place: y now holds the solution from r on.
+            y1[r] = x1 / low[r, r]
+            y2[r] = x2 / low[r, r]
+            s1 += y1[r]
+            s2 += y2[r]
         lam = (s1 - wp.float64(1.0)) / s2
         out = vec_s()
-        for r in range(S):
-            if passive[r] != 0:
-                out[r] = z1[r] - lam * z2[r]
+        for r in range(m):
+            out[idx[r]] = y1[r] - lam * y2[r]
         return out
 
     @wp.func
