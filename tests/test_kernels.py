@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from warpskin import ssdr
+from warpskin import problem
 from warpskin.kernels import clustering as kc
 from warpskin.kernels import moments as km
 from warpskin.kernels import prep
@@ -360,11 +360,11 @@ def test_build_subspace_finds_the_motion_subspace(device):
     t, n = 12, 400
     modes = rng.normal(size=(6, 3 * t))
     frames = (rng.normal(size=(n, 6)) @ modes).reshape(n, t, 3).transpose(1, 0, 2).astype(np.float32)
-    data = ssdr.DeviceAnimation(
+    data = problem.DeviceAnimation(
         frames=wp_vec3(frames, device), rest=wp_vec3d(frames[0], device), traj_sq=None,
         adj_offsets=None, adj=None, center=np.zeros(3), scale=1.0,
     )
-    sub = ssdr.build_subspace(data, residual=1e-9)
+    sub = problem.build_subspace(data, residual=1e-9)
     u = sub.basis.numpy().transpose(0, 2, 1).reshape(3 * t, -1)
     assert 6 <= sub.rank <= 8
     np.testing.assert_allclose(u.T @ u, np.eye(sub.rank), atol=1e-5)

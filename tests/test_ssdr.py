@@ -16,11 +16,13 @@ import warp as wp
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from warpskin import synthetic
-from warpskin.errors import InputError, SolveError
+from warpskin.errors import InputError
 from warpskin.io import load_animation, write_usd
 from warpskin.io.usd import validation_errors
 from warpskin.metrics import reconstruction_error
-from warpskin.ssdr import cluster_bones, decompose, upload
+from warpskin.clustering import cluster_bones
+from warpskin.problem import upload
+from warpskin.ssdr import decompose
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

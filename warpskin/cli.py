@@ -17,7 +17,7 @@ import traceback
 from pathlib import Path
 
 from . import __version__
-from .errors import InputError, OutputError, WarpskinError
+from .errors import InputError, WarpskinError
 
 PROG = "warpskin"
 

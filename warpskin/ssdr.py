@@ -1,308 +1,32 @@
 """Part I: smooth skinning decomposition with rigid bones (Le & Deng 2012).
 
 Orchestration only: the per-vertex and per-frame work is in ``kernels/``.
-The solver works in normalised units (rest box centred, diagonal 1), which
-keeps float32 frames accurate at any unit scale and makes E_RMS = 1000 * RMS.
+Data flows one way: MeshAnimation -> device problem (``problem.py``) ->
+clustering (``clustering.py``) -> alternating transform / weight updates ->
+:class:`Decomposition` (numpy).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 import warp as wp
 
-from .animation import MeshAnimation, vertex_adjacency
+from .animation import MeshAnimation
+from .clustering import cluster_bones
 from .device import init_warp
 from .errors import InputError, SolveError
-from .kernels import clustering as kc
 from .kernels import moments as km
-from .kernels import prep
 from .kernels import skinning as ks
 from .kernels import subspace as kss
-from .kernels import transforms as kt
 from .kernels import weights as kw
-from .kernels.segments import build_segments
 from .metrics import stats_from_sums
 from .model import Decomposition, Skeleton, Skinning
+from .problem import TransformFitter, build_subspace, to_world, upload
 
 ProgressCallback = Callable[[int, float], None]
-
-
-@dataclass
-class DeviceAnimation:
-    """An animation on the device, in normalised units.
-
-    Attributes:
-        frames: poses, [T, N] vec3 (float32), ``(p - center) / scale``.
-        rest: rest points, [N] vec3d.
-        traj_sq: ``sum_t |v'_ti|^2`` per vertex, [N] float64.
-        adj_offsets, adj: one-ring neighbours in CSR form (int32).
-        center, scale: the normalisation (scale = rest bounding-box diagonal).
-    """
-
-    frames: wp.array
-    rest: wp.array
-    traj_sq: wp.array
-    adj_offsets: wp.array
-    adj: wp.array
-    center: np.ndarray
-    scale: float
-
-    @property
-    def device(self):
-        return self.rest.device
-
-    @property
-    def vertex_count(self) -> int:
-        return self.rest.shape[0]
-
-    @property
-    def frame_count(self) -> int:
-        return self.frames.shape[0]
-
-
-def upload(anim: MeshAnimation, device) -> DeviceAnimation:
-    """Copy ``anim`` to ``device`` and normalise it there."""
-    lo, hi = anim.rest.min(axis=0), anim.rest.max(axis=0)
-    center = 0.5 * (lo + hi)
-    scale = float(np.linalg.norm(hi - lo))
-    offsets, neighbours = vertex_adjacency(anim.face_counts, anim.face_indices, anim.vertex_count)
-    frames = wp.array(anim.frames, dtype=wp.vec3, device=device)
-    prep.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
-    rest = wp.array((anim.rest - center) / scale, dtype=wp.vec3d, device=device)
-    return DeviceAnimation(
-        frames=frames,
-        rest=rest,
-        traj_sq=prep.trajectory_norms(frames),
-        adj_offsets=wp.array(offsets, dtype=wp.int32, device=device),
-        adj=wp.array(neighbours if neighbours.size else np.zeros(1, np.int32), dtype=wp.int32, device=device),
-        center=center,
-        scale=scale,
-    )
-
-
-@dataclass
-class Subspace:
-    """Principal directions of the vertex trajectories (see kernels/subspace.py).
-
-    Attributes:
-        basis: U, [T, r] of vec3 (float32).
-        coeffs: ``U^T f_i`` per vertex, [N, r] float32.
-    """
-
-    basis: wp.array
-    coeffs: wp.array
-
-    @property
-    def rank(self) -> int:
-        return self.basis.shape[1]
-
-
-def build_subspace(data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048) -> Subspace:
-    """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``).
-
-    Principal directions of the stacked trajectories of ``samples`` evenly
-    spaced vertices, by a randomised SVD (only the leading directions are
-    needed, and 3T can be in the thousands).
-    """
-    n, t = data.vertex_count, data.frame_count
-    picks = np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
-    sample = kss.gather(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
-    x = sample.astype(np.float64).transpose(1, 0, 2).reshape(picks.size, 3 * t)
-    width = min(max_rank + 10, *x.shape)
-    rng = np.random.default_rng(0)
-    y = x @ rng.standard_normal((3 * t, width))
-    for _ in range(2):
-        # Power iterations sharpen the leading directions; QR keeps them independent.
-        y, _ = np.linalg.qr(y)
-        y = x @ (x.T @ y)
-    q, _ = np.linalg.qr(y)
-    _, sigma, vt = np.linalg.svd(q.T @ x, full_matrices=False)
-    energy = max(float(np.sum(x * x)), 1e-300)
-    left = 1.0 - np.cumsum(sigma**2) / energy
-    rank = int(min(max_rank, sigma.size, 1 + np.searchsorted(-left, -residual)))
-    basis_np = vt[:rank].T.reshape(t, 3, rank).transpose(0, 2, 1)
-    basis = wp.array(np.ascontiguousarray(basis_np, dtype=np.float32), dtype=wp.vec3, device=data.device)
-    return Subspace(basis=basis, coeffs=kss.project(data.frames, basis))
-
-
-class TransformFitter:
-    """Fits rigid bone transforms to fixed weights; owns the moment buffers."""
-
-    def __init__(self, data: DeviceAnimation, bone_count: int):
-        d = data.device
-        self.data = data
-        self.frame_mom = wp.empty((data.frame_count, bone_count), dtype=wp.mat44d, device=d)
-        self.pair_mom = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
-        self.counts = wp.empty(bone_count, dtype=wp.int32, device=d)
-        self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
-        self.segments = None
-
-    def fit(
-        self,
-        indices: wp.array,
-        weights: wp.array,
-        bone_count: int,
-        transforms: wp.array,
-        sweeps: int,
-        subspace: "Subspace | None" = None,
-    ) -> None:
-        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns).
-
-        With ``subspace``, the frame moments are those of the subspace-projected
-        frames: O(N r) instead of O(N T), close enough for the clustering.
-        """
-        data = self.data
-        self.segments = build_segments(indices, weights, bone_count, out=self.segments)
-        frame_mom = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
-        pair_mom = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
-        pair_mom = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=pair_mom)
-        counts, neighbours = km.pair_neighbours(
-            pair_mom,
-            self.counts if bone_count == self.counts.shape[0] else None,
-            self.neighbours if bone_count == self.neighbours.shape[0] else None,
-        )
-        if subspace is None:
-            frame_mom = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=frame_mom)
-        else:
-            frame_mom = kss.subspace_frame_moments(
-                subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=frame_mom
-            )
-        # Only columns [0, bone_count) are read or written: the clustering grows into the array.
-        kt.update_transforms(frame_mom, pair_mom, counts, neighbours, transforms, sweeps=sweeps)
-
-
-def _identity_transforms(frame_count: int, bone_count: int, device) -> wp.array:
-    eye = np.tile(np.eye(4), (frame_count, bone_count, 1, 1))
-    return wp.array(eye, dtype=wp.mat44d, device=device)
-
-
-def cluster_bones(
-    data: DeviceAnimation,
-    bone_count: int,
-    seed: int = 0,
-    rounds: int = 10,
-    fitter: TransformFitter | None = None,
-    subspace: Subspace | None = None,
-    screen_rank: int = 12,
-    subspace_fits: bool = False,
-):
-    """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
-
-    Starts from one cluster; at each level splits the clusters that explain
-    their vertices worst (seeds: two far-apart vertices in trajectory space,
-    the first chosen with a ``seed``-dependent jitter), then runs ``rounds``
-    k-means rounds (fit each cluster's rigid motion per frame by Kabsch, move
-    every vertex to the bone that predicts its trajectory best, ranked in the
-    trajectory subspace). Empty clusters are dropped and re-split, never left
-    to produce NaNs. ``screen_rank`` leading subspace directions rank the bones
-    (a coarse ranking is enough to assign clusters, and it is the costly step).
-    ``subspace_fits`` also fits the clusters' motions to the subspace-projected
-    frames (O(N r) per fit instead of O(N T): for long sequences).
-
-    Returns:
-        (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
-    """
-    d = data.device
-    n = data.vertex_count
-    fitter = fitter or TransformFitter(data, bone_count)
-    subspace = subspace or build_subspace(data)
-    labels = wp.zeros(n, dtype=wp.int32, device=d)
-    spare = wp.zeros(n, dtype=wp.int32, device=d)
-    ones = wp.array(np.ones((n, 1)), dtype=wp.float64, device=d)
-    errors = wp.zeros(n, dtype=wp.float64, device=d)
-    scratch = [wp.zeros(n, dtype=wp.float64, device=d) for _ in range(3)]
-    transforms = _identity_transforms(data.frame_count, bone_count, d)
-    gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
-    basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
-    unsplittable: set[int] = set()
-
-    def fit(nb: int) -> None:
-        fitter.fit(labels.reshape((n, 1)), ones, nb, transforms, sweeps=1, subspace=subspace if subspace_fits else None)
-
-    def reassign(nb: int) -> None:
-        # New labels into `spare`, approximate fit errors into `errors`.
-        km.transform_gram(transforms, nb, out=gram_q)
-        kss.bone_basis(subspace.basis, transforms, nb, out=basis)
-        kss.reassign(
-            subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank
-        )
-
-    nb = 1
-    fit(nb)
-    reassign(nb)
-    for _level in range(4 * bone_count + 16):
-        segments = build_segments(labels.reshape((n, 1)), ones, nb)
-        if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
-            return labels, transforms
-        counts = np.diff(segments.offsets.numpy())
-        if (counts == 0).any():
-            # Drop empty clusters; their slots are refilled by the next splits.
-            keep = np.flatnonzero(counts > 0)
-            mapping = np.full(nb, -1, np.int32)
-            mapping[keep] = np.arange(keep.size, dtype=np.int32)
-            kc.relabel(labels, wp.array(mapping, dtype=wp.int32, device=d))
-            full = transforms.numpy()
-            full[:, : keep.size] = full[:, keep]
-            transforms.assign(full)
-            unsplittable = {int(mapping[c]) for c in unsplittable if mapping[c] >= 0}
-            nb = int(keep.size)
-            continue
-        cluster_err = wp.zeros(nb, dtype=wp.float64, device=d)
-        kc.segment_sum(errors, segments.order, segments.offsets, cluster_err)
-        err_host = cluster_err.numpy()
-        order = [int(c) for c in np.argsort(-err_host, kind="stable") if counts[c] >= 2 and int(c) not in unsplittable]
-        chosen = order[: min(nb, bone_count - nb)]
-        if not chosen:
-            raise SolveError(
-                f"cannot make {bone_count} distinct bones: only {nb} groups of vertices move differently"
-            )
-        active = np.zeros(nb, np.int32)
-        active[chosen] = 1
-        active_d = wp.array(active, dtype=wp.int32, device=d)
-        seeds = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.jittered(errors, seed + 7919 * nb, scratch[0])
-        kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
-        # Two passes of "farthest from" approximate the cluster's farthest pair.
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
-        seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seed_a)
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
-        seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.segment_argmax(scratch[1], segments.order, segments.offsets, active_d, seed_b)
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
-        new_label_of = np.full(nb, -1, np.int32)
-        a_host, b_host = seed_a.numpy(), seed_b.numpy()
-        dist_a = scratch[1].numpy()
-        full = transforms.numpy()
-        made = 0
-        for c in chosen:
-            if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
-                unsplittable.add(c)
-                continue
-            new_label_of[c] = nb + made
-            full[:, nb + made] = full[:, c]
-            made += 1
-        if made == 0:
-            continue
-        transforms.assign(full)
-        kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
-        # The seed itself always starts the new cluster (ties keep the others home).
-        lab = labels.numpy()
-        for c in chosen:
-            if new_label_of[c] >= 0:
-                lab[b_host[c]] = new_label_of[c]
-        labels.assign(lab)
-        nb += made
-        for _ in range(rounds):
-            fit(nb)
-            reassign(nb)
-            labels, spare = spare, labels
-        fit(nb)
-    raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
 
 
 def check_problem(anim: MeshAnimation, bones: int, max_influences: int) -> None:
@@ -399,7 +123,7 @@ def decompose(
             rest=anim.rest.copy(),
             indices=indices.numpy(),
             weights=weights.numpy(),
-            transforms=_to_world(transforms.numpy(), data.center, data.scale),
+            transforms=to_world(transforms.numpy(), data.center, data.scale),
         )
     stats = stats_from_sums(sq_sum, float(np.sqrt(sq_max.max())), anim.vertex_count, 1.0)
     skeleton = Skeleton.free_bones(_bone_centers(skinning))
@@ -478,15 +202,6 @@ def _alternate(
             break
         prev = sq
     return indices, weights, history, clock, rounds
-
-
-def _to_world(transforms: np.ndarray, center: np.ndarray, scale: float) -> np.ndarray:
-    """Undo the normalisation: ``A M A^-1`` with ``A = [scale I, center; 0, 1]``."""
-    out = transforms.copy()
-    r = transforms[..., :3, :3]
-    out[..., :3, 3] = scale * transforms[..., :3, 3] + center - r @ center
-    out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
-    return out
 
 
 def _bone_centers(skinning: Skinning) -> np.ndarray:

@@ -1,0 +1,142 @@
+"""Clustering initialisation: every vertex on exactly one of B bones.
+
+Orchestration only; the kernels are in ``kernels/clustering.py`` and
+``kernels/subspace.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .errors import SolveError
+from .kernels import clustering as kc
+from .kernels import moments as km
+from .kernels import subspace as kss
+from .kernels.segments import build_segments
+from .problem import DeviceAnimation, Subspace, TransformFitter, build_subspace, identity_transforms
+
+
+def cluster_bones(
+    data: DeviceAnimation,
+    bone_count: int,
+    seed: int = 0,
+    rounds: int = 10,
+    fitter: TransformFitter | None = None,
+    subspace: Subspace | None = None,
+    screen_rank: int = 12,
+    subspace_fits: bool = False,
+):
+    """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
+
+    Starts from one cluster; at each level splits the clusters that explain
+    their vertices worst (seeds: two far-apart vertices in trajectory space,
+    the first chosen with a ``seed``-dependent jitter), then runs ``rounds``
+    k-means rounds (fit each cluster's rigid motion per frame by Kabsch, move
+    every vertex to the bone that predicts its trajectory best, ranked in the
+    trajectory subspace). Empty clusters are dropped and re-split, never left
+    to produce NaNs. ``screen_rank`` leading subspace directions rank the bones
+    (a coarse ranking is enough to assign clusters, and it is the costly step).
+    ``subspace_fits`` also fits the clusters' motions to the subspace-projected
+    frames (O(N r) per fit instead of O(N T): for long sequences).
+
+    Returns:
+        (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
+    """
+    d = data.device
+    n = data.vertex_count
+    fitter = fitter or TransformFitter(data, bone_count)
+    subspace = subspace or build_subspace(data)
+    labels = wp.zeros(n, dtype=wp.int32, device=d)
+    spare = wp.zeros(n, dtype=wp.int32, device=d)
+    ones = wp.array(np.ones((n, 1)), dtype=wp.float64, device=d)
+    errors = wp.zeros(n, dtype=wp.float64, device=d)
+    scratch = [wp.zeros(n, dtype=wp.float64, device=d) for _ in range(3)]
+    transforms = identity_transforms(data.frame_count, bone_count, d)
+    gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
+    basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
+    unsplittable: set[int] = set()
+
+    def fit(nb: int) -> None:
+        fitter.fit(labels.reshape((n, 1)), ones, nb, transforms, sweeps=1, subspace=subspace if subspace_fits else None)
+
+    def reassign(nb: int) -> None:
+        # New labels into `spare`, approximate fit errors into `errors`.
+        km.transform_gram(transforms, nb, out=gram_q)
+        kss.bone_basis(subspace.basis, transforms, nb, out=basis)
+        kss.reassign(
+            subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank
+        )
+
+    nb = 1
+    fit(nb)
+    reassign(nb)
+    for _level in range(4 * bone_count + 16):
+        segments = build_segments(labels.reshape((n, 1)), ones, nb)
+        if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
+            return labels, transforms
+        counts = np.diff(segments.offsets.numpy())
+        if (counts == 0).any():
+            # Drop empty clusters; their slots are refilled by the next splits.
+            keep = np.flatnonzero(counts > 0)
+            mapping = np.full(nb, -1, np.int32)
+            mapping[keep] = np.arange(keep.size, dtype=np.int32)
+            kc.relabel(labels, wp.array(mapping, dtype=wp.int32, device=d))
+            full = transforms.numpy()
+            full[:, : keep.size] = full[:, keep]
+            transforms.assign(full)
+            unsplittable = {int(mapping[c]) for c in unsplittable if mapping[c] >= 0}
+            nb = int(keep.size)
+            continue
+        cluster_err = wp.zeros(nb, dtype=wp.float64, device=d)
+        kc.segment_sum(errors, segments.order, segments.offsets, cluster_err)
+        err_host = cluster_err.numpy()
+        order = [int(c) for c in np.argsort(-err_host, kind="stable") if counts[c] >= 2 and int(c) not in unsplittable]
+        chosen = order[: min(nb, bone_count - nb)]
+        if not chosen:
+            raise SolveError(
+                f"cannot make {bone_count} distinct bones: only {nb} groups of vertices move differently"
+            )
+        active = np.zeros(nb, np.int32)
+        active[chosen] = 1
+        active_d = wp.array(active, dtype=wp.int32, device=d)
+        seeds = wp.zeros(nb, dtype=wp.int32, device=d)
+        kc.jittered(errors, seed + 7919 * nb, scratch[0])
+        kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
+        # Two passes of "farthest from" approximate the cluster's farthest pair.
+        kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
+        seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
+        kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seed_a)
+        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
+        seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
+        kc.segment_argmax(scratch[1], segments.order, segments.offsets, active_d, seed_b)
+        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
+        new_label_of = np.full(nb, -1, np.int32)
+        a_host, b_host = seed_a.numpy(), seed_b.numpy()
+        dist_a = scratch[1].numpy()
+        full = transforms.numpy()
+        made = 0
+        for c in chosen:
+            if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
+                unsplittable.add(c)
+                continue
+            new_label_of[c] = nb + made
+            full[:, nb + made] = full[:, c]
+            made += 1
+        if made == 0:
+            continue
+        transforms.assign(full)
+        kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
+        # The seed itself always starts the new cluster (ties keep the others home).
+        lab = labels.numpy()
+        for c in chosen:
+            if new_label_of[c] >= 0:
+                lab[b_host[c]] = new_label_of[c]
+        labels.assign(lab)
+        nb += made
+        for _ in range(rounds):
+            fit(nb)
+            reassign(nb)
+            labels, spare = spare, labels
+        fit(nb)
+    raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
