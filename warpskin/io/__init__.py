@@ -7,6 +7,7 @@ Nothing here knows about Warp. pxr and trimesh are imported on first use, so
 * :func:`write_usd` - a Decomposition to a UsdSkel stage.
 * :func:`write_animation` - a MeshAnimation to a plain animated UsdGeom stage.
 * :func:`bake_points` - a UsdSkel asset's skinned points, by UsdSkel's own skinning.
+* :func:`load_skinned` - any UsdSkel-skinned asset as a Decomposition (weights, transforms, joints).
 * :func:`atomic_output` / :func:`check_output_path` - safe output files.
 """
 
@@ -23,6 +24,7 @@ _LAZY = {
     "load_usd": "warpskin.io.usd",
     "load_mesh_sequence": "warpskin.io.meshseq",
     "bake_points": "warpskin.io.skinned",
+    "load_skinned": "warpskin.io.skinned",
 }
 
 __all__ = ["load_animation", "write_usd", "write_animation", "atomic_output", "check_output_path", *_LAZY]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from ..errors import InputError
 
@@ -73,3 +73,114 @@ def _skinned_mesh(stage: Usd.Stage, mesh: str | None, where: str) -> Usd.Prim:
     if len(found) > 1:
         raise InputError(f"{len(found)} skinned meshes; name one with --mesh", where)
     return found[0]
+
+
+def load_skinned(path: str | os.PathLike, mesh: str | None = None):
+    """Read a UsdSkel-skinned asset (warpskin's or any other tool's) as a Decomposition.
+
+    The mesh's rest points are taken to skeleton space with its
+    geomBindTransform; ``skinning.transforms[t]`` are UsdSkel's skinning
+    transforms at the animation's time codes, composed with the Skeleton's
+    local-to-world transform, so ``Skinning.skin()`` gives the world-space
+    points any UsdSkel consumer shows. ``animation.frames`` holds exactly those.
+
+    Args:
+        path: a stage with a mesh bound to a Skeleton with a SkelAnimation.
+        mesh: prim path of the skinned mesh; default: the only skinned mesh.
+
+    Returns:
+        A :class:`~warpskin.model.Decomposition` with an empty report.
+
+    Raises:
+        InputError: not a stage, no (or several) skinned meshes, no animation.
+    """
+    from ..animation import MeshAnimation
+    from ..model import Decomposition, Skeleton, Skinning
+
+    where = str(path)
+    try:
+        stage = Usd.Stage.Open(where)
+    except Tf.ErrorException:
+        stage = None
+    if stage is None:
+        raise InputError("cannot open the stage", where)
+    prim = _skinned_mesh(stage, mesh, where)
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root.Find(prim)
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    skinning_query = cache.GetSkinningQuery(prim)
+    skel_query = None
+    for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
+        if any(t.GetPrim() == prim for t in binding.GetSkinningTargets()):
+            skel_query = cache.GetSkelQuery(binding.GetSkeleton())
+    if skel_query is None or not skinning_query:
+        raise InputError("the mesh is not bound to a skeleton", f"{where}:{prim.GetPath()}")
+    anim_query = skel_query.GetAnimQuery()
+    if not anim_query:
+        raise InputError("the skeleton has no SkelAnimation", f"{where}:{prim.GetPath()}")
+    times = np.array(anim_query.GetJointTransformTimeSamples(), dtype=np.float64)
+    if times.size == 0:
+        times = np.array([stage.GetStartTimeCode()], dtype=np.float64)
+
+    geom = UsdGeom.Mesh(prim)
+    points = np.asarray(geom.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
+    bind = np.array(skinning_query.GetGeomBindTransform(), dtype=np.float64)  # row convention
+    rest = points @ bind[:3, :3] + bind[3, :3]
+    k = skinning_query.GetNumInfluencesPerComponent()
+    indices, weights = skinning_query.ComputeJointInfluences()
+    indices = np.asarray(indices, dtype=np.int32).reshape(-1, k)
+    weights = np.asarray(weights, dtype=np.float64).reshape(-1, k)
+    if indices.shape[0] == 1 and rest.shape[0] != 1:
+        # Constant interpolation: one set of influences for the whole mesh.
+        indices = np.repeat(indices, rest.shape[0], axis=0)
+        weights = np.repeat(weights, rest.shape[0], axis=0)
+    mapper = skinning_query.GetJointMapper()
+    if mapper and not mapper.IsIdentity():
+        indices = _remap(indices, mapper, len(skel_query.GetJointOrder()))
+    totals = weights.sum(axis=1, keepdims=True)
+    weights = np.where(totals > 0, weights / np.where(totals > 0, totals, 1.0), weights)
+
+    skel_prim = skel_query.GetSkeleton().GetPrim()
+    xforms = UsdGeom.XformCache()
+    transforms = []
+    for t in times:
+        code = Usd.TimeCode(float(t))
+        skin_xf = np.asarray(skel_query.ComputeSkinningTransforms(code), dtype=np.float64).reshape(-1, 4, 4)
+        xforms.SetTime(code)
+        to_world = np.array(xforms.GetLocalToWorldTransform(skel_prim), dtype=np.float64)
+        transforms.append(np.swapaxes(skin_xf @ to_world, -1, -2))
+    transforms = np.stack(transforms)
+
+    order = [str(j) for j in skel_query.GetJointOrder()]
+    parents = np.asarray(skel_query.GetTopology().GetParentIndices(), dtype=np.int32)
+    bind_world = np.swapaxes(
+        np.asarray(skel_query.GetSkeleton().GetBindTransformsAttr().Get(), dtype=np.float64).reshape(-1, 4, 4), -1, -2
+    )
+    names = [Tf.MakeValidIdentifier(p.rsplit("/", 1)[-1]) for p in order]
+    skinning = Skinning(rest=rest, indices=indices, weights=weights, transforms=transforms)
+    counts = np.asarray(geom.GetFaceVertexCountsAttr().Get() or [], dtype=np.int32)
+    faces = np.asarray(geom.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int32)
+    anim = MeshAnimation(
+        rest=rest,
+        frames=skinning.skin().astype(np.float32),
+        face_counts=counts,
+        face_indices=faces,
+        time_codes=times,
+        time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
+        up_axis=str(UsdGeom.GetStageUpAxis(stage)),
+        meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+        name=Tf.MakeValidIdentifier(root.GetPrim().GetName()),
+        source=where,
+        mesh_path=str(prim.GetPath()),
+    )
+    return Decomposition(anim, skinning, Skeleton(names, parents, bind_world), {})
+
+
+def _remap(indices: np.ndarray, mapper, joint_count: int) -> np.ndarray:
+    """Mesh-local joint indices (the mesh's own skel:joints order) to skeleton order.
+
+    The binding's mapper carries skeleton-ordered data to the mesh's order, so
+    remapping ``arange(joint_count)`` gives, per mesh joint, its skeleton index.
+    """
+    lookup = np.asarray(mapper.Remap(Vt.IntArray.FromNumpy(np.arange(joint_count, dtype=np.int32))), dtype=np.int32)
+    return lookup[np.clip(indices, 0, max(lookup.size - 1, 0))]
