@@ -1,0 +1,73 @@
+"""What every command shares: options, output checks, progress, summaries."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+PROG = "warpskin"
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """``--device``, ``--quiet``, ``--json``, ``--debug``."""
+    p.add_argument("--device", default="cpu", help="Warp device: cpu (default) or cuda:0")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    p.add_argument("--debug", action="store_true", help="show tracebacks and Warp's own messages")
+
+
+def check_outputs(args) -> tuple[Path, Path | None]:
+    """Refuse bad ``-o`` / ``--report`` paths before any work (OUT must not be IN)."""
+    from ..io.atomic import check_output_path
+
+    out = check_output_path(args.output, inputs=(args.input,))
+    report = None
+    if args.report:
+        report = check_output_path(args.report, inputs=(args.input, args.output), extensions=(".json",))
+    return out, report
+
+
+def write_json(data: dict, path: Path) -> None:
+    """Write ``data`` as JSON, atomically."""
+    from ..io.atomic import atomic_output
+
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def summary(args, report: dict, out: Path) -> None:
+    """The run's one summary line (or one JSON object with ``--json``) on stdout."""
+    if args.json:
+        keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device")
+        print(json.dumps({k: report[k] for k in keys} | {"output": str(out)}))
+    elif not args.quiet:
+        print(
+            f"{PROG}: E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
+            f"{report['bones']} bones x {report['max_influences']} influences, {report['iterations']} iterations, "
+            f"{report['seconds']:.2f} s on {report['device']} -> {out}"
+        )
+
+
+class Progress:
+    """A tqdm bar on stderr showing the iteration and the current E_RMS (terminals only:
+    logs and pipes get the summary line alone)."""
+
+    def __init__(self, total: int, enabled: bool, desc: str = "decompose"):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=total, desc=desc, unit="it", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None
+            )
+
+    def update(self, iteration: int, e_rms: float) -> None:
+        if self.bar is not None:
+            self.bar.update(iteration - self.bar.n)
+            self.bar.set_postfix_str(f"E_RMS {e_rms:.4f}", refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

@@ -1,0 +1,85 @@
+"""``warpskin decompose``: animated mesh -> UsdSkel asset (SSDR)."""
+
+from __future__ import annotations
+
+import time
+
+from ..errors import InputError
+from .common import Progress, add_common, check_outputs, summary, write_json
+
+
+def register(sub) -> None:
+    d = sub.add_parser(
+        "decompose",
+        help="animated mesh -> UsdSkel asset (bones, weights, bone animation)",
+        description=(
+            "Fit linear blend skinning to an animated mesh: B rigid bones moving per frame and "
+            "at most K weights per vertex (non-negative, summing to one), then write a UsdSkel "
+            "stage (SkelRoot, Skeleton, SkelAnimation, skinned mesh) that plays in any USD viewer."
+        ),
+        epilog=(
+            "Quality is E_RMS = 1000 * RMS vertex error / rest bounding-box diagonal (the SSDR "
+            "paper's measure). Example: warpskin decompose usd_samples/creature.usdc -o creature_skin.usda "
+            "--bones 14 --report report.json"
+        ),
+    )
+    d.add_argument("input", help="animated mesh: .usd/.usda/.usdc/.usdz, or a folder / glob of .obj/.ply/.off frames")
+    d.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
+    d.add_argument("--bones", type=int, default=20, help="number of bones B (default 20)")
+    d.add_argument("--max-influences", type=int, default=4, help="most bones per vertex K (default 4)")
+    d.add_argument("--iterations", type=int, default=30, help="most solver rounds (default 30)")
+    d.add_argument(
+        "--tolerance",
+        type=float,
+        default=1e-3,
+        help="stop when a round lowers the squared error by less than this fraction (default 1e-3)",
+    )
+    d.add_argument("--seed", type=int, default=0, help="seed of the initial clustering (default 0)")
+    d.add_argument("--mesh", help="prim path of the mesh when the stage has several animated meshes")
+    d.add_argument("--rest-frame", type=int, help="use this frame (0-based) as rest pose instead of the mesh's default points")
+    d.add_argument("--fps", type=float, default=24.0, help="frame rate of an OBJ/PLY/OFF sequence (default 24)")
+    d.add_argument("--report", help="also write the figures of the run to this JSON file")
+    add_common(d)
+    d.set_defaults(func=run)
+
+
+def run(args) -> int:
+    start = time.perf_counter()
+    if args.bones < 1:
+        raise InputError(f"--bones must be at least 1, got {args.bones}")
+    if args.max_influences < 1:
+        raise InputError(f"--max-influences must be at least 1, got {args.max_influences}")
+    if args.iterations < 1:
+        raise InputError(f"--iterations must be at least 1, got {args.iterations}")
+    out, report_path = check_outputs(args)
+
+    from ..device import init_warp
+    from ..io import load_animation, write_usd
+    from ..ssdr import check_problem, decompose
+
+    init_warp(args.device)
+    anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
+    check_problem(anim, args.bones, args.max_influences)
+    progress = Progress(args.iterations, enabled=not (args.quiet or args.json))
+    try:
+        result = decompose(
+            anim,
+            bones=args.bones,
+            max_influences=args.max_influences,
+            iterations=args.iterations,
+            tolerance=args.tolerance,
+            device=args.device,
+            seed=args.seed,
+            callback=progress.update,
+        )
+    finally:
+        progress.close()
+    write_usd(result, out)
+    report = dict(result.report)
+    report["input"] = str(args.input)
+    report["output"] = str(out)
+    report["seconds"] = time.perf_counter() - start
+    if report_path is not None:
+        write_json(report, report_path)
+    summary(args, report, out)
+    return 0
