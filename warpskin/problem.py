@@ -131,6 +131,37 @@ class TransformFitter:
         self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
         self.segments = None
 
+    def moments(
+        self, indices: wp.array, weights: wp.array, bone_count: int, subspace: "Subspace | None" = None
+    ) -> None:
+        """Moment tables of the given sparse weights (``pair_mom`` is then readable).
+
+        With ``subspace``, the frame moments are those of the subspace-projected
+        frames: O(N r) instead of O(N T), close enough for the clustering.
+        """
+        data = self.data
+        self.segments = build_segments(indices, weights, bone_count, out=self.segments)
+        self._frame = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
+        self._pair = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
+        self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair)
+        self._counts, self._neighbours = km.pair_neighbours(
+            self._pair,
+            self.counts if bone_count == self.counts.shape[0] else None,
+            self.neighbours if bone_count == self.neighbours.shape[0] else None,
+        )
+        if subspace is None:
+            self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=self._frame)
+        else:
+            self._frame = kss.subspace_frame_moments(
+                subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
+            )
+
+    def update(self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None) -> None:
+        """Gauss-Seidel transform update from the last :meth:`moments` (columns [0, bone_count))."""
+        kt.update_transforms(
+            self._frame, self._pair, self._counts, self._neighbours, transforms, sweeps=sweeps, joints=joints
+        )
+
     def fit(
         self,
         indices: wp.array,
@@ -140,29 +171,10 @@ class TransformFitter:
         sweeps: int,
         subspace: "Subspace | None" = None,
     ) -> None:
-        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns).
-
-        With ``subspace``, the frame moments are those of the subspace-projected
-        frames: O(N r) instead of O(N T), close enough for the clustering.
-        """
-        data = self.data
-        self.segments = build_segments(indices, weights, bone_count, out=self.segments)
-        frame_mom = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
-        pair_mom = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
-        pair_mom = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=pair_mom)
-        counts, neighbours = km.pair_neighbours(
-            pair_mom,
-            self.counts if bone_count == self.counts.shape[0] else None,
-            self.neighbours if bone_count == self.neighbours.shape[0] else None,
-        )
-        if subspace is None:
-            frame_mom = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=frame_mom)
-        else:
-            frame_mom = kss.subspace_frame_moments(
-                subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=frame_mom
-            )
-        # Only columns [0, bone_count) are read or written: the clustering grows into the array.
-        kt.update_transforms(frame_mom, pair_mom, counts, neighbours, transforms, sweeps=sweeps)
+        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns:
+        the clustering grows into the array)."""
+        self.moments(indices, weights, bone_count, subspace)
+        self.update(transforms, sweeps)
 
 
 def identity_transforms(frame_count: int, bone_count: int, device) -> wp.array:

@@ -56,6 +56,7 @@ def _screen_bones(
     gram_q: wp.array2d(dtype=wp.mat44d),
     bone_count: int,
     rank: int,
+    alive: wp.array(dtype=wp.int32),
     out: wp.array2d(dtype=wp.int32),
 ):
     # The out.shape[1] bones with the smallest approximate single-bone error
@@ -69,6 +70,8 @@ def _screen_bones(
         out[i, s] = -1
     errs = _vec8d()
     for b in range(bone_count):
+        if alive[b] == 0:
+            continue
         acc = wp.vec4()
         for k in range(rank):
             acc += coeffs[i, k] * bone_basis[b, k]
@@ -261,17 +264,20 @@ def seed_distance(coeffs, rest, labels, seed_of_label, out):
     launch(_seed_distance, dim=rest.shape[0], inputs=[coeffs, rest, labels, seed_of_label, out], device=rest.device)
 
 
-def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None):
+def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None, alive=None):
     """Per vertex, the ``out.shape[1]`` (<= 8) bones that alone fit it best, approximately.
 
-    ``rank`` uses only the leading directions of the subspace (default: all).
+    ``rank`` uses only the leading directions of the subspace (default: all);
+    bones with ``alive[b] == 0`` are skipped.
     """
+    if alive is None:
+        alive = wp.ones(max(bone_count, 1), dtype=wp.int32, device=rest.device)
     if out.shape[1] > 8:
         raise ValueError(f"at most 8 bones per vertex, asked for {out.shape[1]}")
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     launch(
         _screen_bones,
         dim=rest.shape[0],
-        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, out],
+        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, alive, out],
         device=rest.device,
     )

@@ -10,6 +10,9 @@ Frames are independent: one thread each.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
 import warp as wp
 
 from .launch import launch
@@ -67,6 +70,10 @@ def _update_transforms(
     pair_mom: wp.array2d(dtype=wp.mat44d),
     neighbour_counts: wp.array(dtype=wp.int32),
     neighbours: wp.array2d(dtype=wp.int32),
+    joint_offsets: wp.array(dtype=wp.int32),
+    joint_points: wp.array(dtype=wp.vec3d),
+    joint_other: wp.array(dtype=wp.int32),
+    joint_weight: wp.array(dtype=wp.float64),
     sweeps: int,
     proximal: wp.float64,
     min_mass: wp.float64,
@@ -82,6 +89,16 @@ def _update_transforms(
                 for n in range(neighbour_counts[j]):
                     k = neighbours[j, n]
                     x = x - transforms[t, k] * pair_mom[k, j]
+                # Joint constraints (skeleton extraction): joint o of bone j should land
+                # where the bone across the joint takes it, M_tj o ~ M_tk o; each is one
+                # more weighted correspondence in the absolute orientation.
+                for e in range(joint_offsets[j], joint_offsets[j + 1]):
+                    o = joint_points[e]
+                    oh = wp.vec4d(o[0], o[1], o[2], wp.float64(1.0))
+                    target = wp.transform_point(transforms[t, joint_other[e]], o)
+                    lam = joint_weight[e]
+                    x = x + lam * wp.outer(wp.vec4d(target[0], target[1], target[2], wp.float64(0.0)), oh)
+                    pjj = pjj + lam * wp.outer(oh, oh)
                 transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
 
 
@@ -94,12 +111,73 @@ def update_transforms(
     sweeps: int = 1,
     proximal: float = 1e-7,
     min_mass: float = 1e-12,
+    joints: "JointConstraints | None" = None,
 ) -> wp.array:
-    """Update ``transforms`` [T, B] in place; bones with ``sum w^2 <= min_mass`` keep theirs."""
+    """Update ``transforms`` [T, B] in place; bones with ``sum w^2 <= min_mass`` keep theirs.
+
+    ``joints`` (optional) adds the skeleton's joint constraints (see :class:`JointConstraints`).
+    """
+    if joints is None:
+        joints = JointConstraints.empty(frame_mom.shape[1], transforms.device)
     launch(
         _update_transforms,
         dim=transforms.shape[0],
-        inputs=[frame_mom, pair_mom, neighbour_counts, neighbours, sweeps, proximal, min_mass, transforms],
+        inputs=[
+            frame_mom, pair_mom, neighbour_counts, neighbours,
+            joints.offsets, joints.points, joints.other, joints.weight,
+            sweeps, proximal, min_mass, transforms,
+        ],
         device=transforms.device,
     )
     return transforms
+
+
+@dataclass
+class JointConstraints:
+    """Per bone, the joints it shares with other bones (CSR by bone).
+
+    Bone j's entries ``offsets[j]:offsets[j + 1]`` each hold a rest joint
+    position ``points[e]``, the bone ``other[e]`` across that joint, and the
+    constraint weight ``weight[e]`` (lambda, in units of vertex weight^2).
+    """
+
+    offsets: wp.array
+    points: wp.array
+    other: wp.array
+    weight: wp.array
+
+    @staticmethod
+    def empty(bone_count: int, device) -> "JointConstraints":
+        return JointConstraints(
+            offsets=wp.zeros(bone_count + 1, dtype=wp.int32, device=device),
+            points=wp.zeros(1, dtype=wp.vec3d, device=device),
+            other=wp.zeros(1, dtype=wp.int32, device=device),
+            weight=wp.zeros(1, dtype=wp.float64, device=device),
+        )
+
+    @staticmethod
+    def from_edges(bone_count: int, parents, positions, weights, device) -> "JointConstraints":
+        """Constraints of a tree: child k's joint ``positions[k]`` ties it to ``parents[k]`` (both ways).
+
+        Args:
+            parents: [B] parent bone per bone, -1 for roots.
+            positions: [B, 3] rest position of each bone's joint to its parent.
+            weights: [B] lambda of each joint.
+        """
+        parents = np.asarray(parents).reshape(-1)
+        child = np.flatnonzero(parents >= 0)
+        owner = np.concatenate([child, parents[child]])
+        other = np.concatenate([parents[child], child])
+        points = np.concatenate([positions[child], positions[child]])
+        lam = np.concatenate([weights[child], weights[child]])
+        order = np.argsort(owner, kind="stable")
+        counts = np.bincount(owner, minlength=bone_count)
+        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        if order.size == 0:
+            return JointConstraints.empty(bone_count, device)
+        return JointConstraints(
+            offsets=wp.array(offsets, dtype=wp.int32, device=device),
+            points=wp.array(points[order], dtype=wp.vec3d, device=device),
+            other=wp.array(other[order].astype(np.int32), dtype=wp.int32, device=device),
+            weight=wp.array(lam[order].astype(np.float64), dtype=wp.float64, device=device),
+        )

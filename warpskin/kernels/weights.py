@@ -168,6 +168,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         old_indices: wp.array2d(dtype=wp.int32),
         old_weights: wp.array2d(dtype=wp.float64),
         adj_weights: wp.array(dtype=wp.float64),
+        alive: wp.array(dtype=wp.int32),
         rank: int,
         ridge_rel: wp.float64,
         new_indices: wp.array2d(dtype=wp.int32),
@@ -182,7 +183,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # Gather candidates: own bones first (they always enter the solve), then
         # neighbours' bones, then the extra list; no duplicates, at most C.
         for s in range(k_count):
-            if old_weights[i, s] > wp.float64(0.0):
+            if old_weights[i, s] > wp.float64(0.0) and alive[old_indices[i, s]] != 0:
                 b = old_indices[i, s]
                 dup = int(0)
                 for c in range(n_cand):
@@ -195,7 +196,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         for e in range(adj_offsets[i], adj_offsets[i + 1]):
             nb = adj[e]
             for s in range(k_count):
-                if old_weights[nb, s] > wp.float64(0.0) and n_cand < C:
+                if old_weights[nb, s] > wp.float64(0.0) and n_cand < C and alive[old_indices[nb, s]] != 0:
                     b = old_indices[nb, s]
                     dup = int(0)
                     for c in range(n_cand):
@@ -206,7 +207,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
                         n_cand += 1
         for s in range(extra.shape[1]):
             b = extra[i, s]
-            if b >= 0 and n_cand < C:
+            if b >= 0 and n_cand < C and alive[b] != 0:
                 dup = int(0)
                 for c in range(n_cand):
                     if cand[c] == b:
@@ -380,15 +381,21 @@ def solve_weights(
     ridge_rel: float = 1e-10,
     cand_size: int = 24,
     rank: int | None = None,
+    alive=None,
 ):
-    """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N]."""
+    """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N].
+
+    ``alive`` (int32 [B], optional): bones with 0 are never candidates (pruned bones).
+    """
     kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
+    if alive is None:
+        alive = wp.ones(transforms.shape[1], dtype=wp.int32, device=rest.device)
     launch(
         kernel,
         dim=rest.shape[0],
         inputs=[
             frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
-            old_indices, old_weights, adj_weights,
+            old_indices, old_weights, adj_weights, alive,
             coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1]), ridge_rel,
             new_indices, new_weights, errors,
         ],
