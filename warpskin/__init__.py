@@ -4,6 +4,7 @@ Public API (imported lazily so that ``import warpskin`` stays light):
 
 * :func:`load_animation` - a USD stage or an OBJ/PLY/OFF sequence to a :class:`MeshAnimation`.
 * :func:`decompose` - SSDR: bones, transforms and K-sparse weights.
+* :func:`extract_skeleton` - a joint hierarchy with smooth weights (Le & Deng 2014).
 * :func:`write_usd` - a :class:`Decomposition` to a UsdSkel stage.
 """
 
@@ -24,6 +25,7 @@ _LAZY = {
     "load_animation": "warpskin.io",
     "write_usd": "warpskin.io",
     "decompose": "warpskin.ssdr",
+    "extract_skeleton": "warpskin.rig",
 }
 
 __all__ = ["InputError", "OutputError", "SolveError", "WarpskinError", *_LAZY]

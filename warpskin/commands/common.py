@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -29,6 +31,28 @@ def check_outputs(args) -> tuple[Path, Path | None]:
     return out, report
 
 
+@contextlib.contextmanager
+def native_stderr_quiet(enabled: bool = True):
+    """Send what is written to fd 2 inside the block (OpenUSD's warnings about a damaged
+    file, a library's RuntimeWarning) to /dev/null, so an error stays one line on stderr.
+
+    ``--debug`` turns it off. The run's own error line is printed after the block.
+    """
+    if not enabled:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def write_json(data: dict, path: Path) -> None:
     """Write ``data`` as JSON, atomically."""
     from ..io.atomic import atomic_output
@@ -41,11 +65,17 @@ def summary(args, report: dict, out: Path) -> None:
     """The run's one summary line (or one JSON object with ``--json``) on stdout."""
     if args.json:
         keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device")
-        print(json.dumps({k: report[k] for k in keys} | {"output": str(out)}))
+        extra = ("joints", "start_bones", "bone_length_change")
+        print(json.dumps({k: report[k] for k in keys + extra if k in report} | {"output": str(out)}))
     elif not args.quiet:
+        rig = (
+            f"{report['joints']} joints (from {report['start_bones']} bones)"
+            if "joints" in report
+            else f"{report['bones']} bones"
+        )
         print(
             f"{PROG}: E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
-            f"{report['bones']} bones x {report['max_influences']} influences, {report['iterations']} iterations, "
+            f"{rig} x {report['max_influences']} influences, {report['iterations']} iterations, "
             f"{report['seconds']:.2f} s on {report['device']} -> {out}"
         )
 

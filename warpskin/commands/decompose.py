@@ -1,11 +1,11 @@
-"""``warpskin decompose``: animated mesh -> UsdSkel asset (SSDR)."""
+"""``warpskin decompose``: animated mesh -> UsdSkel asset (SSDR; with ``--skeleton`` a joint hierarchy)."""
 
 from __future__ import annotations
 
 import time
 
 from ..errors import InputError
-from .common import Progress, add_common, check_outputs, summary, write_json
+from .common import Progress, add_common, check_outputs, native_stderr_quiet, summary, write_json
 
 
 def register(sub) -> None:
@@ -25,9 +25,21 @@ def register(sub) -> None:
     )
     d.add_argument("input", help="animated mesh: .usd/.usda/.usdc/.usdz, or a folder / glob of .obj/.ply/.off frames")
     d.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
-    d.add_argument("--bones", type=int, default=20, help="number of bones B (default 20)")
+    d.add_argument(
+        "--bones",
+        type=int,
+        default=None,
+        help="number of bones B (default 20); with --skeleton the count to start from, an upper "
+        "bound (default: chosen from the mesh size; redundant bones are pruned)",
+    )
+    d.add_argument(
+        "--skeleton",
+        action="store_true",
+        help="extract a real joint hierarchy (Le & Deng 2014): joints with parents, rest positions, "
+        "per-frame local rotations and translations, smooth weights; the joint count is found",
+    )
     d.add_argument("--max-influences", type=int, default=4, help="most bones per vertex K (default 4)")
-    d.add_argument("--iterations", type=int, default=30, help="most solver rounds (default 30)")
+    d.add_argument("--iterations", type=int, default=None, help="most solver rounds (default 30; 40 with --skeleton)")
     d.add_argument(
         "--tolerance",
         type=float,
@@ -45,26 +57,38 @@ def register(sub) -> None:
 
 def run(args) -> int:
     start = time.perf_counter()
-    if args.bones < 1:
+    if args.iterations is None:
+        args.iterations = 40 if args.skeleton else 30
+    if args.bones is None and not args.skeleton:
+        args.bones = 20
+    if args.bones is not None and args.bones < 1:
         raise InputError(f"--bones must be at least 1, got {args.bones}")
     if args.max_influences < 1:
         raise InputError(f"--max-influences must be at least 1, got {args.max_influences}")
     if args.iterations < 1:
         raise InputError(f"--iterations must be at least 1, got {args.iterations}")
+    if not args.tolerance >= 0.0:  # NaN fails too
+        raise InputError(f"--tolerance must be 0 or more, got {args.tolerance}")
+    if not 0.0 < args.fps < float("inf"):
+        raise InputError(f"--fps must be a positive number, got {args.fps}")
     out, report_path = check_outputs(args)
 
     from ..device import init_warp
     from ..io import load_animation, write_usd
+    from ..rig import default_start_bones, extract_skeleton
     from ..ssdr import check_problem, decompose
 
     init_warp(args.device)
-    anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
-    check_problem(anim, args.bones, args.max_influences)
-    progress = Progress(args.iterations, enabled=not (args.quiet or args.json))
+    with native_stderr_quiet(not args.debug):  # OpenUSD's own warnings about a damaged file
+        anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
+    bones = args.bones if args.bones is not None else default_start_bones(anim.vertex_count)
+    check_problem(anim, bones, args.max_influences)
+    progress = Progress(args.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if args.skeleton else "decompose")
+    solve = extract_skeleton if args.skeleton else decompose
     try:
-        result = decompose(
+        result = solve(
             anim,
-            bones=args.bones,
+            bones,
             max_influences=args.max_influences,
             iterations=args.iterations,
             tolerance=args.tolerance,
