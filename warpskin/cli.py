@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import traceback
 from importlib import import_module
 
@@ -19,7 +21,7 @@ from .commands.common import PROG
 from .errors import WarpskinError
 
 #: Subcommands, each a module of ``warpskin.commands`` with ``register(subparsers)``.
-COMMANDS = ("decompose",)
+COMMANDS = ("decompose", "evaluate", "info")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -56,24 +58,49 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.debug:
         os.environ["WARPSKIN_DEBUG"] = "1"
+    previous = _catch_sigterm()
     try:
         return args.func(args)
     except WarpskinError as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        # One line whatever the message holds (a path or a library message with newlines).
+        print(f"{PROG}: error: {' '.join(str(exc).splitlines())}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        # Ctrl-C, or SIGTERM (a batch system's kill): temporary files are gone by now.
         print(f"{PROG}: interrupted; no output written", file=sys.stderr)
-        return 130
+        return 143 if isinstance(exc, _Terminated) else 130
     except MemoryError:
         print(f"{PROG}: error: out of memory", file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - the contract is one line, never a traceback
         if args.debug:
             traceback.print_exc()
-        print(f"{PROG}: error: internal error: {type(exc).__name__}: {exc} (rerun with --debug)", file=sys.stderr)
+        message = " ".join(str(exc).splitlines())
+        print(f"{PROG}: error: internal error: {type(exc).__name__}: {message} (rerun with --debug)", file=sys.stderr)
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that ``finally`` blocks (temporary files) run."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
+def _catch_sigterm():
+    """Turn SIGTERM into :class:`_Terminated` for the run; returns the handler to restore (None: not set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None  # signal handlers can only be set from the main thread
+    try:
+        return signal.signal(signal.SIGTERM, _raise_terminated)
+    except (ValueError, OSError):
+        return None
 
 
 def entry() -> None:
