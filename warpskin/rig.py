@@ -409,7 +409,8 @@ def joint_solve(q: np.ndarray, prior: np.ndarray, mu: float) -> tuple[np.ndarray
     sum_t |(M_tj - M_tk)[o; 1]|^2``), the joint solves
     ``(G_3x3 + mu I) o = -G_3,4 + mu p_jk`` (Anguelov et al. use the bones'
     mean centroid as ``p_jk``; it only matters where the motion leaves the
-    joint undetermined, e.g. along a hinge's axis).
+    joint undetermined, e.g. along a hinge's axis), solved on the directions
+    the motion determines, with ``p_jk`` along the others.
 
     Args:
         q: transform Gram [B, B, 4, 4] (point rows only).
@@ -421,9 +422,17 @@ def joint_solve(q: np.ndarray, prior: np.ndarray, mu: float) -> tuple[np.ndarray
     """
     diag = np.einsum("jjab->jab", q)
     g = diag[:, None] + diag[None, :] - q - np.swapaxes(q, 0, 1)
-    a = g[..., :3, :3] + mu * np.eye(3)
-    rhs = -g[..., :3, 3] + mu * prior
-    o = np.linalg.solve(a, rhs[..., None])[..., 0]
+    # Directions the motion does not pin down (a hinge's axis, a pair that barely
+    # moves) take the prior; the others the least-squares answer. Truncating the
+    # small eigenvalues (below 1% of the largest) keeps a near-hinge joint from
+    # sliding far along its axis, which a small mu alone does not.
+    a = g[..., :3, :3]
+    values, vectors = np.linalg.eigh(a)
+    keep = values > np.maximum(1e-2 * values[..., -1:], 1e-300)
+    residual = -g[..., :3, 3] - np.einsum("jkab,jkb->jka", a, prior)
+    coords = np.einsum("jkai,jka->jki", vectors, residual)
+    step = np.where(keep, coords / np.where(keep, values + mu, 1.0), 0.0)
+    o = prior + np.einsum("jkai,jki->jka", vectors, step)
     oh = np.concatenate([o, np.ones(o.shape[:2] + (1,))], axis=-1)
     motion = np.einsum("jka,jkab,jkb->jk", oh, g, oh)
     np.fill_diagonal(motion, np.inf)
