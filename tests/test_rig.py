@@ -38,10 +38,10 @@ def matched_tree(result, truth, skeleton):
     return to_true, edges, truth_edges, np.array(errors)
 
 
-def test_chain_recovered_and_redundant_bones_pruned():
+def test_chain_recovered_and_redundant_bones_pruned(device):
     # A rigid 4-segment chain, started from twice the bones: the halves move as one.
     anim, truth, skeleton = synthetic.tube(segments=4, frames=40, max_influences=1)
-    result = extract_skeleton(anim, bones=8, iterations=40, smoothness=0.0)
+    result = extract_skeleton(anim, bones=8, iterations=40, smoothness=0.0, device=str(device))
     assert result.report["joints"] == 4
     to_true, edges, truth_edges, errors = matched_tree(result, truth, skeleton)
     assert sorted(to_true) == [0, 1, 2, 3]
@@ -64,9 +64,9 @@ def test_tree_recovered_from_an_over_complete_start():
     assert result.report["e_rms"] < 0.1
 
 
-def test_rig_contract_and_usd_round_trip(tmp_path):
+def test_rig_contract_and_usd_round_trip(tmp_path, device):
     anim, truth, skeleton = synthetic.tube(segments=3, frames=24, max_influences=2)
-    result = extract_skeleton(anim, bones=6, iterations=20)
+    result = extract_skeleton(anim, bones=6, iterations=20, device=str(device))
     sk = result.skeleton
     assert (sk.parents < np.arange(sk.joint_count)).all()  # parents first
     assert (sk.parents < 0).sum() == 1  # one root

@@ -86,6 +86,11 @@ class MeshAnimation:
             raise InputError(f"need at least 2 frames, found {self.frame_count}", where)
         if self.time_codes.shape[0] != self.frame_count:
             raise InputError("one time code per frame is required", where)
+        if not np.isfinite(self.time_codes).all():
+            raise InputError("a time code is NaN or infinite", where)
+        rate = float(self.time_codes_per_second)
+        if not 0.0 < rate < float("inf"):
+            raise InputError(f"timeCodesPerSecond must be a positive number, got {rate:g}", where)
         if not np.isfinite(self.rest).all():
             raise InputError("the rest pose has NaN or infinite points", where)
         bad = ~np.isfinite(self.frames).all(axis=(1, 2))

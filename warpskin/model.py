@@ -126,3 +126,99 @@ class Decomposition:
     skinning: Skinning
     skeleton: Skeleton
     report: dict = field(default_factory=dict)
+    #: The two-layer factors when the model came from :func:`warpskin.compress`
+    #: (``skinning`` then holds their product D·A as ordinary sparse weights).
+    two_layer: "TwoLayer | None" = None
+
+
+@dataclass
+class TwoLayer:
+    """Two-layer skinning (Le & Deng 2013): weights ``W ≈ D A`` through virtual bones.
+
+    Virtual bone v moves as the blend of master bones ``N_tv = sum_j D_jv M_tj``;
+    vertex i is skinned by two virtual bones:
+    ``v'_ti = sum_s coefficients[i, s] N_t,indices[i, s] [v_i; 1]``.
+
+    Attributes:
+        rest: rest points, shape [vertex_count, 3], float64.
+        dictionary: D, shape [bone_count, virtual_bone_count], float64; every
+            column is non-negative and sums to one.
+        indices: the two virtual bones of each vertex, shape [vertex_count, 2],
+            int32, distinct.
+        coefficients: their coefficients, shape [vertex_count, 2], float64;
+            rows sum to one, so D·A is affine and rigid motion stays exact.
+            A coefficient is 0 only where a vertex sits on one virtual bone; it
+            may be negative where D·A stays non-negative.
+        transforms: master bone skinning transforms, shape [frame_count, bone_count, 4, 4].
+    """
+
+    rest: np.ndarray
+    dictionary: np.ndarray
+    indices: np.ndarray
+    coefficients: np.ndarray
+    transforms: np.ndarray
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.rest.shape[0])
+
+    @property
+    def bone_count(self) -> int:
+        return int(self.dictionary.shape[0])
+
+    @property
+    def virtual_bone_count(self) -> int:
+        return int(self.dictionary.shape[1])
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.transforms.shape[0])
+
+    def card(self) -> int:
+        """Stored weights, card(D) + card(A): nonzeros of D plus two slots per vertex."""
+        return int(np.count_nonzero(self.dictionary)) + 2 * self.vertex_count
+
+    def dense_weights(self) -> np.ndarray:
+        """The product D·A as a dense matrix, shape [vertex_count, bone_count]."""
+        d_t = self.dictionary.T
+        a = self.coefficients
+        return a[:, 0, None] * d_t[self.indices[:, 0]] + a[:, 1, None] * d_t[self.indices[:, 1]]
+
+    def skinning(self) -> Skinning:
+        """The product D·A as ordinary sparse LBS weights (every nonzero kept, largest first)."""
+        dense = self.dense_weights()
+        dense = np.where(dense > 0.0, dense, 0.0)
+        k = max(1, int((dense > 0.0).sum(axis=1).max(initial=0)))
+        order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
+        weights = np.take_along_axis(dense, order, axis=1)
+        return Skinning(self.rest.copy(), order.astype(np.int32), weights, self.transforms.copy())
+
+    def dictionary_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """D column by column as fixed slots, largest weight first (how it is stored in USD).
+
+        Returns:
+            (joints [virtual_bone_count, c] int32, weights [virtual_bone_count, c] float64)
+            with c the most nonzeros of a column; unused slots have joint 0, weight 0.
+        """
+        d_t = np.where(self.dictionary.T > 0.0, self.dictionary.T, 0.0)
+        c = max(1, int((d_t > 0.0).sum(axis=1).max(initial=0)))
+        order = np.argsort(-d_t, axis=1, kind="stable")[:, :c]
+        weights = np.take_along_axis(d_t, order, axis=1)
+        return np.where(weights > 0.0, order, 0).astype(np.int32), weights
+
+    def virtual_transforms(self) -> np.ndarray:
+        """``N_tv = sum_j D_jv M_tj``, shape [frame_count, virtual_bone_count, 4, 4]."""
+        return np.einsum("jv,tjab->tvab", self.dictionary, self.transforms)
+
+    def skin(self) -> np.ndarray:
+        """Reconstructed poses by plain numpy two-layer skinning, shape [frame_count, vertex_count, 3].
+
+        A slow, obviously-correct reference; playback uses the Warp kernels.
+        """
+        rest_h = np.concatenate([self.rest, np.ones((self.vertex_count, 1))], axis=1)
+        virtual = self.virtual_transforms()
+        out = np.zeros((self.frame_count, self.vertex_count, 3))
+        for s in range(2):
+            m = virtual[:, self.indices[:, s], :3, :]  # [T, N, 3, 4]
+            out += self.coefficients[None, :, s, None] * np.einsum("tnij,nj->tni", m, rest_h)
+        return out

@@ -25,6 +25,7 @@ from .kernels import weights as kw
 from .metrics import stats_from_sums
 from .model import Decomposition, Skeleton, Skinning
 from .problem import TransformFitter, build_subspace, to_world, upload
+from .resources import check_decompose_memory
 
 ProgressCallback = Callable[[int, float], None]
 
@@ -96,6 +97,7 @@ def decompose(
     bones = int(bones)
     k = int(min(max_influences, bones))
     dev = init_warp(device)
+    check_decompose_memory(anim, bones, k, dev, global_candidates=global_candidates)  # before any allocation
     with wp.ScopedDevice(dev):
         phases = {}
         mark = time.perf_counter()

@@ -75,11 +75,14 @@ def run(args) -> int:
 
     from ..device import init_warp
     from ..io import load_animation, write_usd
+    from ..resources import address_space_limit
     from ..rig import default_start_bones, extract_skeleton
     from ..ssdr import check_problem, decompose
 
     init_warp(args.device)
-    with native_stderr_quiet(not args.debug):  # OpenUSD's own warnings about a damaged file
+    # Quiet: OpenUSD's own warnings about a damaged file. Capped: a damaged file that
+    # claims huge arrays fails with an error instead of meeting the OOM killer.
+    with native_stderr_quiet(not args.debug), address_space_limit():
         anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
     bones = args.bones if args.bones is not None else default_start_bones(anim.vertex_count)
     check_problem(anim, bones, args.max_influences)

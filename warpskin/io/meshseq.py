@@ -17,6 +17,7 @@ import numpy as np
 
 from ..animation import MeshAnimation
 from ..errors import InputError
+from ..resources import check_host_bytes
 
 #: File extensions read as mesh frames (lower case).
 MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".ply", ".off")
@@ -101,6 +102,8 @@ def load_mesh_sequence(
     for f, file in enumerate(files):
         vertices, faces = _read_mesh(trimesh, file)
         if frames is None:
+            what = f"reading {count} frames of {vertices.shape[0]} points"
+            check_host_bytes(12 * count * vertices.shape[0], what, os.fspath(source))
             frames = np.empty((count, vertices.shape[0], 3), dtype=np.float32)
             first_faces = faces
         elif vertices.shape[0] != frames.shape[1]:
@@ -138,11 +141,19 @@ def _read_mesh(trimesh, file: Path) -> tuple[np.ndarray, np.ndarray]:
         mesh = trimesh.load(str(file), process=False, maintain_order=True, force="mesh")
     except Exception as exc:  # trimesh raises many types for a bad file
         raise InputError(f"cannot read the mesh: {exc}".splitlines()[0], str(file)) from None
-    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int32).reshape(-1, 3)
-    if vertices.shape[0] == 0:
+    try:
+        vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int32)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"cannot read the mesh: {exc}".splitlines()[0], str(file)) from None
+    if vertices.size == 0:
         raise InputError("the file holds no vertices", str(file))
-    return vertices, faces
+    # "v 1 2" lines give trimesh 2-column vertices: refuse them, never reshape them into other points.
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise InputError(f"vertices need 3 coordinates, found an array of shape {vertices.shape}", str(file))
+    if faces.size and (faces.ndim != 2 or faces.shape[1] != 3):
+        raise InputError(f"faces need 3 vertex indices, found an array of shape {faces.shape}", str(file))
+    return vertices, faces.reshape(-1, 3)
 
 
 def _sequence_name(source: str | os.PathLike, files: list[Path]) -> str:

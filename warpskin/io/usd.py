@@ -24,8 +24,9 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 from ..animation import MeshAnimation
-from ..errors import InputError, OutputError
+from ..errors import InputError, OutputError, SolveError
 from ..model import Decomposition, Skeleton, Skinning
+from ..resources import check_host_bytes
 from .atomic import atomic_output, check_output_path
 
 #: Report figures copied onto the SkelRoot as ``warpskin:<key>`` attributes.
@@ -186,8 +187,10 @@ def _world_frames(prim: Usd.Prim, points: Usd.Attribute, times: np.ndarray, wher
         value = points.Get(code)
         if value is None:
             raise InputError(f"no points at time code {time:g} (blocked value)", where)
-        local = np.asarray(value, dtype=np.float32).reshape(-1, 3)
+        local = _points_array(value, f"the points at time code {time:g}", where)
         if frames is None:
+            what = f"reading {times.size} frames of {local.shape[0]} points"
+            check_host_bytes(12 * times.size * local.shape[0], what, where)
             frames = np.empty((times.size, local.shape[0], 3), dtype=np.float32)
         elif local.shape[0] != frames.shape[1]:
             raise InputError(
@@ -201,6 +204,32 @@ def _world_frames(prim: Usd.Prim, points: Usd.Attribute, times: np.ndarray, wher
     return frames
 
 
+def _points_array(value, what: str, where: str) -> np.ndarray:
+    """A Vt array of 3D points as float32 [N, 3]; :class:`InputError` for any other value.
+
+    A damaged file can hold a value of another type (a list op, flat floats):
+    never reshape those into points.
+    """
+    try:
+        array = np.asarray(value, dtype=np.float32)
+    except (TypeError, ValueError):
+        array = None
+    if array is None or array.ndim != 2 or array.shape[1] != 3:
+        raise InputError(f"{what} are not an array of 3D points (found {type(value).__name__})", where)
+    return array
+
+
+def _index_array(value, name: str, where: str) -> np.ndarray:
+    """A Vt int array as int32 [M]; :class:`InputError` for a value of another type."""
+    try:
+        array = np.asarray(value, dtype=np.int32)
+    except (TypeError, ValueError, OverflowError):
+        array = None
+    if array is None or array.ndim > 1:
+        raise InputError(f"{name} is not an array of integers (found {type(value).__name__})", where)
+    return array.reshape(-1)
+
+
 def _apply_gf(matrix: Gf.Matrix4d, local: np.ndarray) -> np.ndarray:
     """Points [N, 3] times a row-vector Gf matrix, in float64."""
     m = np.array(matrix, dtype=np.float64)
@@ -212,11 +241,11 @@ def _topology(geom: UsdGeom.Mesh, times: np.ndarray, where: str) -> tuple[np.nda
     arrays = []
     for attr in (geom.GetFaceVertexCountsAttr(), geom.GetFaceVertexIndicesAttr()):
         first = attr.Get(Usd.TimeCode(float(times[0])))
-        values = np.asarray(first if first is not None else [], dtype=np.int32).reshape(-1)
+        values = _index_array(first if first is not None else [], attr.GetName(), where)
         # Varying topology is rare but real (fluid sims); frames would not line up.
         for time in attr.GetTimeSamples():
             other = attr.Get(Usd.TimeCode(time))
-            if other is None or not np.array_equal(np.asarray(other, dtype=np.int32), values):
+            if other is None or not np.array_equal(_index_array(other, attr.GetName(), where), values):
                 raise InputError(f"the mesh topology ({attr.GetName()}) changes at time code {time:g}", where)
         arrays.append(values)
     return arrays[0], arrays[1]
@@ -240,7 +269,7 @@ def _rest_pose(
     value = points.Get(Usd.TimeCode.Default())
     if value is None:
         return frames[0].astype(np.float64)
-    local = np.asarray(value, dtype=np.float32).reshape(-1, 3)
+    local = _points_array(value, "the default points", where)
     if local.shape[0] != frames.shape[1]:
         raise InputError(
             f"the default points (the rest pose) have {local.shape[0]} points but the time samples have "
@@ -328,6 +357,7 @@ def write_usd(result: Decomposition, path: str | os.PathLike) -> Path:
 
     Raises:
         OutputError: bad output path (checked before any work) or the write failed.
+        SolveError: NaN or infinite weights or transforms (nothing is written).
         ValueError: inconsistent shapes, joints not parents-first, or bone
             transforms that translate/rotate/scale cannot express (shear,
             reflection).
@@ -398,6 +428,12 @@ def _check_decomposition(anim: MeshAnimation, skinning: Skinning, skeleton: Skel
         raise ValueError(f"indices {skinning.indices.shape} and weights {skinning.weights.shape} do not match")
     if skinning.vertex_count != anim.vertex_count:
         raise ValueError(f"{skinning.vertex_count} skinned vertices but the mesh has {anim.vertex_count}")
+    # A solver failure must never reach a file: refuse NaN/inf before anything is written.
+    arrays = (("rest points", skinning.rest), ("weights", skinning.weights),
+              ("bone transforms", skinning.transforms), ("bind transforms", skeleton.bind_transforms))
+    for name, values in arrays:
+        if not np.isfinite(values).all():
+            raise SolveError(f"the {name} hold NaN or infinite values; nothing was written", anim.source or None)
     parents = np.asarray(skeleton.parents).reshape(-1)
     if parents.shape[0] != bones or (parents >= np.arange(bones)).any() or (parents < -1).any():
         raise ValueError("skeleton parents must be -1 or an earlier joint (parents before children)")
@@ -620,10 +656,32 @@ _TF_MESSAGE = re.compile(r":\s*'(.*)'\s*$")
 
 
 def _tf_message(exc: Exception) -> str:
-    """The first, most specific message of a pxr ``Tf.ErrorException``, on one line."""
-    for line in str(exc).splitlines():
+    """The first, most specific message of a pxr ``Tf.ErrorException``, on one line.
+
+    A damaged text file can put bytes that are not UTF-8 into pxr's messages,
+    and then even ``str(exc)`` raises: such messages are skipped.
+    """
+    for error in getattr(exc, "args", ()):
+        try:
+            text = str(error.commentary)
+        except (AttributeError, UnicodeError):
+            continue
+        if text.strip():
+            return _one_line(text)
+    try:
+        full = str(exc)
+    except UnicodeError:
+        return "the file holds bytes that are not valid UTF-8 text"
+    for line in full.splitlines():
         found = _TF_MESSAGE.search(line)
         if found:
-            return found.group(1)
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__
+            return _one_line(found.group(1))
+    return _one_line(full) or type(exc).__name__
+
+
+def _one_line(text: str) -> str:
+    """``text`` on one line of printable characters (file contents can end up in messages)."""
+    text = "".join(c if c.isprintable() else "?" for c in " ".join(text.split()))
+    if "bad_alloc" in text:
+        text += " (out of memory: the file may be damaged and claim huge arrays)"
+    return text
