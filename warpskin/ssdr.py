@@ -54,7 +54,7 @@ def decompose(
     init_rounds: int = 10,
     global_candidates: int = 4,
     global_every: int = 2,
-    fast_init: bool = False,
+    fast_init: bool | None = None,
     screen_rank: int = 12,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
@@ -80,7 +80,8 @@ def decompose(
             bones join its weight candidates (0: mesh neighbours' bones only).
         global_every: refresh those global candidates every this many rounds.
         fast_init: fit the clustering's motions in the trajectory subspace
-            (much cheaper for long sequences; a slightly different start).
+            (much cheaper for long sequences; a slightly different start);
+            default: when vertices x frames exceeds 2e7.
         screen_rank: leading trajectory-subspace directions used to rank bones
             for a vertex (rankings only: every kept fit is exact).
         callback: called as ``callback(iteration, e_rms)`` after every round.
@@ -109,7 +110,8 @@ def decompose(
         mark = time.perf_counter()
         labels, transforms = cluster_bones(
             data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace,
-            screen_rank=screen_rank, subspace_fits=fast_init,
+            screen_rank=screen_rank,
+            subspace_fits=fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7,
         )
         wp.synchronize_device(dev)
         phases["init_seconds"] = time.perf_counter() - mark

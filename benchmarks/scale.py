@@ -1,0 +1,165 @@
+"""How warpskin's cost grows: seconds per iteration against vertices, frames and bones.
+
+Large procedural sequences (``warpskin.synthetic.articulated``: a random tree
+of bones with a quad tube each) decomposed with a fixed number of iterations
+(tolerance 0), one configuration at a time, in one process:
+
+    python benchmarks/scale.py --device cuda:0                     # the headline case + sweeps
+    python benchmarks/scale.py --device cuda:0 --only 1000000x1000x100
+    python benchmarks/scale.py --device cpu --quick                # a small CPU sweep
+
+For each run: phase seconds (upload, initialisation, iterations), seconds per
+iteration, E_RMS, peak device memory (Warp's memory pool high-water mark on
+CUDA) and a per-kernel time profile of one iteration (Warp's CUDA timing),
+with the bytes the dominant kernel must read and the bandwidth that implies.
+Writes JSON (``--out``) and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+HEADLINE = (1_000_000, 1000, 100)
+SWEEPS = {
+    "vertices": [(n, 200, 50) for n in (100_000, 250_000, 500_000, 1_000_000)],
+    "frames": [(250_000, t, 50) for t in (100, 250, 500, 1000)],
+    "bones": [(250_000, 200, b) for b in (25, 50, 100, 200)],
+}
+QUICK = {"vertices": [(n, 40, 20) for n in (5_000, 10_000, 20_000)], "frames": [(10_000, t, 20) for t in (20, 40, 80)]}
+
+
+def parse(text: str) -> tuple[int, int, int]:
+    n, t, b = (int(x) for x in text.lower().split("x"))
+    return n, t, b
+
+
+def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profile: bool) -> dict:
+    import warp as wp
+
+    import warpskin
+    from warpskin import synthetic
+
+    start = time.perf_counter()
+    anim, _, _ = synthetic.articulated(n, t, b, seed=0, max_influences=k)
+    generate = time.perf_counter() - start
+    dev = wp.get_device(device)
+    if dev.is_cuda:
+        wp.synchronize_device(dev)
+        base = wp.get_mempool_used_mem_current(dev)
+    result = warpskin.decompose(anim, b, max_influences=k, iterations=iterations, tolerance=0.0, device=device)
+    rep = result.report
+    row = {
+        "vertices": n, "frames": t, "bones": b, "max_influences": k, "iterations": rep["iterations"],
+        "e_rms": rep["e_rms"], "seconds": rep["seconds"], "generate_seconds": generate,
+        "upload_seconds": rep["upload_seconds"], "init_seconds": rep["init_seconds"],
+        "iterate_seconds": rep["iterate_seconds"],
+        "seconds_per_iteration": rep["iterate_seconds"] / max(rep["iterations"], 1),
+        "frames_gib": anim.frames.nbytes / 2**30, "device": str(dev),
+    }
+    if dev.is_cuda:
+        row["peak_device_gib"] = (wp.get_mempool_used_mem_high(dev) - base) / 2**30
+        row["device_total_gib"] = dev.total_memory / 2**30
+    if profile and dev.is_cuda:
+        row["profile"] = profile_iterations(anim, b, k, device)
+    del anim, result
+    return row
+
+
+def profile_iterations(anim, b: int, k: int, device: str) -> list[dict]:
+    """Per-kernel CUDA time over two iterations after the initialisation (Warp's timing API)."""
+    import warp as wp
+
+    import warpskin
+
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    warpskin.decompose(anim, b, max_influences=k, iterations=2, tolerance=0.0, device=device)
+    results = wp.timing_end()
+    totals: dict[str, list] = {}
+    for r in results:
+        name = r.name.split("(")[0].replace("forward kernel ", "")
+        entry = totals.setdefault(name, [0, 0.0])
+        entry[0] += 1
+        entry[1] += r.elapsed
+    bytes_frames = anim.frames.nbytes
+    rows = [{"kernel": k_, "launches": c, "ms": ms} for k_, (c, ms) in totals.items()]
+    rows.sort(key=lambda r: -r["ms"])
+    for r in rows[:3]:
+        # Every heavy kernel reads the frames once per launch: the floor of its bytes.
+        r["frames_read_gb_per_s"] = bytes_frames * r["launches"] / (r["ms"] / 1000.0) / 1e9
+    return rows
+
+
+def table(rows: list[dict], machine: str) -> str:
+    out = [
+        f"machine: {machine}",
+        "",
+        "| vertices | frames | bones | K | iterations | E_RMS | s/iteration | init s | total s | peak GPU GiB |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "error" in r:
+            out.append(f"| {r['vertices']} | {r['frames']} | {r['bones']} | | | {r['error']} | | | | |")
+            continue
+        peak = f"{r['peak_device_gib']:.1f}" if "peak_device_gib" in r else "-"
+        out.append(
+            f"| {r['vertices']:,} | {r['frames']} | {r['bones']} | {r['max_influences']} | {r['iterations']} | "
+            f"{r['e_rms']:.3f} | {r['seconds_per_iteration']:.3f} | {r['init_seconds']:.2f} | {r['seconds']:.1f} | {peak} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--max-influences", type=int, default=4)
+    p.add_argument("--only", nargs="*", help="configurations NxTxB, e.g. 1000000x1000x100")
+    p.add_argument("--sweeps", nargs="*", default=list(SWEEPS), help="which sweeps: vertices frames bones")
+    p.add_argument("--quick", action="store_true", help="small sizes (a CPU smoke run)")
+    p.add_argument("--no-headline", action="store_true")
+    p.add_argument("--profile", action="store_true", help="per-kernel CUDA times of the headline case")
+    p.add_argument("--out", type=Path, default=HERE / "results" / "scale.json")
+    args = p.parse_args(argv)
+    from compare import machine
+
+    import warpskin.device
+
+    dev = warpskin.device.init_warp(args.device)
+    name = machine() + (f", {dev.name}" if dev.is_cuda else "")
+    configs: list[tuple[tuple[int, int, int], bool]] = []
+    if args.only:
+        configs = [(parse(c), args.profile) for c in args.only]
+    else:
+        if not args.no_headline and not args.quick:
+            configs.append((HEADLINE, args.profile))
+        sweeps = QUICK if args.quick else SWEEPS
+        for s in args.sweeps:
+            configs += [(c, False) for c in sweeps.get(s, [])]
+    rows = []
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for (n, t, b), prof in configs:
+        try:
+            row = run_one(n, t, b, args.max_influences, args.iterations, args.device, prof)
+        except Exception as exc:  # report and go on: one size failing must not hide the others
+            row = {"vertices": n, "frames": t, "bones": b, "error": f"{type(exc).__name__}: {exc}"}
+        rows.append(row)
+        print(json.dumps({k: v for k, v in row.items() if k != "profile"}), flush=True)
+        if "profile" in row:
+            for r in row["profile"][:8]:
+                print("   ", r, flush=True)
+        args.out.write_text(json.dumps({"machine": name, "rows": rows}, indent=1))
+    print(table(rows, name))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(HERE))
+    sys.exit(main())
