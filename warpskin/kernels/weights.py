@@ -149,6 +149,17 @@ def _weight_kernel(solve_size: int, cand_size: int):
         return w
 
     @wp.func
+    def add_unique(cand: ivec_c, n: int, b: int):
+        # Append bone b to the first n candidates unless present or full.
+        for c in range(n):
+            if cand[c] == b:
+                return cand, n
+        if n < C:
+            cand[n] = b
+            return cand, n + 1
+        return cand, n
+
+    @wp.func
     def objective(gram: mat_s, rhs: vec_s, w: vec_s) -> wp.float64:
         return wp.dot(w, gram * w) - wp.float64(2.0) * wp.dot(rhs, w)
 
@@ -183,38 +194,21 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # Gather candidates: own bones first (they always enter the solve), then
         # neighbours' bones, then the extra list; no duplicates, at most C.
         for s in range(k_count):
-            if old_weights[i, s] > wp.float64(0.0) and alive[old_indices[i, s]] != 0:
-                b = old_indices[i, s]
-                dup = int(0)
-                for c in range(n_cand):
-                    if cand[c] == b:
-                        dup = 1
-                if dup == 0:
-                    cand[n_cand] = b
-                    n_cand += 1
+            b = old_indices[i, s]
+            if old_weights[i, s] > wp.float64(0.0) and alive[b] != 0:
+                cand, n_cand = add_unique(cand, n_cand, b)
         n_own = n_cand
         for e in range(adj_offsets[i], adj_offsets[i + 1]):
             nb = adj[e]
             for s in range(k_count):
-                if old_weights[nb, s] > wp.float64(0.0) and n_cand < C and alive[old_indices[nb, s]] != 0:
-                    b = old_indices[nb, s]
-                    dup = int(0)
-                    for c in range(n_cand):
-                        if cand[c] == b:
-                            dup = 1
-                    if dup == 0:
-                        cand[n_cand] = b
-                        n_cand += 1
+                b = old_indices[nb, s]
+                if old_weights[nb, s] > wp.float64(0.0) and alive[b] != 0:
+                    cand, n_cand = add_unique(cand, n_cand, b)
         for s in range(extra.shape[1]):
             b = extra[i, s]
-            if b >= 0 and n_cand < C and alive[b] != 0:
-                dup = int(0)
-                for c in range(n_cand):
-                    if cand[c] == b:
-                        dup = 1
-                if dup == 0:
-                    cand[n_cand] = b
-                    n_cand += 1
+            if b >= 0:
+                if alive[b] != 0:
+                    cand, n_cand = add_unique(cand, n_cand, b)
 
         v = rest[i]
         vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
