@@ -2,28 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
-import sys
 
 from .errors import InputError
-
-
-@contextlib.contextmanager
-def _native_stderr_silenced(enabled: bool):
-    """Hide what native code prints on fd 2 (Warp's "no CUDA driver" notice on CPU hosts)."""
-    if not enabled:
-        yield
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+from .stderr import silenced_stderr
 
 
 def init_warp(device: str = "cpu"):
@@ -37,7 +19,7 @@ def init_warp(device: str = "cpu"):
     debug = bool(os.environ.get("WARPSKIN_DEBUG"))
     if not debug:
         wp.config.log_level = wp.LOG_ERROR
-    with _native_stderr_silenced(not debug):
+    with silenced_stderr(not debug):
         wp.init()
     name = str(device)
     if name.startswith("cuda"):

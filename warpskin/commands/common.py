@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
 import sys
 from pathlib import Path
+
+from ..stderr import silenced_stderr
 
 PROG = "warpskin"
 
@@ -31,26 +31,8 @@ def check_outputs(args) -> tuple[Path, Path | None]:
     return out, report
 
 
-@contextlib.contextmanager
-def native_stderr_quiet(enabled: bool = True):
-    """Send what is written to fd 2 inside the block (OpenUSD's warnings about a damaged
-    file, a library's RuntimeWarning) to /dev/null, so an error stays one line on stderr.
-
-    ``--debug`` turns it off. The run's own error line is printed after the block.
-    """
-    if not enabled:
-        yield
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-        yield
-    finally:
-        sys.stderr.flush()
-        os.dup2(saved, 2)
-        os.close(saved)
+#: The commands' name for :func:`warpskin.stderr.silenced_stderr`.
+native_stderr_quiet = silenced_stderr
 
 
 def write_json(data: dict, path: Path) -> None:

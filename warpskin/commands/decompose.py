@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
+from pathlib import Path
 
 from ..errors import InputError
 from .common import Progress, add_common, check_outputs, native_stderr_quiet, summary, write_json
@@ -56,6 +58,29 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    report, out = decompose_file(args)
+    summary(args, report, out)
+    return 0
+
+
+def decompose_file(args, *, exclusive: bool = True) -> tuple[dict, Path]:
+    """What ``warpskin decompose`` does to one input, less the summary line: check the
+    options and output paths, load, solve, write OUT (and ``--report``) atomically.
+
+    ``warpskin batch`` runs it once per item (:func:`warpskin.batching.run_item`).
+
+    Args:
+        args: the parsed ``decompose`` options (an :class:`argparse.Namespace`).
+        exclusive: the process runs nothing else meanwhile, so fd 2 may be
+            silenced and the address space capped while loading (both are
+            process-wide); ``False`` in a worker that runs several items at once.
+
+    Returns:
+        The report (the dict ``--report`` writes) and OUT.
+
+    Raises:
+        WarpskinError: bad options, paths or input; a failure during the run.
+    """
     start = time.perf_counter()
     if args.iterations is None:
         args.iterations = 40 if args.skeleton else 30
@@ -82,7 +107,8 @@ def run(args) -> int:
     init_warp(args.device)
     # Quiet: OpenUSD's own warnings about a damaged file. Capped: a damaged file that
     # claims huge arrays fails with an error instead of meeting the OOM killer.
-    with native_stderr_quiet(not args.debug), address_space_limit():
+    cap = address_space_limit() if exclusive else contextlib.nullcontext()
+    with native_stderr_quiet(exclusive and not args.debug), cap:
         anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
     bones = args.bones if args.bones is not None else default_start_bones(anim.vertex_count)
     check_problem(anim, bones, args.max_influences)
@@ -108,5 +134,4 @@ def run(args) -> int:
     report["seconds"] = time.perf_counter() - start
     if report_path is not None:
         write_json(report, report_path)
-    summary(args, report, out)
-    return 0
+    return report, out

@@ -112,14 +112,22 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         if not tmp.exists():
-            raise OutputError("nothing was written", str(out))
+            raise write_failed("nothing was written", str(out))
         try:
             os.replace(tmp, out)
         except OSError as exc:
-            raise OutputError(f"cannot replace the output file: {exc.strerror or exc}", str(out)) from None
+            raise write_failed(f"cannot replace the output file: {exc.strerror or exc}", str(out)) from None
     except BaseException:
         _remove_quietly(tmp)
         raise
+
+
+def write_failed(message: str, where: str) -> OutputError:
+    """An :class:`OutputError` for a write that failed after the work was done (disk full,
+    I/O error): exit status 1, a failure during the run, unlike a path refused up front (2)."""
+    error = OutputError(message, where)
+    error.exit_code = 1
+    return error
 
 
 def _remove_quietly(path: Path) -> None:

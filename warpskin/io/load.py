@@ -50,6 +50,8 @@ def load_animation(
         InputError: unsupported input, missing or unreadable file, no or
             several animated meshes, changing topology, fewer than 2 frames,
             NaN/inf points, face indices out of range.
+        SolveError: the frames would not fit in the host memory available
+            (checked before they are allocated).
 
     Example:
         >>> anim = warpskin.load_animation("horse_gallop.usdc")  # doctest: +SKIP

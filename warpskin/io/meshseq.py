@@ -87,6 +87,7 @@ def load_mesh_sequence(
     Raises:
         InputError: no files, an unreadable file, or a file whose vertex
             count or faces differ from the first file's (named in the message).
+        SolveError: the frames would not fit in the host memory available.
     """
     import trimesh  # lazy: ~0.5 s to import, and only sequences need it
 

@@ -24,10 +24,10 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 from ..animation import MeshAnimation
-from ..errors import InputError, OutputError, SolveError
+from ..errors import InputError, SolveError
 from ..model import Decomposition, Skeleton, Skinning
 from ..resources import check_host_bytes
-from .atomic import atomic_output, check_output_path
+from .atomic import atomic_output, check_output_path, write_failed
 
 #: Report figures copied onto the SkelRoot as ``warpskin:<key>`` attributes.
 REPORT_ATTRIBUTES: tuple[str, ...] = ("e_rms", "max_error", "bones", "max_influences", "iterations", "device")
@@ -69,6 +69,7 @@ def load_usd(path: str | os.PathLike, mesh: str | None = None, rest_frame: int |
         InputError: the file is missing, empty or not USD; no (or several,
             without ``mesh``) animated meshes; fewer than 2 time samples;
             changing point counts; NaN points; bad face indices.
+        SolveError: the frames would not fit in the host memory available.
     """
     file = Path(path)
     stage = _open_stage(file)
@@ -233,7 +234,8 @@ def _index_array(value, name: str, where: str) -> np.ndarray:
 def _apply_gf(matrix: Gf.Matrix4d, local: np.ndarray) -> np.ndarray:
     """Points [N, 3] times a row-vector Gf matrix, in float64."""
     m = np.array(matrix, dtype=np.float64)
-    return local.astype(np.float64) @ m[:3, :3] + m[3, :3]
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf points are refused by validate()
+        return local.astype(np.float64) @ m[:3, :3] + m[3, :3]
 
 
 def _topology(geom: UsdGeom.Mesh, times: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -615,9 +617,9 @@ def _export(stage: Usd.Stage, out: Path) -> None:
         try:
             ok = stage.GetRootLayer().Export(str(tmp))
         except Tf.ErrorException as exc:
-            raise OutputError(f"cannot write the USD file: {_tf_message(exc)}", str(out)) from None
+            raise write_failed(f"cannot write the USD file: {_tf_message(exc)}", str(out)) from None
         if not ok:
-            raise OutputError("cannot write the USD file", str(out))
+            raise write_failed("cannot write the USD file", str(out))
 
 
 def _to_gf(matrices: np.ndarray) -> Vt.Matrix4dArray:
