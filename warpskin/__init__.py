@@ -26,6 +26,12 @@ _LAZY = {
     "write_usd": "warpskin.io",
     "decompose": "warpskin.ssdr",
     "extract_skeleton": "warpskin.rig",
+    "TwoLayer": "warpskin.model",
+    "reduce_weights": "warpskin.reduce",
+    "compress": "warpskin.compression",
+    "load_two_layer": "warpskin.io.twolayer",
+    "write_two_layer": "warpskin.io.twolayer",
+    "batch": "warpskin.batching",
 }
 
 __all__ = ["InputError", "OutputError", "SolveError", "WarpskinError", *_LAZY]

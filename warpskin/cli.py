@@ -21,7 +21,7 @@ from .commands.common import PROG
 from .errors import WarpskinError
 
 #: Subcommands, each a module of ``warpskin.commands`` with ``register(subparsers)``.
-COMMANDS = ("decompose", "evaluate", "info")
+COMMANDS = ("decompose", "evaluate", "info", "reduce", "compress", "batch")
 
 
 class _Parser(argparse.ArgumentParser):

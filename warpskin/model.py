@@ -185,13 +185,18 @@ class TwoLayer:
         return a[:, 0, None] * d_t[self.indices[:, 0]] + a[:, 1, None] * d_t[self.indices[:, 1]]
 
     def skinning(self) -> Skinning:
-        """The product D·A as ordinary sparse LBS weights (every nonzero kept, largest first)."""
+        """The product D·A as ordinary sparse LBS weights (every nonzero kept, largest first).
+
+        Entries within 1e-12 of zero (round-off) are dropped; the rest are kept
+        exactly, so ``skinning().skin()`` equals :meth:`skin`.
+        """
         dense = self.dense_weights()
-        dense = np.where(dense > 0.0, dense, 0.0)
-        k = max(1, int((dense > 0.0).sum(axis=1).max(initial=0)))
-        order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
+        dense = np.where(np.abs(dense) > 1e-12, dense, 0.0)
+        k = max(1, int((dense != 0.0).sum(axis=1).max(initial=0)))
+        order = np.argsort(-np.abs(dense), axis=1, kind="stable")[:, :k]
         weights = np.take_along_axis(dense, order, axis=1)
-        return Skinning(self.rest.copy(), order.astype(np.int32), weights, self.transforms.copy())
+        indices = np.where(weights != 0.0, order, 0).astype(np.int32)
+        return Skinning(self.rest.copy(), indices, weights, self.transforms.copy())
 
     def dictionary_slots(self) -> tuple[np.ndarray, np.ndarray]:
         """D column by column as fixed slots, largest weight first (how it is stored in USD).

@@ -22,6 +22,7 @@ import functools
 import warp as wp
 
 from .launch import launch
+from .simplex import simplex_funcs
 
 wp.set_module_options({"enable_backward": False})
 
@@ -31,122 +32,9 @@ def _weight_kernel(solve_size: int, cand_size: int):
     """Build the per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates."""
     S = solve_size
     C = cand_size
-    vec_s = wp.types.vector(length=S, dtype=wp.float64)
-    ivec_s = wp.types.vector(length=S, dtype=wp.int32)
-    mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
+    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
-
-    @wp.func
-    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64) -> vec_s:
-        # min w^T G w - 2 g^T w  s.t. sum(w) = 1 over the passive set:
-        # w = G^-1 (g - lam 1), lam from the constraint; Cholesky of the m x m
-        # passive block only (m is usually 1-4).
-        idx = ivec_s()
-        m = int(0)
-        for r in range(S):
-            if passive[r] != 0:
-                idx[m] = r
-                m += 1
-        low = mat_s()
-        for c in range(m):
-            d = gram[idx[c], idx[c]] + ridge
-            for k in range(c):
-                d -= low[c, k] * low[c, k]
-            d = wp.sqrt(wp.max(d, ridge))
-            low[c, c] = d
-            for r in range(c + 1, m):
-                x = gram[idx[r], idx[c]]
-                for k in range(c):
-                    x -= low[r, k] * low[c, k]
-                low[r, c] = x / d
-        y1 = vec_s()
-        y2 = vec_s()
-        for r in range(m):
-            x1 = rhs[idx[r]]
-            x2 = wp.float64(1.0)
-            for k in range(r):
-                x1 -= low[r, k] * y1[k]
-                x2 -= low[r, k] * y2[k]
-            y1[r] = x1 / low[r, r]
-            y2[r] = x2 / low[r, r]
-        s1 = wp.float64(0.0)
-        s2 = wp.float64(0.0)
-        for rr in range(m):
-            r = m - 1 - rr
-            x1 = y1[r]
-            x2 = y2[r]
-            for k in range(r + 1, m):
-                x1 -= low[k, r] * y1[k]
-                x2 -= low[k, r] * y2[k]
-            # Back substitution in place: y now holds the solution from r on.
-            y1[r] = x1 / low[r, r]
-            y2[r] = x2 / low[r, r]
-            s1 += y1[r]
-            s2 += y2[r]
-        lam = (s1 - wp.float64(1.0)) / s2
-        out = vec_s()
-        for r in range(m):
-            out[idx[r]] = y1[r] - lam * y2[r]
-        return out
-
-    @wp.func
-    def simplex_qp(gram: mat_s, rhs: vec_s, allowed: ivec_s, ridge: wp.float64, tol: wp.float64) -> vec_s:
-        # Active set on {w >= 0, sum w = 1}, started from the best single bone.
-        best = int(-1)
-        best_val = wp.float64(0.0)
-        for c in range(S):
-            if allowed[c] != 0:
-                val = gram[c, c] - wp.float64(2.0) * rhs[c]
-                if best < 0 or val < best_val:
-                    best = c
-                    best_val = val
-        w = vec_s()
-        passive = ivec_s()
-        if best < 0:
-            return w
-        w[best] = wp.float64(1.0)
-        passive[best] = 1
-        for outer in range(2 * S + 2):
-            # Multiplier of sum(w) = 1 from the passive set; KKT: grad_c + lam >= 0.
-            grad = gram * w - rhs
-            lam = wp.float64(0.0)
-            n_passive = wp.float64(0.0)
-            for c in range(S):
-                if passive[c] != 0:
-                    lam -= grad[c]
-                    n_passive += wp.float64(1.0)
-            lam = lam / n_passive
-            enter = int(-1)
-            worst = -tol
-            for c in range(S):
-                if allowed[c] != 0 and passive[c] == 0:
-                    mu = grad[c] + lam
-                    if mu < worst:
-                        worst = mu
-                        enter = c
-            if enter < 0:
-                break
-            passive[enter] = 1
-            for inner in range(S + 1):
-                z = equality_solve(gram, rhs, passive, ridge)
-                feasible = int(1)
-                alpha = wp.float64(1.0)
-                for c in range(S):
-                    if passive[c] != 0 and z[c] <= wp.float64(0.0):
-                        feasible = 0
-                        step = w[c] / (w[c] - z[c])
-                        alpha = wp.min(alpha, step)
-                if feasible != 0:
-                    w = z
-                    break
-                for c in range(S):
-                    if passive[c] != 0:
-                        w[c] = w[c] + alpha * (z[c] - w[c])
-                        if w[c] <= wp.float64(1e-14):
-                            w[c] = wp.float64(0.0)
-                            passive[c] = 0
-        return w
 
     @wp.func
     def add_unique(cand: ivec_c, n: int, b: int):
@@ -158,10 +46,6 @@ def _weight_kernel(solve_size: int, cand_size: int):
             cand[n] = b
             return cand, n + 1
         return cand, n
-
-    @wp.func
-    def objective(gram: mat_s, rhs: vec_s, w: vec_s) -> wp.float64:
-        return wp.dot(w, gram * w) - wp.float64(2.0) * wp.dot(rhs, w)
 
     @wp.kernel
     def solve_weights(

@@ -1,0 +1,74 @@
+"""``warpskin reduce``: a UsdSkel asset -> the same rig with at most K influences per vertex."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from ..errors import InputError
+from .common import PROG, add_common, check_outputs, native_stderr_quiet, write_json
+
+
+def register(sub) -> None:
+    r = sub.add_parser(
+        "reduce",
+        help="UsdSkel asset -> the same rig with at most K influences per vertex (weights re-solved)",
+        description=(
+            "Weight reduction: keep the rig's skeleton and animation, and re-solve every vertex's "
+            "skinning weights (non-negative, summing to one, at most K nonzeros) so that the mesh "
+            "deforms over the animation as closely as possible to the input rig. Plain truncation "
+            "(the K largest weights, renormalised) is the baseline, reported beside it."
+        ),
+        epilog=(
+            "IN is any UsdSkel-skinned asset (a mesh bound to a Skeleton with a SkelAnimation), "
+            "written by warpskin or another tool. E_RMS is measured against IN's own deformation "
+            "(1000 * RMS vertex error / rest bounding-box diagonal). Example: warpskin reduce "
+            "usd_samples/creature_dense.usdc -o creature_k4.usda --max-influences 4"
+        ),
+    )
+    r.add_argument("input", help="a UsdSkel-skinned asset (.usd/.usda/.usdc/.usdz)")
+    r.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
+    r.add_argument("--max-influences", type=int, required=True, help="most bones per vertex K")
+    r.add_argument("--mesh", help="prim path of the skinned mesh when the stage has several")
+    r.add_argument("--report", help="also write the figures of the run to this JSON file")
+    add_common(r)
+    r.set_defaults(func=run)
+
+
+def run(args) -> int:
+    start = time.perf_counter()
+    if args.max_influences < 1:
+        raise InputError(f"--max-influences must be at least 1, got {args.max_influences}")
+    out, report_path = check_outputs(args)
+
+    from ..device import init_warp
+    from ..io import write_usd
+    from ..io.skinned import load_skinned
+    from ..reduce import check_rig, reduce_weights
+
+    init_warp(args.device)
+    with native_stderr_quiet(not args.debug):
+        rig = load_skinned(args.input, mesh=args.mesh)
+    check_rig(rig)
+    result = reduce_weights(rig, args.max_influences, device=args.device)
+    write_usd(result, out)
+    report = dict(result.report)
+    report["input"] = str(args.input)
+    report["output"] = str(out)
+    report["seconds"] = time.perf_counter() - start
+    if report_path is not None:
+        write_json(report, report_path)
+    if args.json:
+        keys = (
+            "e_rms", "max_error", "truncation_e_rms", "truncation_max_error", "vertices", "frames", "bones",
+            "max_influences", "input_max_influences", "seconds", "device",
+        )
+        print(json.dumps({k: report[k] for k in keys} | {"output": str(out)}))
+    elif not args.quiet:
+        print(
+            f"{PROG}: E_RMS {report['e_rms']:.4f} (truncation {report['truncation_e_rms']:.4f}), "
+            f"max error {report['max_error']:.3f} (truncation {report['truncation_max_error']:.3f}), "
+            f"{report['bones']} bones x {report['max_influences']} influences "
+            f"(from {report['input_max_influences']}), {report['seconds']:.2f} s on {report['device']} -> {out}"
+        )
+    return 0

@@ -1,0 +1,1005 @@
+"""Part III kernels: skinning playback (dense, K-sparse, two-layer) and the two-layer solver.
+
+Playback (float32, as an engine would run it; one thread per (frame, vertex)):
+
+* :func:`dense_lbs` - ``v'_ti = sum_j W_ij M_tj ṽ_i`` over all B bones.
+* :func:`sparse_lbs` - the same over K (index, weight) slots per vertex.
+* :func:`blend_virtual_bones` then :func:`two_layer_lbs` - per frame the
+  virtual bone transforms ``N_tv = sum_j D_jv M_tj`` (one thread per (t, v),
+  D stored as c (joint, weight) slots per virtual bone), then two transforms
+  per vertex: ``v'_ti = a_i0 N_t,u_i0 ṽ_i + a_i1 N_t,u_i1 ṽ_i``.
+
+Two-layer solver (float64). The fit of ``W ≈ D A`` is measured per vertex in
+a metric G_i (B x B): ``e_i = (w_i - D a_i)^T G_i (w_i - D a_i)``. With
+``G_i[j, k] = ṽ_i^T Q_jk ṽ_i`` and ``Q_jk = sum_t M_tj^T M_tk`` this is the
+squared deformation error of the vertex over the animation; with
+``Q_jk = δ_jk e_33`` it is the plain weight error ``|w_i - D a_i|^2``. Nothing
+here touches the frames:
+
+* :func:`rig_products` - ``y_i = G_i w_i`` [N, B] and ``w_i^T G_i w_i`` [N], once.
+* :func:`virtual_gram` - ``Qv_ab = sum_jk D_ja D_kb Q_jk`` [V, V], so that
+  ``d_a^T G_i d_b = ṽ_i^T Qv_ab ṽ_i`` and ``d_a^T G_i w_i = d_a . y_i``.
+* :func:`solve_coefficients` - A, one thread per vertex: over pairs of
+  candidate virtual bones (its own, its mesh neighbours', the best single
+  ones), the exact minimiser of the 2-unknown affine problem
+  ``a = (s, 1 - s)``: a 1-D quadratic, clamped to the interval where
+  ``s d_a + (1 - s) d_b >= 0`` (or to [0, 1]).
+* :func:`dictionary_sums` then :func:`dictionary_step` - D, the online
+  dictionary update generalised to the metric: with
+  ``Φ_ab = sum_i a_ia a_ib ṽ_i ṽ_i^T`` (4x4, the paper's Φ per pair) and
+  ``γ_a = sum_i a_ia y_i`` (its Γ), column a minimises
+  ``d^T H_a d - 2 h_a^T d`` with ``H_a[p, q] = <Q_pq, Φ_aa>`` and
+  ``h_a[p] = γ_a[p] - sum_{b != a} sum_q D_qb <Q_pq, Φ_ab>``, exactly, over
+  the simplex (non-negative, sums to 1: affine), at most c nonzeros. All
+  columns are solved at once from the same D (Jacobi); the joint step
+  ``D + α Δ`` takes the exact minimiser ``α`` of the (quadratic) objective
+  along Δ, in [0, 1], so the objective never rises and D stays feasible.
+
+Sums over vertices go through the slots grouped by virtual bone (segments),
+one thread per virtual bone: deterministic, no atomics.
+
+Weight reduction: :func:`best_subsets` tries, per vertex, every K-subset of
+its own bones (an exact simplex QP each, in the metric G_i) and keeps the
+best answer against an incumbent.
+"""
+
+
+import functools
+
+import warp as wp
+
+from .launch import launch
+from .simplex import simplex_funcs
+
+wp.set_module_options({"enable_backward": False})
+
+#: Most candidates per vertex in the coefficient solve.
+CANDIDATES = 32
+
+_vec8d = wp.types.vector(length=8, dtype=wp.float64)
+
+# ----------------------------------------------------------------- playback
+
+
+@wp.kernel
+def _dense_lbs(
+    offset: int,
+    rest: wp.array(dtype=wp.vec3),
+    weights: wp.array2d(dtype=wp.float32),
+    transforms: wp.array2d(dtype=wp.mat44),
+    out: wp.array2d(dtype=wp.vec3),
+):
+    t, i = wp.tid()
+    t += offset
+    v = rest[i]
+    p = wp.vec3()
+    for j in range(weights.shape[1]):
+        p += weights[i, j] * wp.transform_point(transforms[t, j], v)
+    out[t, i] = p
+
+
+@wp.kernel
+def _sparse_lbs(
+    offset: int,
+    rest: wp.array(dtype=wp.vec3),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    transforms: wp.array2d(dtype=wp.mat44),
+    out: wp.array2d(dtype=wp.vec3),
+):
+    t, i = wp.tid()
+    t += offset
+    v = rest[i]
+    p = wp.vec3()
+    for s in range(indices.shape[1]):
+        p += weights[i, s] * wp.transform_point(transforms[t, indices[i, s]], v)
+    out[t, i] = p
+
+
+@wp.kernel
+def _blend_virtual(
+    offset: int,
+    joints: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    transforms: wp.array2d(dtype=wp.mat44),
+    out: wp.array2d(dtype=wp.mat44),
+):
+    t, v = wp.tid()
+    t += offset
+    m = wp.mat44()
+    for s in range(joints.shape[1]):
+        w = weights[v, s]
+        if w != 0.0:
+            m += w * transforms[t, joints[v, s]]
+    out[t, v] = m
+
+
+@wp.kernel
+def _two_layer_lbs(
+    offset: int,
+    rest: wp.array(dtype=wp.vec3),
+    indices: wp.array2d(dtype=wp.int32),
+    coefficients: wp.array2d(dtype=wp.float32),
+    virtual_xf: wp.array2d(dtype=wp.mat44),
+    out: wp.array2d(dtype=wp.vec3),
+):
+    t, i = wp.tid()
+    t += offset
+    v = rest[i]
+    p0 = wp.transform_point(virtual_xf[t, indices[i, 0]], v)
+    p1 = wp.transform_point(virtual_xf[t, indices[i, 1]], v)
+    out[t, i] = coefficients[i, 0] * p0 + coefficients[i, 1] * p1
+
+
+def _frames_out(transforms, vertex_count: int, out):
+    if out is None:
+        out = wp.empty((transforms.shape[0], vertex_count), dtype=wp.vec3, device=transforms.device)
+    return out
+
+
+def dense_lbs(rest, weights, transforms, out=None):
+    """Dense LBS of every frame.
+
+    Args:
+        rest: rest points, [N] vec3.
+        weights: [N, B] float32 (every bone of every vertex is blended).
+        transforms: [T, B] mat44 (float32).
+        out: [T, N] vec3, allocated when not given.
+    """
+    out = _frames_out(transforms, rest.shape[0], out)
+    if rest.shape[0]:
+        launch(_dense_lbs, dim=out.shape, inputs=[rest, weights, transforms, out], device=rest.device)
+    return out
+
+
+def sparse_lbs(rest, indices, weights, transforms, out=None):
+    """K-sparse LBS of every frame: indices [N, K] int32, weights [N, K] float32; out [T, N] vec3."""
+    out = _frames_out(transforms, rest.shape[0], out)
+    if rest.shape[0]:
+        launch(_sparse_lbs, dim=out.shape, inputs=[rest, indices, weights, transforms, out], device=rest.device)
+    return out
+
+
+def blend_virtual_bones(joints, weights, transforms, out=None):
+    """Virtual bone transforms ``N_tv = sum_s weights[v, s] M_t,joints[v, s]``.
+
+    Args:
+        joints: [V, c] int32, master bone of each slot of each virtual bone.
+        weights: [V, c] float32.
+        transforms: master bones, [T, B] mat44.
+        out: [T, V] mat44, allocated when not given.
+    """
+    if out is None:
+        out = wp.empty((transforms.shape[0], joints.shape[0]), dtype=wp.mat44, device=transforms.device)
+    if joints.shape[0]:
+        launch(_blend_virtual, dim=out.shape, inputs=[joints, weights, transforms, out], device=transforms.device)
+    return out
+
+
+def two_layer_lbs(rest, indices, coefficients, virtual, out=None):
+    """Two transforms per vertex: indices [N, 2] int32, coefficients [N, 2] float32, virtual [T, V] mat44."""
+    out = _frames_out(virtual, rest.shape[0], out)
+    if rest.shape[0]:
+        launch(_two_layer_lbs, dim=out.shape, inputs=[rest, indices, coefficients, virtual, out], device=rest.device)
+    return out
+
+
+# ------------------------------------------------------- solver: set-up sums
+
+
+@wp.func
+def _quad(m: wp.mat44d, vh: wp.vec4d) -> wp.float64:
+    return wp.dot(vh, m * vh)
+
+
+@wp.func
+def _homogeneous(v: wp.vec3d) -> wp.vec4d:
+    return wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+
+
+@wp.kernel
+def _rig_products(
+    offset: int,
+    rest: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    products: wp.array2d(dtype=wp.float64),
+    rig_sq: wp.array(dtype=wp.float64),
+):
+    i = wp.tid() + offset
+    vh = _homogeneous(rest[i])
+    total = wp.float64(0.0)
+    for j in range(gram_q.shape[0]):
+        acc = wp.float64(0.0)
+        for k in range(indices.shape[1]):
+            w = weights[i, k]
+            if w != wp.float64(0.0):
+                acc += w * _quad(gram_q[j, indices[i, k]], vh)
+        products[i, j] = acc
+    for k in range(indices.shape[1]):
+        total += weights[i, k] * products[i, indices[i, k]]
+    rig_sq[i] = total
+
+
+@wp.kernel
+def _virtual_cross(
+    dict_t: wp.array2d(dtype=wp.float64),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    a, j = wp.tid()
+    acc = wp.mat44d()
+    for k in range(dict_t.shape[1]):
+        d = dict_t[a, k]
+        if d != wp.float64(0.0):
+            acc += d * gram_q[k, j]
+    out[a, j] = acc
+
+
+@wp.kernel
+def _virtual_gram(
+    dict_t: wp.array2d(dtype=wp.float64),
+    cross: wp.array2d(dtype=wp.mat44d),
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    a, b = wp.tid()
+    acc = wp.mat44d()
+    for j in range(dict_t.shape[1]):
+        d = dict_t[b, j]
+        if d != wp.float64(0.0):
+            acc += d * cross[a, j]
+    out[a, b] = acc
+
+
+def rig_products(rest, indices, weights, gram_q, products=None, rig_sq=None):
+    """``y_i = G_i w_i`` ([N, B] float64) and ``w_i^T G_i w_i`` ([N] float64) of the rig's weights."""
+    n = rest.shape[0]
+    b = gram_q.shape[0]
+    if products is None:
+        products = wp.empty((n, b), dtype=wp.float64, device=rest.device)
+    if rig_sq is None:
+        rig_sq = wp.empty(n, dtype=wp.float64, device=rest.device)
+    launch(_rig_products, dim=n, inputs=[rest, indices, weights, gram_q, products, rig_sq], device=rest.device)
+    return products, rig_sq
+
+
+def virtual_gram(dict_t, gram_q, cross=None, out=None):
+    """``Qv_ab = sum_jk D_ja D_kb Q_jk`` for D given as ``dict_t`` = D^T [V, B]; returns Qv [V, V] mat44d."""
+    v, b = dict_t.shape
+    device = dict_t.device
+    if cross is None:
+        cross = wp.empty((v, b), dtype=wp.mat44d, device=device)
+    if out is None:
+        out = wp.empty((v, v), dtype=wp.mat44d, device=device)
+    wp.launch(_virtual_cross, dim=(v, b), inputs=[dict_t, gram_q, cross], device=device)
+    wp.launch(_virtual_gram, dim=(v, v), inputs=[dict_t, cross, out], device=device)
+    return out
+
+
+# ----------------------------------------------------- solver: coefficients
+
+
+@wp.func
+def _virtual_dot(
+    dict_t: wp.array2d(dtype=wp.float64), products: wp.array2d(dtype=wp.float64), a: int, i: int
+) -> wp.float64:
+    acc = wp.float64(0.0)
+    for j in range(dict_t.shape[1]):
+        acc += dict_t[a, j] * products[i, j]
+    return acc
+
+
+@wp.func
+def _pair_fit(
+    qa: wp.float64,
+    qb: wp.float64,
+    ga: wp.float64,
+    gb: wp.float64,
+    qab: wp.float64,
+    dict_t: wp.array2d(dtype=wp.float64),
+    a: int,
+    b: int,
+    extrapolate: int,
+    bound: wp.float64,
+) -> wp.vec2d:
+    # Best s for the pair: e(s) = |s d_a + (1 - s) d_b - w|_G^2 - |w|_G^2
+    # = q_b - 2 g_b + 2 s lin + s^2 curv (q = d^T G d, g = d^T G w); returns (e, s).
+    # A pair whose unconstrained minimum is not below ``bound`` returns e = 1e300.
+    curv = qa + qb - wp.float64(2.0) * qab
+    lin = qab - qb - ga + gb
+    s = wp.float64(0.0)
+    if curv > wp.float64(1e-12) * (qa + qb):
+        s = -lin / curv
+        if qb - wp.float64(2.0) * gb + lin * s >= bound:
+            return wp.vec2d(wp.float64(1e300), s)
+        if s < wp.float64(0.0) or s > wp.float64(1.0):
+            lo = wp.float64(0.0)
+            hi = wp.float64(1.0)
+            if extrapolate != 0:
+                # s d_a + (1 - s) d_b >= 0 entrywise: an interval holding [0, 1].
+                lo = wp.float64(-1e30)
+                hi = wp.float64(1e30)
+                for j in range(dict_t.shape[1]):
+                    da = dict_t[a, j]
+                    db = dict_t[b, j]
+                    u = da - db
+                    if u > wp.float64(0.0):
+                        lo = wp.max(lo, -db / u)
+                    elif u < wp.float64(0.0):
+                        hi = wp.min(hi, db / (-u))
+            s = wp.clamp(s, lo, hi)
+    elif wp.float64(2.0) * lin + curv < wp.float64(0.0):
+        # The metric cannot tell the two apart: the better end of [0, 1].
+        s = wp.float64(1.0)
+    return wp.vec2d(qb - wp.float64(2.0) * gb + wp.float64(2.0) * s * lin + s * s * curv, s)
+
+
+@functools.cache
+def _coefficient_kernel(cand_size: int):
+    """Per-vertex pair search over at most ``cand_size`` candidate virtual bones."""
+    C = cand_size
+    ivec_c = wp.types.vector(length=C, dtype=wp.int32)
+    vec_c = wp.types.vector(length=C, dtype=wp.float64)
+
+    @wp.kernel
+    def solve_coefficients(
+        offset: int,
+        rest: wp.array(dtype=wp.vec3d),
+        products: wp.array2d(dtype=wp.float64),
+        rig_sq: wp.array(dtype=wp.float64),
+        dict_t: wp.array2d(dtype=wp.float64),
+        gram_v: wp.array2d(dtype=wp.mat44d),
+        adj_offsets: wp.array(dtype=wp.int32),
+        adj: wp.array(dtype=wp.int32),
+        extra: wp.array2d(dtype=wp.int32),
+        old_indices: wp.array2d(dtype=wp.int32),
+        extrapolate: int,
+        partner_scan: int,
+        new_indices: wp.array2d(dtype=wp.int32),
+        new_coeffs: wp.array2d(dtype=wp.float64),
+        errors: wp.array(dtype=wp.float64),
+    ):
+        i = wp.tid() + offset
+        v_count = dict_t.shape[0]
+        # Candidates: the vertex's own pair first, then its neighbours', then the screened ones.
+        cand = ivec_c()
+        n = int(0)
+        first_adj = adj_offsets[i]
+        n_adj = adj_offsets[i + 1] - first_adj
+        n_extra = extra.shape[1]
+        for r in range(2 + 2 * n_adj + n_extra):
+            b = int(-1)
+            if r < 2:
+                b = old_indices[i, r]
+            elif r < 2 + 2 * n_adj:
+                r_adj = (r - 2) // 2
+                b = old_indices[adj[first_adj + r_adj], (r - 2) - 2 * r_adj]
+            else:
+                b = extra[i, r - 2 - 2 * n_adj]
+            if b >= 0 and n < C:
+                dup = int(0)
+                for c in range(n):
+                    if cand[c] == b:
+                        dup = 1
+                if dup == 0:
+                    cand[n] = b
+                    n += 1
+
+        vh = _homogeneous(rest[i])
+        g = vec_c()
+        q = vec_c()
+        for c in range(n):
+            a = cand[c]
+            g[c] = _virtual_dot(dict_t, products, a, i)
+            q[c] = _quad(gram_v[a, a], vh)
+
+        best_e = wp.float64(0.0)
+        best_a = int(-1)
+        best_b = int(-1)
+        best_s = wp.float64(1.0)
+        for ca in range(n):
+            for cb in range(ca + 1, n):
+                a = cand[ca]
+                b = cand[cb]
+                bound = wp.float64(1e300)
+                if best_a >= 0:
+                    bound = best_e
+                fit = _pair_fit(q[ca], q[cb], g[ca], g[cb], _quad(gram_v[a, b], vh), dict_t, a, b, extrapolate, bound)
+                if best_a < 0 or fit[0] < best_e:
+                    best_e = fit[0]
+                    best_a = a
+                    best_b = b
+                    best_s = fit[1]
+        if partner_scan != 0 and best_a >= 0:
+            # One pass over every virtual bone c: try it as the partner of either
+            # member of the best pair, and keep the best single ones as next
+            # round's extra candidates.
+            pa = best_a
+            pb = best_b
+            qa = _quad(gram_v[pa, pa], vh)
+            qb = _quad(gram_v[pb, pb], vh)
+            ga = _virtual_dot(dict_t, products, pa, i)
+            gb = _virtual_dot(dict_t, products, pb, i)
+            n_out = extra.shape[1]
+            singles = _vec8d()
+            for s in range(n_out):
+                extra[i, s] = -1
+            for c in range(v_count):
+                qc = _quad(gram_v[c, c], vh)
+                gc = _virtual_dot(dict_t, products, c, i)
+                if c != pa:
+                    fit = _pair_fit(qa, qc, ga, gc, _quad(gram_v[pa, c], vh), dict_t, pa, c, extrapolate, best_e)
+                    if fit[0] < best_e:
+                        best_e = fit[0]
+                        best_a = pa
+                        best_b = c
+                        best_s = fit[1]
+                if c != pb:
+                    fit = _pair_fit(qb, qc, gb, gc, _quad(gram_v[pb, c], vh), dict_t, pb, c, extrapolate, best_e)
+                    if fit[0] < best_e:
+                        best_e = fit[0]
+                        best_a = pb
+                        best_b = c
+                        best_s = fit[1]
+                e = qc - wp.float64(2.0) * gc
+                pos = n_out
+                for s in range(n_out):
+                    if pos == n_out and (extra[i, s] < 0 or e < singles[s]):
+                        pos = s
+                if pos < n_out:
+                    for ss in range(n_out - 1 - pos):
+                        s = n_out - 1 - ss
+                        extra[i, s] = extra[i, s - 1]
+                        singles[s] = singles[s - 1]
+                    extra[i, pos] = c
+                    singles[pos] = e
+        if best_a < 0:
+            # A single candidate: it alone, and any other virtual bone at coefficient 0.
+            best_a = cand[0]
+            best_b = (cand[0] + 1) % v_count
+            best_s = wp.float64(1.0)
+            best_e = q[0] - wp.float64(2.0) * g[0]
+        s0 = best_s
+        s1 = wp.float64(1.0) - best_s
+        if wp.abs(s1) > wp.abs(s0):
+            new_indices[i, 0] = best_b
+            new_indices[i, 1] = best_a
+            new_coeffs[i, 0] = s1
+            new_coeffs[i, 1] = s0
+        else:
+            new_indices[i, 0] = best_a
+            new_indices[i, 1] = best_b
+            new_coeffs[i, 0] = s0
+            new_coeffs[i, 1] = s1
+        errors[i] = wp.max(best_e + rig_sq[i], wp.float64(0.0))
+
+    return solve_coefficients
+
+
+def solve_coefficients(
+    rest, products, rig_sq, dict_t, gram_v, adj_offsets, adj, extra, old_indices, new_indices, new_coeffs, errors,
+    extrapolate: bool = True,
+    partner_scan: bool = False,
+):
+    """Two virtual bones and their affine coefficients per vertex (see module docstring).
+
+    Candidates of vertex i: its own pair ``old_indices[i]``, its mesh
+    neighbours' pairs and ``extra[i]`` (-1: none), at most
+    :data:`CANDIDATES`. With ``partner_scan``, the best pair found among them
+    is then improved by trying every virtual bone as the partner of either
+    member, and ``extra`` [N, <= 8] is overwritten with the virtual bones that
+    alone fit the vertex best (candidates of the next call).
+
+    Writes ``new_indices`` [N, 2] int32 (distinct), ``new_coeffs`` [N, 2]
+    float64 (rows sum to 1, larger magnitude first) and ``errors`` [N] (the
+    metric's squared error of the vertex).
+    """
+    kernel = _coefficient_kernel(CANDIDATES)
+    launch(
+        kernel,
+        dim=rest.shape[0],
+        inputs=[
+            rest, products, rig_sq, dict_t, gram_v, adj_offsets, adj, extra, old_indices, int(bool(extrapolate)),
+            int(bool(partner_scan)), new_indices, new_coeffs, errors,
+        ],
+        device=rest.device,
+    )
+
+
+# ------------------------------------------------------- solver: dictionary
+
+
+@wp.kernel
+def _slot_magnitudes(coeffs: wp.array2d(dtype=wp.float64), out: wp.array2d(dtype=wp.float64)):
+    i, s = wp.tid()
+    out[i, s] = wp.abs(coeffs[i, s])
+
+
+def slot_magnitudes(coeffs, out=None):
+    """``|A|`` [N, 2]: the keys that group the nonzero coefficient slots by virtual bone."""
+    if out is None:
+        out = wp.empty_like(coeffs)
+    if coeffs.shape[0]:
+        wp.launch(_slot_magnitudes, dim=coeffs.shape, inputs=[coeffs, out], device=coeffs.device)
+    return out
+
+
+@wp.kernel
+def _dictionary_sums(
+    rest: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    coeffs: wp.array2d(dtype=wp.float64),
+    products: wp.array2d(dtype=wp.float64),
+    order: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
+    phi: wp.array2d(dtype=wp.mat44d),
+    gamma: wp.array2d(dtype=wp.float64),
+):
+    # Thread a owns row a of Φ and of γ: no two threads write the same entry.
+    a = wp.tid()
+    for b in range(phi.shape[1]):
+        phi[a, b] = wp.mat44d()
+    for p in range(gamma.shape[1]):
+        gamma[a, p] = wp.float64(0.0)
+    for e in range(offsets[a], offsets[a + 1]):
+        slot = order[e]
+        i = slot // 2
+        ca = coeffs[i, slot - 2 * i]
+        vh = _homogeneous(rest[i])
+        o = wp.outer(vh, vh)
+        for s in range(2):
+            cb = coeffs[i, s]
+            if cb != wp.float64(0.0):
+                b = indices[i, s]
+                phi[a, b] = phi[a, b] + (ca * cb) * o
+        for p in range(gamma.shape[1]):
+            gamma[a, p] = gamma[a, p] + ca * products[i, p]
+
+
+def dictionary_sums(rest, indices, coeffs, products, segments, phi, gamma):
+    """Φ [V, V] mat44d and γ [V, B] float64 from A (``segments``: A's nonzero slots grouped by virtual bone)."""
+    wp.launch(
+        _dictionary_sums,
+        dim=phi.shape[0],
+        inputs=[rest, indices, coeffs, products, segments.order, segments.offsets, phi, gamma],
+        device=rest.device,
+    )
+
+
+@wp.func
+def _occupied(m: wp.mat44d) -> int:
+    zero = wp.float64(0.0)
+    if m[3, 3] != zero or m[0, 0] != zero or m[1, 1] != zero or m[2, 2] != zero:
+        return 1
+    return 0
+
+
+@functools.cache
+def _column_kernel(solve_size: int):
+    """Exact simplex QP per dictionary column, for at most ``solve_size`` master bones."""
+    S = solve_size
+    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
+
+    @wp.kernel
+    def solve_columns(
+        gram_q: wp.array2d(dtype=wp.mat44d),
+        phi: wp.array2d(dtype=wp.mat44d),
+        gamma: wp.array2d(dtype=wp.float64),
+        dict_t: wp.array2d(dtype=wp.float64),
+        max_nonzeros: int,
+        over_cap_only: int,
+        ridge_rel: wp.float64,
+        delta_t: wp.array2d(dtype=wp.float64),
+        lin: wp.array(dtype=wp.float64),
+    ):
+        a = wp.tid()
+        b_count = dict_t.shape[1]
+        for p in range(b_count):
+            delta_t[a, p] = wp.float64(0.0)
+        lin[a] = wp.float64(0.0)
+        old = vec_s()
+        nnz_old = int(0)
+        for p in range(b_count):
+            old[p] = dict_t[a, p]
+            if old[p] > wp.float64(0.0):
+                nnz_old += 1
+        if _occupied(phi[a, a]) == 0:
+            return  # no vertex uses this virtual bone: nothing to fit
+        if over_cap_only != 0 and nnz_old <= max_nonzeros:
+            return
+        gram = mat_s()
+        rhs = vec_s()
+        allowed = ivec_s()
+        scale = wp.float64(0.0)
+        paa = phi[a, a]
+        for p in range(b_count):
+            allowed[p] = 1
+            rhs[p] = gamma[a, p]
+            for q in range(b_count):
+                gram[p, q] = wp.ddot(gram_q[p, q], paa)
+            scale += gram[p, p]
+        for b in range(dict_t.shape[0]):
+            if b != a:
+                pab = phi[a, b]
+                if _occupied(pab) != 0:
+                    for q in range(b_count):
+                        dq = dict_t[b, q]
+                        if dq != wp.float64(0.0):
+                            for p in range(b_count):
+                                rhs[p] = rhs[p] - dq * wp.ddot(gram_q[p, q], pab)
+        scale = scale / wp.float64(b_count)
+        ridge = ridge_rel * scale + wp.float64(1e-300)
+        tol = wp.float64(1e-12) * scale
+        x = simplex_qp(gram, rhs, allowed, ridge, tol)
+        nnz = int(0)
+        for p in range(b_count):
+            if x[p] > wp.float64(0.0):
+                nnz += 1
+        if nnz > max_nonzeros:
+            # Keep the entries contributing most, solve again on them.
+            keep = ivec_s()
+            for r in range(max_nonzeros):
+                best = int(-1)
+                best_val = wp.float64(0.0)
+                for p in range(b_count):
+                    if keep[p] == 0 and x[p] > wp.float64(0.0):
+                        val = x[p] * x[p] * gram[p, p]
+                        if best < 0 or val > best_val:
+                            best = p
+                            best_val = val
+                keep[best] = 1
+            x = simplex_qp(gram, rhs, keep, ridge, tol)
+        # A block step must not rise (unless the old column breaks the cap).
+        if nnz_old <= max_nonzeros and objective(gram, rhs, old) <= objective(gram, rhs, x):
+            return
+        total = wp.float64(0.0)
+        for p in range(b_count):
+            total += x[p]
+        grad = rhs - gram * old
+        acc = wp.float64(0.0)
+        for p in range(b_count):
+            d = x[p] / total - old[p]
+            delta_t[a, p] = d
+            acc += d * grad[p]
+        lin[a] = acc
+
+    return solve_columns
+
+
+def solve_size_for(bone_count: int) -> int:
+    """Unknowns of the column solve: the bone count rounded up to a multiple of 8 (fewer compiles)."""
+    return max(8, (int(bone_count) + 7) // 8 * 8)
+
+
+@wp.kernel
+def _line_quad(
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    phi: wp.array2d(dtype=wp.mat44d),
+    delta_t: wp.array2d(dtype=wp.float64),
+    quad: wp.array(dtype=wp.float64),
+):
+    # quad_a = sum_b sum_pq Δ_pa Δ_qb <Q_pq, Φ_ab>: the curvature of the objective along Δ.
+    a = wp.tid()
+    b_count = delta_t.shape[1]
+    acc = wp.float64(0.0)
+    moved = int(0)
+    for p in range(b_count):
+        if delta_t[a, p] != wp.float64(0.0):
+            moved = 1
+    if moved != 0:
+        for b in range(delta_t.shape[0]):
+            pab = phi[a, b]
+            if _occupied(pab) != 0:
+                for q in range(b_count):
+                    dq = delta_t[b, q]
+                    if dq != wp.float64(0.0):
+                        for p in range(b_count):
+                            dp = delta_t[a, p]
+                            if dp != wp.float64(0.0):
+                                acc += dp * dq * wp.ddot(gram_q[p, q], pab)
+    quad[a] = acc
+
+
+@wp.kernel
+def _line_alpha(
+    lin: wp.array(dtype=wp.float64),
+    quad: wp.array(dtype=wp.float64),
+    fixed: int,
+    alpha: wp.array(dtype=wp.float64),
+):
+    if fixed != 0:
+        alpha[0] = wp.float64(1.0)
+    elif quad[0] > wp.float64(0.0) and lin[0] > wp.float64(0.0):
+        alpha[0] = wp.min(lin[0] / quad[0], wp.float64(1.0))
+    else:
+        alpha[0] = wp.float64(0.0)
+
+
+@wp.kernel
+def _apply_columns(
+    alpha: wp.array(dtype=wp.float64),
+    delta_t: wp.array2d(dtype=wp.float64),
+    dict_t: wp.array2d(dtype=wp.float64),
+):
+    a = wp.tid()
+    step = alpha[0]
+    total = wp.float64(0.0)
+    for p in range(dict_t.shape[1]):
+        d = wp.max(dict_t[a, p] + step * delta_t[a, p], wp.float64(0.0))
+        if d < wp.float64(1e-12):
+            d = wp.float64(0.0)
+        dict_t[a, p] = d
+        total += d
+    if total > wp.float64(0.0):
+        for p in range(dict_t.shape[1]):
+            dict_t[a, p] = dict_t[a, p] / total
+
+
+class DictionaryStep:
+    """One update of D with A fixed; owns its scratch buffers.
+
+    ``run`` solves every column of D exactly (others fixed), then moves D to
+    the best point on the segment towards those solutions (exact line search;
+    the objective is quadratic in D). With ``max_nonzeros`` below the bone
+    count a column may pick up more nonzeros on that segment; :meth:`cap`
+    re-solves just those columns within the cap.
+    """
+
+    def __init__(self, virtual_count: int, bone_count: int, device):
+        self.kernel = _column_kernel(solve_size_for(bone_count))
+        self.delta_t = wp.zeros((virtual_count, bone_count), dtype=wp.float64, device=device)
+        self.lin = wp.zeros(virtual_count, dtype=wp.float64, device=device)
+        self.quad = wp.zeros(virtual_count, dtype=wp.float64, device=device)
+        self.lin_sum = wp.zeros(1, dtype=wp.float64, device=device)
+        self.quad_sum = wp.zeros(1, dtype=wp.float64, device=device)
+        self.alpha = wp.zeros(1, dtype=wp.float64, device=device)
+        self.device = device
+
+    def _columns(self, gram_q, phi, gamma, dict_t, max_nonzeros, over_cap_only, ridge_rel):
+        wp.launch(
+            self.kernel,
+            dim=dict_t.shape[0],
+            inputs=[
+                gram_q, phi, gamma, dict_t, int(max_nonzeros), int(over_cap_only), float(ridge_rel),
+                self.delta_t, self.lin,
+            ],
+            device=self.device,
+        )
+
+    def run(self, gram_q, phi, gamma, dict_t, max_nonzeros: int, ridge_rel: float = 1e-10) -> None:
+        """One Jacobi sweep over the columns plus the exact line search; updates ``dict_t`` in place."""
+        self._columns(gram_q, phi, gamma, dict_t, max_nonzeros, 0, ridge_rel)
+        wp.launch(_line_quad, dim=dict_t.shape[0], inputs=[gram_q, phi, self.delta_t, self.quad], device=self.device)
+        wp.utils.array_sum(self.lin, out=self.lin_sum)
+        wp.utils.array_sum(self.quad, out=self.quad_sum)
+        wp.launch(_line_alpha, dim=1, inputs=[self.lin_sum, self.quad_sum, 0, self.alpha], device=self.device)
+        wp.launch(_apply_columns, dim=dict_t.shape[0], inputs=[self.alpha, self.delta_t, dict_t], device=self.device)
+
+    def cap(self, gram_q, phi, gamma, dict_t, max_nonzeros: int, ridge_rel: float = 1e-10) -> None:
+        """Re-solve, within the cap, the columns with more than ``max_nonzeros`` nonzeros."""
+        self._columns(gram_q, phi, gamma, dict_t, max_nonzeros, 1, ridge_rel)
+        wp.launch(_line_alpha, dim=1, inputs=[self.lin_sum, self.quad_sum, 1, self.alpha], device=self.device)
+        wp.launch(_apply_columns, dim=dict_t.shape[0], inputs=[self.alpha, self.delta_t, dict_t], device=self.device)
+
+
+@wp.kernel
+def _revive(
+    phi: wp.array2d(dtype=wp.mat44d),
+    errors: wp.array(dtype=wp.float64),
+    rig_indices: wp.array2d(dtype=wp.int32),
+    rig_weights: wp.array2d(dtype=wp.float64),
+    picked: wp.array(dtype=wp.int32),
+    dict_t: wp.array2d(dtype=wp.float64),
+    indices: wp.array2d(dtype=wp.int32),
+    coeffs: wp.array2d(dtype=wp.float64),
+):
+    # One thread: every unused virtual bone becomes the weights of the worst-fit
+    # vertex not yet taken, and that vertex moves onto it (its error drops to 0).
+    n = errors.shape[0]
+    for i in range(n):
+        picked[i] = 0
+    for a in range(dict_t.shape[0]):
+        if _occupied(phi[a, a]) == 0:
+            worst = int(-1)
+            for i in range(n):
+                if picked[i] == 0 and errors[i] > wp.float64(0.0):
+                    if worst < 0 or errors[i] > errors[worst]:
+                        worst = i
+            if worst >= 0:
+                picked[worst] = 1
+                for p in range(dict_t.shape[1]):
+                    dict_t[a, p] = wp.float64(0.0)
+                total = wp.float64(0.0)
+                for k in range(rig_indices.shape[1]):
+                    total += rig_weights[worst, k]
+                for k in range(rig_indices.shape[1]):
+                    j = rig_indices[worst, k]
+                    dict_t[a, j] = dict_t[a, j] + rig_weights[worst, k] / total
+                keep = indices[worst, 0]
+                if keep == a:
+                    keep = indices[worst, 1]
+                indices[worst, 0] = a
+                indices[worst, 1] = keep
+                coeffs[worst, 0] = wp.float64(1.0)
+                coeffs[worst, 1] = wp.float64(0.0)
+
+
+def revive(phi, errors, rig_indices, rig_weights, picked, dict_t, indices, coeffs) -> None:
+    """Re-seed unused virtual bones (``Φ_aa = 0``) at the worst-fit vertices (one thread, on the device)."""
+    wp.launch(
+        _revive,
+        dim=1,
+        inputs=[phi, errors, rig_indices, rig_weights, picked, dict_t, indices, coeffs],
+        device=dict_t.device,
+    )
+
+
+# ------------------------------------------------- reduction: best K-subset
+
+
+@functools.cache
+def _subset_kernel(solve_size: int):
+    """Per vertex, the best K of its (at most ``solve_size``) bones by exhaustive search."""
+    S = solve_size
+    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
+
+    @wp.kernel
+    def best_subset(
+        offset: int,
+        rest: wp.array(dtype=wp.vec3d),
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float64),
+        gram_q: wp.array2d(dtype=wp.mat44d),
+        budget: int,
+        ridge_rel: wp.float64,
+        new_indices: wp.array2d(dtype=wp.int32),
+        new_weights: wp.array2d(dtype=wp.float64),
+        errors: wp.array(dtype=wp.float64),
+    ):
+        # Target: the rig's own motion of the vertex, sum_s w_s M_js ṽ; the error of
+        # weights x on bones J is (x - w)^T G (x - w) with G_ab = ṽ^T Q_ab ṽ.
+        i = wp.tid() + offset
+        kd = indices.shape[1]
+        k_out = new_indices.shape[1]
+        vh = _homogeneous(rest[i])
+        # The vertex's bones by contribution w_s^2 G_ss, largest first, at most S.
+        sel = ivec_s()
+        n_sel = int(0)
+        last_val = wp.float64(1e300)
+        last_slot = int(-1)
+        for r in range(S):
+            best = int(-1)
+            best_val = wp.float64(0.0)
+            for s in range(kd):
+                w = weights[i, s]
+                if w > wp.float64(0.0):
+                    j = indices[i, s]
+                    val = w * w * _quad(gram_q[j, j], vh)
+                    later = val < last_val or (val == last_val and s > last_slot)
+                    if later and (best < 0 or val > best_val):
+                        best = s
+                        best_val = val
+            if best >= 0:
+                sel[n_sel] = best
+                n_sel += 1
+                last_val = best_val
+                last_slot = best
+        k = wp.min(k_out, n_sel)
+        # Fewer bones when there are too many subsets to try: C(m, k) <= budget.
+        m = n_sel
+        searching = int(1)
+        while searching != 0 and m > k:
+            c = wp.float64(1.0)
+            for r in range(k):
+                c = c * wp.float64(m - r) / wp.float64(r + 1)
+            if c > wp.float64(budget):
+                m -= 1
+            else:
+                searching = 0
+        gram = mat_s()
+        rhs = vec_s()
+        scale = wp.float64(0.0)
+        for a in range(m):
+            ja = indices[i, sel[a]]
+            for b in range(m):
+                gram[a, b] = _quad(gram_q[ja, indices[i, sel[b]]], vh)
+            acc = wp.float64(0.0)
+            for s in range(kd):
+                w = weights[i, s]
+                if w > wp.float64(0.0):
+                    acc += w * _quad(gram_q[ja, indices[i, s]], vh)
+            rhs[a] = acc
+            scale += gram[a, a]
+        const = wp.float64(0.0)
+        for s in range(kd):
+            for t in range(kd):
+                ws = weights[i, s]
+                wt = weights[i, t]
+                if ws > wp.float64(0.0) and wt > wp.float64(0.0):
+                    const += ws * wt * _quad(gram_q[indices[i, s], indices[i, t]], vh)
+        scale = scale / wp.float64(wp.max(m, 1))
+        ridge = ridge_rel * scale + wp.float64(1e-300)
+        tol = wp.float64(1e-12) * scale
+        best_obj = wp.float64(0.0)
+        best_x = vec_s()
+        found = int(0)
+        # Every k-bit mask of m bits, in order (Gosper's hack).
+        mask = (1 << k) - 1
+        while k > 0 and mask < (1 << m):
+            allowed = ivec_s()
+            for a in range(m):
+                if (mask >> a) & 1 != 0:
+                    allowed[a] = 1
+            x = simplex_qp(gram, rhs, allowed, ridge, tol)
+            obj = objective(gram, rhs, x)
+            if found == 0 or obj < best_obj:
+                best_obj = obj
+                best_x = x
+                found = 1
+            low = mask & (-mask)
+            ripple = mask + low
+            mask = (((ripple ^ mask) >> 2) // low) | ripple
+        # The incumbent (the SSDR weight solve's answer, already in new_*): keep it if better.
+        inc = wp.float64(0.0)
+        for s in range(k_out):
+            xs = new_weights[i, s]
+            if xs != wp.float64(0.0):
+                js = new_indices[i, s]
+                g = wp.float64(0.0)
+                for t in range(kd):
+                    if weights[i, t] > wp.float64(0.0):
+                        g += weights[i, t] * _quad(gram_q[js, indices[i, t]], vh)
+                inc -= wp.float64(2.0) * xs * g
+                for u in range(k_out):
+                    xu = new_weights[i, u]
+                    if xu != wp.float64(0.0):
+                        inc += xs * xu * _quad(gram_q[js, new_indices[i, u]], vh)
+        if found != 0 and best_obj < inc:
+            total = wp.float64(0.0)
+            for a in range(m):
+                total += best_x[a]
+            used = ivec_s()
+            for s in range(k_out):
+                pick = int(-1)
+                for a in range(m):
+                    if used[a] == 0 and best_x[a] > wp.float64(0.0):
+                        if pick < 0 or best_x[a] > best_x[pick]:
+                            pick = a
+                if pick >= 0:
+                    used[pick] = 1
+                    new_indices[i, s] = indices[i, sel[pick]]
+                    new_weights[i, s] = best_x[pick] / total
+                else:
+                    new_indices[i, s] = indices[i, sel[0]]
+                    new_weights[i, s] = wp.float64(0.0)
+            inc = best_obj
+        errors[i] = wp.max(inc + const, wp.float64(0.0))
+
+    return best_subset
+
+
+#: Most bones of a vertex the exhaustive K-subset search looks at.
+SUBSET_BONES = 16
+
+
+def best_subsets(rest, indices, weights, gram_q, new_indices, new_weights, errors, budget: int = 256,
+                 ridge_rel: float = 1e-10) -> None:
+    """Improve K-sparse weights by an exhaustive search over K-subsets of each vertex's own bones.
+
+    ``indices``/``weights`` [N, K_in] are the rig (distinct bones per vertex);
+    ``new_indices``/``new_weights`` [N, K] hold an incumbent answer (e.g. the
+    SSDR weight solve's) and are overwritten where a subset does better: of the
+    vertex's bones (at most :data:`SUBSET_BONES`, largest contribution
+    ``w^2 G_jj`` first, fewer while more than ``budget`` subsets would be
+    tried), every K-subset is solved exactly (non-negative, affine) in the
+    vertex's deformation metric. ``errors`` [N]: the result's squared error
+    against the rig's own motion of the vertex.
+    """
+    size = 8 if min(indices.shape[1], SUBSET_BONES) <= 8 else SUBSET_BONES
+    launch(
+        _subset_kernel(size),
+        dim=rest.shape[0],
+        inputs=[rest, indices, weights, gram_q, int(budget), float(ridge_rel), new_indices, new_weights, errors],
+        device=rest.device,
+    )
