@@ -25,7 +25,7 @@ Items are solved from scratch each time (``force=True``). Writes JSON
 Sets (``--set``): ``samples`` (default): the creature (1808 vertices, 40
 frames) and the tube (300 vertices, 40 frames) of ``usd_samples`` made with
 ``--count / 2`` seeds each, 14 bones; ``large``: ``synthetic.articulated``
-sequences of 50,000 vertices x 200 frames, 40 bones (for GPUs).
+sequences of 20,000 vertices x 200 frames, 40 bones (for GPUs).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def make_items(folder: Path, which: str, count: int) -> tuple[list[Path], dict]:
         options = {"bones": 14}
     elif which == "large":
         for seed in range(count):
-            anim = synthetic.articulated(50_000, 200, 40, seed=seed)[0]
+            anim = synthetic.articulated(20_000, 200, 40, seed=seed)[0]
             paths.append(write_animation(anim, folder / f"articulated_{seed}.usdc"))
         options = {"bones": 40}
     else:
@@ -67,7 +67,8 @@ def _warm(path: str, device: str) -> float:
 
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        run_item({"input": path, "name": "warm", "outdir": tmp, "options": {"bones": 4, "iterations": 2}, "device": device, "force": True})
+        options = {"bones": 4, "iterations": 2}
+        run_item({"input": path, "name": "warm", "outdir": tmp, "options": options, "device": device, "force": True})
     return time.perf_counter() - start
 
 
@@ -158,7 +159,8 @@ def main(argv=None) -> int:
                     warm_with = None if mode == "cold" else str(items[-1])
                     figures = run_batch(items, root / f"out_{n}_{mode}", options, n, args.device, warm_with)
                     runs.setdefault(f"batch --local {n} ({mode})", []).append({"kind": mode, "asked": n, **figures})
-                    print(f"batch --local {n} ({mode}): {figures['seconds']:.2f} s, {figures['items_per_minute']:.1f} items/min", flush=True)
+                    rate = figures["items_per_minute"]
+                    print(f"batch --local {n} ({mode}): {figures['seconds']:.2f} s, {rate:.1f} items/min", flush=True)
             load.append(os.getloadavg()[0])
         rows = []
         for mode, tries in runs.items():
@@ -175,9 +177,11 @@ def main(argv=None) -> int:
         ratio = f"{r['items_per_minute'] / base['items_per_minute']:.2f}x" if base else ""
         print(f"| {r['mode']} | {r['workers']} | {r['seconds']:.2f} | {r['items_per_minute']:.1f} | {ratio} |")
     if args.out:
-        Path(args.out).write_text(json.dumps({"set": args.set, "count": args.count, "options": options, "device": args.device,
-                                              "machine": machine, "repeat": args.repeat, "load_average": load,
-                                              "rows": rows}, indent=2) + "\n")  # fmt: skip
+        record = {
+            "set": args.set, "count": args.count, "options": options, "device": args.device, "machine": machine,
+            "repeat": args.repeat, "load_average": load, "rows": rows,
+        }  # fmt: skip
+        Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
     return 0
 
 

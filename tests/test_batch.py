@@ -6,8 +6,8 @@ worker processes (module scope, built by :func:`warpskin.batching.local_cluster`
 as the command builds it): every good output is valid, the bad one is
 reported and the batch goes on; a second run skips everything done; the files
 are byte for byte those of ``warpskin decompose`` run one by one; a worker
-killed mid-item has its item finished elsewhere; Ctrl-C leaves no partial
-file. The input, manifest, fingerprint and GPU-assignment logic is tested
+killed mid-item has its item finished elsewhere; ``--scheduler`` joins the
+running cluster by its address; Ctrl-C leaves no partial file. The input, manifest, fingerprint and GPU-assignment logic is tested
 without a cluster.
 """
 
@@ -180,6 +180,18 @@ def test_a_killed_worker_has_its_item_finished_elsewhere(samples, client, tmp_pa
     client.wait_for_workers(2, timeout=60)  # the nanny restarts the killed worker
 
 
+def test_joins_an_existing_cluster_by_its_address(samples, client, tmp_path, capfd):
+    # As on a farm: --scheduler tcp://host:port (here the module's cluster, already running).
+    inputs = [str(samples / "tube_s0.usdc"), str(samples / "tube_seq")]
+    rc = cli.main(["batch", *inputs, "-o", str(tmp_path), "--scheduler", client.scheduler.address, *FAST, "--json"])
+    captured = capfd.readouterr()
+    assert rc == 0, captured.err
+    data = json.loads(captured.out)
+    assert data["counts"]["done"] == 2 and data["workers"] == 2
+    assert validation_errors(tmp_path / "tube_seq.usda") == []
+    assert len(client.scheduler_info()["workers"]) == 2  # the cluster is left running
+
+
 def test_per_item_options_from_a_manifest_through_the_cli(samples, tmp_path, capfd):
     manifest = tmp_path / "shots.csv"
     manifest.write_text(
@@ -214,7 +226,9 @@ def test_ctrl_c_leaves_no_partial_file_and_a_rerun_finishes(tmp_path):
             "--bones", "8", "--iterations", "30", "--tolerance", "0"]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k != "WARPSKIN_DEBUG"}
     # A session of its own, so that SIGINT can go to the whole group as a terminal's Ctrl-C does.
-    run = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        argv, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and run.poll() is None and not list(out.glob("creature*.json")):
         time.sleep(0.02)  # until the first item is done: its report is there
@@ -351,8 +365,8 @@ def test_fingerprint_follows_content_and_options(samples, tmp_path):
     assert batching.fingerprint(str(copy), options)["sha256"] == base["sha256"]  # content, not the path
     assert batching.fingerprint(str(samples / "tube_s1.usdc"), options)["sha256"] != base["sha256"]
     assert batching.fingerprint(str(copy), {**options, "seed": 1})["sha256"] != base["sha256"]
-    assert batching.fingerprint(str(copy), options, "cuda:1")["sha256"] != base["sha256"]
-    assert batching.fingerprint(str(copy), options, "cuda:1")["sha256"] == batching.fingerprint(str(copy), options, "cuda:0")["sha256"]
+    on_gpu = batching.fingerprint(str(copy), options, "cuda:1")["sha256"]
+    assert on_gpu != base["sha256"] and on_gpu == batching.fingerprint(str(copy), options, "cuda:0")["sha256"]
     seq = batching.fingerprint(str(samples / "tube_seq"), options)
     assert batching.fingerprint(str(samples / "tube_seq" / "frame*.obj"), options)["sha256"] == seq["sha256"]
     with pytest.raises(InputError, match="file not found"):

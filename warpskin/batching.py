@@ -43,6 +43,7 @@ import contextlib
 import csv
 import glob
 import hashlib
+import importlib.util
 import io
 import json
 import logging
@@ -749,7 +750,9 @@ def _connect(client, scheduler, local, device, gpus, threads, memory_limit, quie
             own.close()
         return
     silence = logging.CRITICAL if quiet_logs else logging.WARNING
-    cluster = local_cluster(local, device=device, gpus=gpus, threads=threads, memory_limit=memory_limit, silence_logs=silence)
+    cluster = local_cluster(
+        local, device=device, gpus=gpus, threads=threads, memory_limit=memory_limit, silence_logs=silence
+    )
     try:
         own = Client(cluster)
         try:
@@ -943,10 +946,8 @@ def batch(
     fmt = output_format if output_format.startswith(".") else f".{output_format}"
     if fmt.lower() not in OUTPUT_FORMATS:
         raise InputError(f"unsupported output format {output_format!r} (use {', '.join(OUTPUT_FORMATS)})")
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        raise InputError("warpskin batch needs Dask distributed: pip install 'warpskin[batch]'") from None
+    if importlib.util.find_spec("distributed") is None:
+        raise InputError("warpskin batch needs Dask distributed: pip install 'warpskin[batch]'")
 
     common = parse_options(
         {
@@ -973,11 +974,13 @@ def batch(
             workers = len(dask.scheduler_info().get("workers", {}))
             meta["workers"] = workers
             token = uuid.uuid4().hex[:8]
+            # Our local GPU workers each see one card, as cuda:0; elsewhere the device as given.
+            task_device = "cuda" if owned and device.startswith("cuda") else device
             futures = {}
             for index, item in enumerate(items):
                 spec = {
                     "input": item.input, "name": item.name, "outdir": str(out), "format": fmt,
-                    "options": {**common, **item.options}, "device": "cuda" if owned and device.startswith("cuda") else device,
+                    "options": {**common, **item.options}, "device": task_device,
                     "force": bool(force), "threads": int(threads),
                 }  # fmt: skip
                 future = dask.submit(run_item, spec, key=f"warpskin-{item.name}-{token}", pure=False, retries=retries)
@@ -1075,12 +1078,12 @@ def _progress_bar(total: int, enabled: bool):
 
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="batch", unit="item", file=sys.stderr, dynamic_ncols=True, disable=None)
+    return tqdm(total=total, desc="batch", unit="item", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None)
 
 
 def _advance(bar, summary: _Summary) -> None:
     if bar is None:
         return
     counts = summary.counts()
+    bar.set_postfix_str(f"{counts[DONE]} done, {counts[SKIPPED]} skipped, {counts[FAILED]} failed", refresh=False)
     bar.update(1)
-    bar.set_postfix_str(f"{counts[DONE]} done, {counts[SKIPPED]} skipped, {counts[FAILED]} failed", refresh=True)
