@@ -91,12 +91,15 @@ class Subspace:
         return self.basis.shape[1]
 
 
-def build_subspace(data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048) -> Subspace:
+def build_subspace(
+    data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048, keep: int | None = None
+) -> Subspace:
     """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``).
 
     Principal directions of the stacked trajectories of ``samples`` evenly
     spaced vertices, by a randomised SVD (only the leading directions are
-    needed, and 3T can be in the thousands).
+    needed, and 3T can be in the thousands). ``keep`` returns only that many
+    leading directions (the sketch is the same, so they are too).
     """
     n, t = data.vertex_count, data.frame_count
     picks = np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
@@ -114,6 +117,8 @@ def build_subspace(data: DeviceAnimation, max_rank: int = 48, residual: float = 
     energy = max(float(np.sum(x * x)), 1e-300)
     left = 1.0 - np.cumsum(sigma**2) / energy
     rank = int(min(max_rank, sigma.size, 1 + np.searchsorted(-left, -residual)))
+    if keep is not None:
+        rank = max(1, min(rank, int(keep)))
     basis_np = vt[:rank].T.reshape(t, 3, rank).transpose(0, 2, 1)
     basis = wp.array(np.ascontiguousarray(basis_np, dtype=np.float32), dtype=wp.vec3, device=data.device)
     return Subspace(basis=basis, coeffs=kss.project(data.frames, basis))

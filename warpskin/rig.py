@@ -60,7 +60,7 @@ def extract_skeleton(
     prune: float = 1e-2,
     merge_angle: float = 1.0,
     merge_tolerance: float = 0.05,
-    transform_sweeps: int = 3,
+    transform_sweeps: int = 2,
     init_rounds: int = 10,
     screen_rank: int = 12,
     callback: Callable[[int, float], None] | None = None,
@@ -110,7 +110,7 @@ def extract_skeleton(
     dev = init_warp(device)
     with wp.ScopedDevice(dev):
         data = upload(anim, dev)
-        subspace = build_subspace(data)
+        subspace = build_subspace(data, keep=screen_rank)
         fitter = TransformFitter(data, b0)
         labels, transforms = cluster_bones(
             data, b0, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace, screen_rank=screen_rank

@@ -50,7 +50,7 @@ def decompose(
     device: str = "cpu",
     seed: int = 0,
     *,
-    transform_sweeps: int = 3,
+    transform_sweeps: int = 2,
     init_rounds: int = 10,
     global_candidates: int = 4,
     global_every: int = 2,
@@ -104,14 +104,15 @@ def decompose(
         mark = time.perf_counter()
         data = upload(anim, dev)
         fitter = TransformFitter(data, bones)
-        subspace = build_subspace(data)
+        subspace_fits = fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7
+        # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
+        subspace = build_subspace(data, keep=None if subspace_fits else screen_rank)
         wp.synchronize_device(dev)
         phases["upload_seconds"] = time.perf_counter() - mark
         mark = time.perf_counter()
         labels, transforms = cluster_bones(
             data, bones, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace,
-            screen_rank=screen_rank,
-            subspace_fits=fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7,
+            screen_rank=screen_rank, subspace_fits=subspace_fits,
         )
         wp.synchronize_device(dev)
         phases["init_seconds"] = time.perf_counter() - mark
