@@ -294,3 +294,17 @@ def test_dembones_bone_sample(tmp_path):
     assert result.report["e_rms"] < 2.5
     out = write_usd(result, tmp_path / "bone_rig.usdc")
     assert validation_errors(out) == []
+
+
+def test_many_bones_settle_on_real_data():
+    # horse_gallop with 100 bones: k-means keeps emptying small clusters at that
+    # count; dropping and re-splitting them used to cycle until the clustering gave up.
+    path = DATA / "horse_gallop.usdc"
+    if not path.exists():
+        pytest.skip(f"shared data not found at {DATA}")
+    anim = load_animation(path)
+    result = decompose(anim, bones=100, iterations=1)
+    used = np.unique(result.skinning.indices[result.skinning.weights > 0])
+    assert result.skinning.bone_count == 100
+    assert used.size >= 95
+    assert np.isfinite(result.report["e_rms"])

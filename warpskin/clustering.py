@@ -69,6 +69,7 @@ def cluster_bones(
         )
 
     nb = 1
+    drops = 0
     fit(nb)
     reassign(nb)
     for _level in range(4 * bone_count + 16):
@@ -76,8 +77,9 @@ def cluster_bones(
         if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
             return labels, transforms
         counts = np.diff(segments.offsets.numpy())
-        if (counts == 0).any():
+        if (counts == 0).any() and drops < 3:
             # Drop empty clusters; their slots are refilled by the next splits.
+            drops += 1
             keep = np.flatnonzero(counts > 0)
             mapping = np.full(nb, -1, np.int32)
             mapping[keep] = np.arange(keep.size, dtype=np.int32)
@@ -87,6 +89,27 @@ def cluster_bones(
             transforms.assign(full)
             unsplittable = {int(mapping[c]) for c in unsplittable if mapping[c] >= 0}
             nb = int(keep.size)
+            continue
+        if (counts == 0).any():
+            # Splits keep emptying (near the vertex count, or in a sea of near-identical
+            # motions): re-seed each empty cluster with the worst-explained vertex of a
+            # cluster that can spare one, so the count never goes back again.
+            lab = labels.numpy()
+            donors = np.argsort(-errors.numpy(), kind="stable")
+            sizes = counts.copy()
+            head = 0
+            for c in np.flatnonzero(counts == 0):
+                while head < donors.size and sizes[lab[donors[head]]] < 2:
+                    head += 1
+                if head == donors.size:
+                    raise SolveError(f"cannot make {bone_count} distinct bones from {n} vertices")
+                i = donors[head]
+                head += 1
+                sizes[lab[i]] -= 1
+                sizes[c] = 1
+                lab[i] = c
+            labels.assign(lab)
+            fit(nb)
             continue
         cluster_err = wp.zeros(nb, dtype=wp.float64, device=d)
         kc.segment_sum(errors, segments.order, segments.offsets, cluster_err)

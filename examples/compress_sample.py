@@ -1,0 +1,46 @@
+"""Part III in a few lines: reduce a dense rig to 4 influences, then compress it to two layers.
+
+    python examples/compress_sample.py [--out /tmp/warpskin_compress]
+
+Reads ``usd_samples/creature_dense.usdc`` (a UsdSkel rig with up to 8
+influences per vertex), writes the reduced rig and the two-layer rig, reads
+the two-layer factors back and checks that the standard UsdSkel weights of the
+file equal D . A.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import warpskin
+from warpskin.io import load_skinned
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=Path(tempfile.mkdtemp(prefix="warpskin_compress_")))
+    args = p.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    dense = load_skinned(ROOT / "usd_samples" / "creature_dense.usdc")
+    reduced = warpskin.reduce_weights(dense, 4)
+    warpskin.write_usd(reduced, args.out / "creature_k4.usda")
+    two = warpskin.compress(dense, 8)
+    path = warpskin.write_two_layer(two, args.out / "creature_two_layer.usda")
+
+    factors = warpskin.load_two_layer(path)
+    written = load_skinned(path).skinning.dense_weights()
+    assert np.allclose(written, factors.dense_weights(), atol=1e-5), "UsdSkel weights differ from D . A"
+    print(f"dense rig: {dense.skinning.max_influences} influences, {dense.skinning.bone_count} bones")
+    print(f"reduce to K=4: E_RMS {reduced.report['e_rms']:.4f} against the dense rig -> {args.out / 'creature_k4.usda'}")
+    print(f"two-layer, 8 virtual bones: E_RMS {two.report['e_rms']:.4f} -> {path}")
+
+
+if __name__ == "__main__":
+    main()
