@@ -5,7 +5,8 @@
 Reads ``usd_samples/creature_dense.usdc`` (a UsdSkel rig with up to 8
 influences per vertex), writes the reduced rig and the two-layer rig, reads
 the two-layer factors back and checks that the standard UsdSkel weights of the
-file equal D . A.
+file equal D . A. ``--picture PNG`` also draws where the two-layer rig departs
+from the dense one (the README's compression picture).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import warpskin
+from warpskin.evaluate import evaluate
 from warpskin.io import load_skinned
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path(tempfile.mkdtemp(prefix="warpskin_compress_")))
+    p.add_argument("--picture", type=Path, help="write the two-layer rig's error picture here")
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -40,6 +43,13 @@ def main() -> None:
     print(f"dense rig: {dense.skinning.max_influences} influences, {dense.skinning.bone_count} bones")
     print(f"reduce to K=4: E_RMS {reduced.report['e_rms']:.4f} against the dense rig -> {args.out / 'creature_k4.usda'}")
     print(f"two-layer, 8 virtual bones: E_RMS {two.report['e_rms']:.4f} -> {path}")
+    if args.picture:
+        # Judged by OpenUSD's own skinning of the written file, against the dense rig's motion.
+        judged = evaluate(dense.animation, path)
+        judged.render(args.picture, size=(1200, 600), title=(
+            f"creature_dense -> two layers, 8 virtual bones over {dense.skinning.bone_count}: "
+            f"E_RMS {judged.e_rms:.3f} against the dense rig"))
+        print(f"picture -> {args.picture}")
 
 
 if __name__ == "__main__":
