@@ -113,7 +113,7 @@ def _peak_mib() -> float:
 
 def worker(argv: list[str]) -> None:
     """Subprocess entry: one measured job, one JSON line on stdout."""
-    kind, path, bones, k, iterations = argv[0], Path(argv[1]), int(argv[2]), int(argv[3]), int(argv[4])
+    path, bones, k, iterations = Path(argv[1]), int(argv[2]), int(argv[3]), int(argv[4])  # argv[0]: "dembones"
     from warpskin.io import load_animation
 
     anim = load_animation(path)

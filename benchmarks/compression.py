@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -41,25 +40,15 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from compare import machine  # noqa: E402  (one description of the machine for every benchmark)
 DATA = HERE.parents[1] / "shared" / "data"
 SETS = ("horse_gallop", "samba")
 SWEEP = (30, 50, 100, 200, 400)
 #: Synthetic playback sizes: name -> (vertices, frames); bones, slots and V as the real rigs.
 #: "large" (an engine-sized batch) is timed on CUDA devices only.
 SIZES = {"horse_gallop": (8431, 48), "samba": (9971, 175), "large": (1_000_000, 100)}
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{cpu}, {cores} cores, Python {platform.python_version()}"
 
 
 def device_name(device: str) -> str:
