@@ -11,10 +11,10 @@ from __future__ import annotations
 import warp as wp
 
 from .launch import launch
+from .subspace import _vec8d, keep_best
 
 wp.set_module_options({"enable_backward": False})
 
-_vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 
 @wp.func
@@ -44,18 +44,7 @@ def _best_bones(
     errs = _vec8d()
     for b in range(bone_count):
         e = trajectory_error(frames, transforms, i, b, v)
-        # Insertion into the short sorted list.
-        pos = n_out
-        for s in range(n_out):
-            if pos == n_out and (out[i, s] < 0 or e < errs[s]):
-                pos = s
-        if pos < n_out:
-            for ss in range(n_out - 1 - pos):
-                s = n_out - 1 - ss
-                out[i, s] = out[i, s - 1]
-                errs[s] = errs[s - 1]
-            out[i, pos] = b
-            errs[pos] = e
+        errs = keep_best(out, i, errs, b, e)
 
 
 @wp.kernel

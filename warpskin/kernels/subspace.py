@@ -18,6 +18,24 @@ wp.set_module_options({"enable_backward": False})
 _vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 
+@wp.func
+def keep_best(out: wp.array2d(dtype=wp.int32), i: int, errs: _vec8d, b: int, e: wp.float64) -> _vec8d:
+    """Insert bone b with error e into row i's list of the out.shape[1] best (-1: free slot)."""
+    n_out = out.shape[1]
+    pos = n_out
+    for s in range(n_out):
+        if pos == n_out and (out[i, s] < 0 or e < errs[s]):
+            pos = s
+    if pos < n_out:
+        for ss in range(n_out - 1 - pos):
+            s = n_out - 1 - ss
+            out[i, s] = out[i, s - 1]
+            errs[s] = errs[s - 1]
+        out[i, pos] = b
+        errs[pos] = e
+    return errs
+
+
 @wp.kernel
 def _gather(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.vec3)):
     t, e = wp.tid()
@@ -76,17 +94,7 @@ def _screen_bones(
         for k in range(rank):
             acc += coeffs[i, k] * bone_basis[b, k]
         e = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
-        pos = n_out
-        for s in range(n_out):
-            if pos == n_out and (out[i, s] < 0 or e < errs[s]):
-                pos = s
-        if pos < n_out:
-            for ss in range(n_out - 1 - pos):
-                s = n_out - 1 - ss
-                out[i, s] = out[i, s - 1]
-                errs[s] = errs[s - 1]
-            out[i, pos] = b
-            errs[pos] = e
+        errs = keep_best(out, i, errs, b, e)
 
 
 
