@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from ..stderr import silenced_stderr
@@ -33,6 +34,18 @@ def check_outputs(args) -> tuple[Path, Path | None]:
 
 #: The commands' name for :func:`warpskin.stderr.silenced_stderr`.
 native_stderr_quiet = silenced_stderr
+
+
+def finish_report(figures: dict, args, out: Path, report_path: Path | None, start: float) -> dict:
+    """The run's report: the solver's figures plus input, output and the command's seconds
+    since ``start`` (perf_counter); written to ``--report`` (atomically) when asked."""
+    report = dict(figures)
+    report["input"] = str(args.input)
+    report["output"] = str(out)
+    report["seconds"] = time.perf_counter() - start
+    if report_path is not None:
+        write_json(report, report_path)
+    return report
 
 
 def write_json(data: dict, path: Path) -> None:

@@ -6,7 +6,7 @@ import json
 import time
 
 from ..errors import InputError
-from .common import PROG, Progress, add_common, check_outputs, native_stderr_quiet, write_json
+from .common import PROG, add_common, check_outputs, finish_report, native_stderr_quiet, Progress
 
 
 def register(sub) -> None:
@@ -95,12 +95,7 @@ def run(args) -> int:
     finally:
         progress.close()
     write_two_layer(result, out)
-    report = dict(result.report)
-    report["input"] = str(args.input)
-    report["output"] = str(out)
-    report["seconds"] = time.perf_counter() - start
-    if report_path is not None:
-        write_json(report, report_path)
+    report = finish_report(result.report, args, out, report_path, start)
     if args.json:
         keys = (
             "e_rms", "max_error", "vertices", "frames", "bones", "virtual_bones", "dictionary_influences",

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError
-from .common import Progress, add_common, check_outputs, native_stderr_quiet, summary, write_json
+from .common import add_common, check_outputs, finish_report, native_stderr_quiet, Progress, summary
 
 
 def register(sub) -> None:
@@ -128,10 +128,5 @@ def decompose_file(args, *, exclusive: bool = True) -> tuple[dict, Path]:
     finally:
         progress.close()
     write_usd(result, out)
-    report = dict(result.report)
-    report["input"] = str(args.input)
-    report["output"] = str(out)
-    report["seconds"] = time.perf_counter() - start
-    if report_path is not None:
-        write_json(report, report_path)
+    report = finish_report(result.report, args, out, report_path, start)
     return report, out

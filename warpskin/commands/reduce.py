@@ -6,7 +6,7 @@ import json
 import time
 
 from ..errors import InputError
-from .common import PROG, add_common, check_outputs, native_stderr_quiet, write_json
+from .common import PROG, add_common, check_outputs, finish_report, native_stderr_quiet
 
 
 def register(sub) -> None:
@@ -52,12 +52,7 @@ def run(args) -> int:
     check_rig(rig)
     result = reduce_weights(rig, args.max_influences, device=args.device)
     write_usd(result, out)
-    report = dict(result.report)
-    report["input"] = str(args.input)
-    report["output"] = str(out)
-    report["seconds"] = time.perf_counter() - start
-    if report_path is not None:
-        write_json(report, report_path)
+    report = finish_report(result.report, args, out, report_path, start)
     if args.json:
         keys = (
             "e_rms", "max_error", "truncation_e_rms", "truncation_max_error", "vertices", "frames", "bones",
