@@ -50,6 +50,17 @@ def machine() -> str:
     return f"{cpu}, {cores} cores, Python {platform.python_version()}"
 
 
+def gpu_name(device: str) -> str:
+    """`` (NVIDIA H100 80GB HBM3)`` for a CUDA device, else empty."""
+    if not device.startswith("cuda"):
+        return ""
+    try:
+        names = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True, text=True)
+        return f" ({names.stdout.splitlines()[0].strip()})" if names.stdout.strip() else ""
+    except OSError:
+        return ""
+
+
 def run_measured(cmd: list[str]) -> tuple[float, float, str, int]:
     """Run ``cmd``; returns (wall seconds, its peak RSS in MiB, stdout, exit status)."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
@@ -85,7 +96,7 @@ def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, w
     stats = reconstruction_error(anim.frames, baked, anim.bbox_diagonal())
     return {
         "seconds": wall,
-        "solve_seconds": rep["seconds"],
+        "solve_seconds": rep.get("solve_seconds", rep["seconds"]),
         "e_rms": stats.e_rms,
         "e_rms_report": rep["e_rms"],
         "max_error": stats.max_error,
@@ -163,22 +174,23 @@ def table(rows: list[dict], title: str) -> str:
     lines = [
         f"### {title}",
         "",
-        "| sequence | V | T | bones | warpskin E_RMS | Dem Bones E_RMS | warpskin s (whole command) | Dem Bones s (compute) | speed-up | warpskin MiB | Dem Bones MiB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| sequence | V | T | bones | warpskin E_RMS | Dem Bones E_RMS | warpskin s (whole command) | warpskin s (solve) | Dem Bones s (compute) | speed-up (command) | speed-up (solve) | warpskin MiB | Dem Bones MiB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         w, d = r["warpskin"], r.get("dembones", {})
         if "error" in w:
-            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['error']} | | | | | | |")
+            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['error']} | | | | | | | | |")
             continue
         de = f"{d['e_rms']:.3f}" if "e_rms" in d else d.get("error", "-")
         ds = f"{d['seconds']:.2f}" if "seconds" in d else "-"
         ratio = f"{d['seconds'] / w['seconds']:.1f}x" if "seconds" in d else "-"
+        solve_ratio = f"{d['seconds'] / w['solve_seconds']:.1f}x" if "seconds" in d else "-"
         dm = f"{d['peak_mib']:.0f}" if d.get("peak_mib") else "-"
         wm = f"{w['peak_mib']:.0f}" if w.get("peak_mib") else "-"
         lines.append(
             f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['e_rms']:.3f} | {de} | "
-            f"{w['seconds']:.2f} | {ds} | {ratio} | {wm} | {dm} |"
+            f"{w['seconds']:.2f} | {w['solve_seconds']:.2f} | {ds} | {ratio} | {solve_ratio} | {wm} | {dm} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -227,6 +239,19 @@ def plots(rows: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+def write_results(rows: list[dict], args) -> str:
+    """Write results.md and results.json into ``args.out``; returns the markdown."""
+    title = (
+        f"K={args.max_influences}, {args.iterations} iterations, warpskin on {args.device}{gpu_name(args.device)}; "
+        f"machine: {machine()}"
+    )
+    md = table(rows, title)
+    (args.out / "results.md").write_text(md)
+    meta = vars(args) | {"data": str(args.data), "out": str(args.out)}
+    (args.out / "results.json").write_text(json.dumps({"machine": machine(), "args": meta, "rows": rows}, indent=1, default=str))
+    return md
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--worker":
@@ -263,19 +288,14 @@ def main(argv: list[str] | None = None) -> int:
                 if not args.no_dembones:
                     row["dembones"] = run_dembones(path, b, args.max_influences, args.iterations)
                 rows.append(row)
+                write_results(rows, args)  # after every row: a run cut short still leaves its table
                 w, d = row["warpskin"], row.get("dembones", {})
                 print(
                     f"{name} B={b}: warpskin E_RMS {w.get('e_rms', float('nan')):.3f} in {w.get('seconds', float('nan')):.2f} s"
                     + (f" | Dem Bones E_RMS {d['e_rms']:.3f} in {d['seconds']:.2f} s" if "e_rms" in d else ""),
                     flush=True,
                 )
-    title = (
-        f"K={args.max_influences}, {args.iterations} iterations, warpskin on {args.device}; "
-        f"machine: {machine()}"
-    )
-    md = table(rows, title)
-    (args.out / "results.md").write_text(md)
-    (args.out / "results.json").write_text(json.dumps({"machine": machine(), "args": vars(args) | {"data": str(args.data), "out": str(args.out)}, "rows": rows}, indent=1, default=str))
+    md = write_results(rows, args)
     plots(rows, args.out)
     print(md)
     return 0

@@ -53,7 +53,10 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
     if dev.is_cuda:
         wp.synchronize_device(dev)
         base = wp.get_mempool_used_mem_current(dev)
-    result = warpskin.decompose(anim, b, max_influences=k, iterations=iterations, tolerance=0.0, device=device)
+    window = ProfileWindow(start=1, stop=3) if profile and dev.is_cuda else None
+    result = warpskin.decompose(
+        anim, b, max_influences=k, iterations=iterations, tolerance=0.0, device=device, callback=window,
+    )
     rep = result.report
     row = {
         "vertices": n, "frames": t, "bones": b, "max_influences": k, "iterations": rep["iterations"],
@@ -66,34 +69,64 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
     if dev.is_cuda:
         row["peak_device_gib"] = (wp.get_mempool_used_mem_high(dev) - base) / 2**30
         row["device_total_gib"] = dev.total_memory / 2**30
-    if profile and dev.is_cuda:
-        row["profile"] = profile_iterations(anim, b, k, device)
+    if window is not None:
+        row["profile"] = window.summary(anim.frames.nbytes, dev)
     del anim, result
     return row
 
 
-def profile_iterations(anim, b: int, k: int, device: str) -> list[dict]:
-    """Per-kernel CUDA time over two iterations after the initialisation (Warp's timing API)."""
-    import warp as wp
+# Bytes per second each card's memory can move (the vendors' figures), for the bandwidth analysis.
+PEAK_BANDWIDTH = {"H100 80GB HBM3": 3.35e12, "H100 PCIe": 2.0e12, "H200": 4.8e12, "A100": 2.0e12}
 
-    import warpskin
 
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
-    warpskin.decompose(anim, b, max_influences=k, iterations=2, tolerance=0.0, device=device)
-    results = wp.timing_end()
-    totals: dict[str, list] = {}
-    for r in results:
-        name = r.name.split("(")[0].replace("forward kernel ", "")
-        entry = totals.setdefault(name, [0, 0.0])
-        entry[0] += 1
-        entry[1] += r.elapsed
-    bytes_frames = anim.frames.nbytes
-    rows = [{"kernel": k_, "launches": c, "ms": ms} for k_, (c, ms) in totals.items()]
-    rows.sort(key=lambda r: -r["ms"])
-    for r in rows[:3]:
-        # Every heavy kernel reads the frames once per launch: the floor of its bytes.
-        r["frames_read_gb_per_s"] = bytes_frames * r["launches"] / (r["ms"] / 1000.0) / 1e9
-    return rows
+def card_bandwidth(name: str) -> float | None:
+    for key, bw in PEAK_BANDWIDTH.items():
+        if key in name:
+            return bw
+    return None
+
+
+class ProfileWindow:
+    """Per-kernel CUDA times of rounds ``start+1 .. stop`` of the measured run itself.
+
+    Passed as decompose's progress callback, so that the profile comes from
+    the same run (no second initialisation); only the rounds in the window pay
+    for the timing events.
+    """
+
+    def __init__(self, start: int, stop: int):
+        self.start, self.stop = start, stop
+        self.results: list = []
+
+    def __call__(self, rounds: int, e_rms: float) -> None:
+        import warp as wp
+
+        if rounds == self.start:
+            wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+        elif rounds == self.stop:
+            self.results = wp.timing_end()
+
+    def summary(self, frames_bytes: int, device) -> list[dict]:
+        iterations = self.stop - self.start
+        totals: dict[str, list] = {}
+        for r in self.results:
+            name = r.name.split("(")[0].replace("forward kernel ", "")
+            entry = totals.setdefault(name, [0, 0.0])
+            entry[0] += 1
+            entry[1] += r.elapsed
+        peak = card_bandwidth(device.name)
+        all_ms = sum(ms for _, ms in totals.values()) or 1.0
+        rows = []
+        for kernel, (count, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1]):
+            row = {"kernel": kernel, "launches_per_iteration": count / iterations,
+                   "ms_per_iteration": ms / iterations, "share": ms / all_ms}
+            # The heavy kernels stream every frame of every vertex at least once per launch:
+            # frames bytes / time is the floor of their bandwidth.
+            row["frames_read_gb_per_s"] = frames_bytes * count / (ms / 1000.0) / 1e9
+            if peak:
+                row["fraction_of_peak_bandwidth"] = row["frames_read_gb_per_s"] * 1e9 / peak
+            rows.append(row)
+        return rows
 
 
 def table(rows: list[dict], machine: str) -> str:
@@ -124,7 +157,7 @@ def main(argv=None) -> int:
     p.add_argument("--sweeps", nargs="*", default=list(SWEEPS), help="which sweeps: vertices frames bones")
     p.add_argument("--quick", action="store_true", help="small sizes (a CPU smoke run)")
     p.add_argument("--no-headline", action="store_true")
-    p.add_argument("--profile", action="store_true", help="per-kernel CUDA times of the headline case")
+    p.add_argument("--profile", action="store_true", help="per-kernel CUDA times of rounds 2-3 of the headline case")
     p.add_argument("--out", type=Path, default=HERE / "results" / "scale.json")
     args = p.parse_args(argv)
     from compare import machine

@@ -38,8 +38,11 @@ native_stderr_quiet = silenced_stderr
 
 def finish_report(figures: dict, args, out: Path, report_path: Path | None, start: float) -> dict:
     """The run's report: the solver's figures plus input, output and the command's seconds
-    since ``start`` (perf_counter); written to ``--report`` (atomically) when asked."""
+    since ``start`` (perf_counter); written to ``--report`` (atomically) when asked.
+    The solver's own seconds, where it gave them, stay as ``solve_seconds``."""
     report = dict(figures)
+    if "seconds" in figures:
+        report["solve_seconds"] = figures["seconds"]
     report["input"] = str(args.input)
     report["output"] = str(out)
     report["seconds"] = time.perf_counter() - start
