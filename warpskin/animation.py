@@ -137,11 +137,14 @@ def vertex_adjacency(face_counts: np.ndarray, face_indices: np.ndarray, vertex_c
     nxt[last] = starts[last]
     a, b = idx, idx[nxt]
     keep = a != b
-    pairs = np.concatenate([np.stack([a[keep], b[keep]], 1), np.stack([b[keep], a[keep]], 1)])
-    pairs = np.unique(pairs, axis=0)
+    a, b = a[keep], b[keep]
+    # One int64 key per directed edge: a 1-D unique sorts by (from, to) many times faster
+    # than np.unique(axis=0) on pairs.
+    keys = np.unique(np.concatenate([a * vertex_count + b, b * vertex_count + a]))
+    source, target = np.divmod(keys, vertex_count)
     offsets = np.zeros(vertex_count + 1, np.int64)
-    np.add.at(offsets, pairs[:, 0] + 1, 1)
-    return np.cumsum(offsets).astype(np.int32), pairs[:, 1].astype(np.int32)
+    offsets[1:] = np.cumsum(np.bincount(source, minlength=vertex_count))
+    return offsets.astype(np.int32), target.astype(np.int32)
 
 
 def triangulate(face_counts: np.ndarray, face_indices: np.ndarray) -> np.ndarray:
