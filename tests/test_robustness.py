@@ -478,6 +478,15 @@ def _module_env() -> dict:
     return env
 
 
+def _default_sigint() -> None:
+    """In the child: Ctrl-C back to the default, whatever the test runner inherited.
+
+    A shell's background job starts with SIGINT ignored, Python keeps an
+    ignored SIGINT ignored, and the child would then never see the Ctrl-C.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _read_until(fd: int, proc: subprocess.Popen, marker: bytes, timeout: float = 120.0) -> bytes:
     """Read a pty (or pipe) fd until ``marker`` shows up or the process ends."""
     seen = b""
@@ -527,7 +536,7 @@ def test_ctrl_c_during_the_solve_leaves_no_file(tmp_path):
     argv = [sys.executable, "-m", "warpskin", "decompose", str(CREATURE), "-o", str(out), "--report", str(report),
             "--bones", "24", "--iterations", "5000", "--tolerance", "0"]
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave, cwd=ROOT,
-                            env=_module_env())
+                            env=_module_env(), preexec_fn=_default_sigint)
     os.close(slave)
     try:
         shown = _read_until(master, proc, b"E_RMS")
