@@ -580,7 +580,7 @@ def test_a_signal_during_the_write_keeps_the_old_output(tmp_path, signum, status
     out.write_bytes(b"previous run")
     argv = [sys.executable, "-c", SLOW_RENAME, "decompose", str(TUBE), "-o", str(out), *FAST]
     proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
-                            env=_module_env())
+                            env=_module_env(), preexec_fn=_default_sigint)
     try:
         line = _read_until(proc.stdout.fileno(), proc, b"\n")
         assert line.startswith(b"WRITTEN"), (line, proc.stderr.read() if proc.poll() is not None else b"")
