@@ -54,6 +54,8 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
         wp.synchronize_device(dev)
         base = wp.get_mempool_used_mem_current(dev)
     window = ProfileWindow(start=1, stop=3) if profile and dev.is_cuda else None
+    if window is not None:
+        window.begin()
     result = warpskin.decompose(
         anim, b, max_influences=k, iterations=iterations, tolerance=0.0, device=device, callback=window,
     )
@@ -87,46 +89,61 @@ def card_bandwidth(name: str) -> float | None:
 
 
 class ProfileWindow:
-    """Per-kernel CUDA times of rounds ``start+1 .. stop`` of the measured run itself.
+    """Per-kernel CUDA times of the measured run itself, in two windows.
 
-    Passed as decompose's progress callback, so that the profile comes from
-    the same run (no second initialisation); only the rounds in the window pay
-    for the timing events.
+    Passed as decompose's progress callback: the first window runs from
+    :meth:`begin` (before the call) to the end of round ``start`` (upload,
+    subspace, clustering and the first round), the second over rounds
+    ``start+1 .. stop``. One run, no second initialisation; the timing events
+    add a little to the phases they cover.
     """
 
     def __init__(self, start: int, stop: int):
         self.start, self.stop = start, stop
+        self.init_results: list = []
         self.results: list = []
+
+    def begin(self) -> None:
+        import warp as wp
+
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
 
     def __call__(self, rounds: int, e_rms: float) -> None:
         import warp as wp
 
         if rounds == self.start:
+            self.init_results = wp.timing_end()
             wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
         elif rounds == self.stop:
             self.results = wp.timing_end()
 
-    def summary(self, frames_bytes: int, device) -> list[dict]:
-        iterations = self.stop - self.start
-        totals: dict[str, list] = {}
-        for r in self.results:
-            name = r.name.split("(")[0].replace("forward kernel ", "")
-            entry = totals.setdefault(name, [0, 0.0])
-            entry[0] += 1
-            entry[1] += r.elapsed
-        peak = card_bandwidth(device.name)
-        all_ms = sum(ms for _, ms in totals.values()) or 1.0
-        rows = []
-        for kernel, (count, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1]):
-            row = {"kernel": kernel, "launches_per_iteration": count / iterations,
-                   "ms_per_iteration": ms / iterations, "share": ms / all_ms}
-            # The heavy kernels stream every frame of every vertex at least once per launch:
-            # frames bytes / time is the floor of their bandwidth.
-            row["frames_read_gb_per_s"] = frames_bytes * count / (ms / 1000.0) / 1e9
-            if peak:
-                row["fraction_of_peak_bandwidth"] = row["frames_read_gb_per_s"] * 1e9 / peak
-            rows.append(row)
-        return rows
+    def summary(self, frames_bytes: int, device) -> dict:
+        return {
+            "iterations": _kernel_table(self.results, self.stop - self.start, frames_bytes, device),
+            "initialisation": _kernel_table(self.init_results, 1, frames_bytes, device),
+        }
+
+
+def _kernel_table(results, rounds: int, frames_bytes: int, device) -> list[dict]:
+    totals: dict[str, list] = {}
+    for r in results:
+        name = r.name.split("(")[0].replace("forward kernel ", "")
+        entry = totals.setdefault(name, [0, 0.0])
+        entry[0] += 1
+        entry[1] += r.elapsed
+    peak = card_bandwidth(device.name)
+    all_ms = sum(ms for _, ms in totals.values()) or 1.0
+    rows = []
+    for kernel, (count, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1]):
+        row = {"kernel": kernel, "launches_per_round": count / rounds, "ms_per_round": ms / rounds,
+               "share": ms / all_ms}
+        # Only the kernels that stream the frames have them as their floor of bytes
+        # (frame moments, weights, errors): for those, frames bytes / time against the card's peak.
+        row["frames_read_gb_per_s"] = frames_bytes * count / (ms / 1000.0) / 1e9
+        if peak:
+            row["fraction_of_peak_bandwidth"] = row["frames_read_gb_per_s"] * 1e9 / peak
+        rows.append(row)
+    return rows
 
 
 def table(rows: list[dict], machine: str) -> str:
@@ -184,9 +201,10 @@ def main(argv=None) -> int:
             row = {"vertices": n, "frames": t, "bones": b, "error": f"{type(exc).__name__}: {exc}"}
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k != "profile"}), flush=True)
-        if "profile" in row:
-            for r in row["profile"][:8]:
-                print("   ", r, flush=True)
+        for phase, kernels in row.get("profile", {}).items():
+            print(f"  {phase}:", flush=True)
+            for r in kernels[:8]:
+                print("   ", {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}, flush=True)
         args.out.write_text(json.dumps({"machine": name, "rows": rows}, indent=1))
     print(table(rows, name))
     return 0

@@ -286,14 +286,17 @@ def test_frame_moments_match_einsum(device):
     np.testing.assert_array_equal(out.numpy()[:, b - 1], 0.0)  # the unused bone
 
 
-def test_pair_moments_match_einsum(device):
+@pytest.mark.parametrize("chunks", [None, 1, 3, 64])
+def test_pair_moments_match_einsum(device, chunks):
+    # chunks=None: the device's own choice (one thread per bone on the CPU, chunked on CUDA);
+    # 64 chunks leaves some chunks of some bones empty.
     rest, _, indices, weights, segments, idx_d, w_d = moment_problem(device, seed=1)
     b = 5
     wd = dense(indices, weights, b)
     vh = homogeneous(rest)
     expected = np.einsum("ij,ik,ia,ib->jkab", wd, wd, vh, vh)
     buffer = wp.full((b, b), wp.mat44d(*([7.0] * 16)), dtype=wp.mat44d, device=device)  # stale values
-    out = km.pair_moments(wp_vec3d(rest, device), idx_d, w_d, segments, b, out=buffer)
+    out = km.pair_moments(wp_vec3d(rest, device), idx_d, w_d, segments, b, out=buffer, chunks=chunks)
     assert out is buffer
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(out.numpy(), out.numpy().transpose(1, 0, 3, 2), rtol=1e-12, atol=1e-12)
@@ -509,7 +512,8 @@ def test_seed_distance_matches_numpy(device):
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-4, atol=1e-4)
 
 
-def test_subspace_frame_moments_equal_exact_ones_at_full_rank(device):
+@pytest.mark.parametrize("chunks", [None, 4])
+def test_subspace_frame_moments_equal_exact_ones_at_full_rank(device, chunks):
     rest, frames, transforms, labels = label_problem(device, seed=7)
     n, b = rest.shape[0], transforms.shape[1]
     rng = np.random.default_rng(8)
@@ -518,7 +522,7 @@ def test_subspace_frame_moments_equal_exact_ones_at_full_rank(device):
     i_d, w_d, rest_d = wp_i32(indices, device), wp_f64(weights, device), wp_vec3d(rest, device)
     segments = build_segments(i_d, w_d, b)
     exact = km.frame_moments(wp_vec3(frames, device), rest_d, w_d, segments, b).numpy()
-    approx = kss.subspace_frame_moments(basis_d, coeffs, rest_d, segments, b).numpy()
+    approx = kss.subspace_frame_moments(basis_d, coeffs, rest_d, segments, b, chunks=chunks).numpy()
     np.testing.assert_allclose(approx, exact, rtol=1e-4, atol=1e-4 * np.abs(exact).max())
 
 

@@ -82,19 +82,25 @@ def _frame_moments(
 
 @wp.kernel
 def _pair_moments(
+    offset: int,
     rest: wp.array(dtype=wp.vec3d),
     indices: wp.array2d(dtype=wp.int32),
     weights: wp.array2d(dtype=wp.float64),
     order: wp.array(dtype=wp.int32),
     offsets: wp.array(dtype=wp.int32),
-    out: wp.array2d(dtype=wp.mat44d),
+    out: wp.array3d(dtype=wp.mat44d),
 ):
-    # Thread j owns row j of the table: no two threads write the same entry.
-    j = wp.tid()
+    # Thread (j, c) sums chunk c of bone j's slots into row j of partial table c:
+    # no two threads write the same entry, and the chunks are fixed, so the sums are too.
+    j, c = wp.tid()
+    j += offset
+    chunks = out.shape[0]
     k_count = weights.shape[1]
-    for k in range(out.shape[1]):
-        out[j, k] = wp.mat44d()
-    for e in range(offsets[j], offsets[j + 1]):
+    for k in range(out.shape[2]):
+        out[c, j, k] = wp.mat44d()
+    first = offsets[j]
+    length = offsets[j + 1] - first
+    for e in range(first + (length * c) // chunks, first + (length * (c + 1)) // chunks):
         slot = order[e]
         i = slot // k_count
         w = weights[i, slot - i * k_count]
@@ -105,7 +111,22 @@ def _pair_moments(
             w2 = weights[i, s]
             if w2 > wp.float64(0.0):
                 k = indices[i, s]
-                out[j, k] = out[j, k] + (w * w2) * o
+                out[c, j, k] = out[c, j, k] + (w * w2) * o
+
+
+@wp.kernel
+def _sum_chunks(partial: wp.array3d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.mat44d)):
+    j, k = wp.tid()
+    total = wp.mat44d()
+    for c in range(partial.shape[0]):
+        total += partial[c, j, k]
+    out[j, k] = total
+
+
+#: Scratch of the chunked pair moments on CUDA (chunks x B x B mat44d), at most this many bytes.
+PAIR_SCRATCH_BYTES = 1 << 27
+#: Most chunks per bone on CUDA: one thread per bone would leave the GPU idle (B threads).
+PAIR_CHUNKS = 64
 
 
 @wp.kernel
@@ -149,16 +170,30 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None):
     return out
 
 
-def pair_moments(rest, indices, weights, segments, bone_count: int, out=None):
-    """``P[j, k]`` for every bone pair, shape [B, B] of mat44d."""
+def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, chunks: int | None = None):
+    """``P[j, k]`` for every bone pair, shape [B, B] of mat44d.
+
+    On the CPU one thread per bone (split over the cores). On CUDA each bone's
+    slots are cut into chunks, one thread each, summed in a second pass: with
+    one thread per bone, 100 bones of a 1M-vertex mesh took 0.56 s a call.
+    ``chunks`` forces the chunked form (any device; tests use it on the CPU).
+    """
+    device = rest.device
     if out is None:
-        out = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=rest.device)
-    wp.launch(
-        _pair_moments,
-        dim=bone_count,
-        inputs=[rest, indices, weights, segments.order, segments.offsets, out],
-        device=rest.device,
-    )
+        out = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=device)
+    if bone_count == 0:
+        return out
+    inputs = [rest, indices, weights, segments.order, segments.offsets]
+    if chunks is None and not device.is_cuda:
+        launch(_pair_moments, dim=(bone_count, 1), inputs=[*inputs, out.reshape((1, bone_count, bone_count))],
+               device=device)
+        return out
+    per_chunk = bone_count * bone_count * 128  # one mat44d table
+    if chunks is None:
+        chunks = max(1, min(PAIR_CHUNKS, PAIR_SCRATCH_BYTES // per_chunk))
+    partial = wp.empty((chunks, bone_count, bone_count), dtype=wp.mat44d, device=device)
+    wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device)
+    wp.launch(_sum_chunks, dim=(bone_count, bone_count), inputs=[partial, out], device=device)
     return out
 
 

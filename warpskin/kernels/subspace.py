@@ -145,21 +145,41 @@ def _reassign(
 
 @wp.kernel
 def _subspace_moments(
+    offset: int,
     coeffs: wp.array2d(dtype=wp.float32),
     rest: wp.array(dtype=wp.vec3d),
     vertex: wp.array(dtype=wp.int32),
     weight: wp.array(dtype=wp.float64),
     offsets: wp.array(dtype=wp.int32),
-    out: wp.array2d(dtype=wp.vec4d),
+    out: wp.array3d(dtype=wp.vec4d),
 ):
     # C[j, k] = sum_i w_ij c_ik [v_i; 1]: the frame moments' factor in the subspace.
-    j, k = wp.tid()
+    # Thread (j, k, c) sums chunk c of bone j's slots (fixed chunks: deterministic sums).
+    j, k, c = wp.tid()
+    j += offset
+    chunks = out.shape[2]
+    first = offsets[j]
+    length = offsets[j + 1] - first
     acc = wp.vec4d()
-    for e in range(offsets[j], offsets[j + 1]):
+    for e in range(first + (length * c) // chunks, first + (length * (c + 1)) // chunks):
         i = vertex[e]
         v = rest[i]
         acc += (weight[e] * wp.float64(coeffs[i, k])) * wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+    out[j, k, c] = acc
+
+
+@wp.kernel
+def _sum_factor_chunks(partial: wp.array3d(dtype=wp.vec4d), out: wp.array2d(dtype=wp.vec4d)):
+    j, k = wp.tid()
+    acc = wp.vec4d()
+    for c in range(partial.shape[2]):
+        acc += partial[j, k, c]
     out[j, k] = acc
+
+
+#: Chunks per bone of the subspace moments on CUDA: while the clustering has few bones,
+#: one thread per (bone, direction) would each walk a large part of the mesh alone.
+FACTOR_CHUNKS = 32
 
 
 @wp.kernel
@@ -248,8 +268,14 @@ def reassign(
     )
 
 
-def subspace_frame_moments(basis, coeffs, rest, segments, bone_count: int, factors=None, out=None):
-    """Frame moments ``Y[t, j]`` [T, B] of the subspace-projected frames (approximate, O(N r))."""
+def subspace_frame_moments(
+    basis, coeffs, rest, segments, bone_count: int, factors=None, out=None, chunks: int | None = None
+):
+    """Frame moments ``Y[t, j]`` [T, B] of the subspace-projected frames (approximate, O(N r)).
+
+    ``chunks``: threads per (bone, direction), each summing a fixed part of the
+    bone's slots (default 1 on the CPU, ``FACTOR_CHUNKS`` on CUDA).
+    """
     r = basis.shape[1]
     t = basis.shape[0]
     device = rest.device
@@ -257,12 +283,16 @@ def subspace_frame_moments(basis, coeffs, rest, segments, bone_count: int, facto
         factors = wp.empty((bone_count, r), dtype=wp.vec4d, device=device)
     if out is None:
         out = wp.empty((t, bone_count), dtype=wp.mat44d, device=device)
-    wp.launch(
+    if chunks is None:
+        chunks = FACTOR_CHUNKS if device.is_cuda else 1
+    partial = wp.empty((bone_count, r, chunks), dtype=wp.vec4d, device=device)
+    launch(
         _subspace_moments,
-        dim=(bone_count, r),
-        inputs=[coeffs, rest, segments.vertex, segments.weight, segments.offsets, factors],
+        dim=(bone_count, r, chunks),
+        inputs=[coeffs, rest, segments.vertex, segments.weight, segments.offsets, partial],
         device=device,
     )
+    wp.launch(_sum_factor_chunks, dim=(bone_count, r), inputs=[partial, factors], device=device)
     launch(_expand_moments, dim=(t, bone_count), inputs=[basis, factors, out], device=device)
     return out
 
