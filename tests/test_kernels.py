@@ -274,13 +274,15 @@ def moment_problem(device, seed: int = 0, n: int = 60, t: int = 4, b: int = 5, k
     return rest, frames, indices, weights, segments, idx_d, w_d
 
 
-def test_frame_moments_match_einsum(device):
+@pytest.mark.parametrize("chunks", [None, 1, 5, 64])
+def test_frame_moments_match_einsum(device, chunks):
+    # None: the device's choice; 64 chunks is more than some bones have slots.
     rest, frames, indices, weights, segments, _, w_d = moment_problem(device)
     b = 5
     wd = dense(indices, weights, b)
     expected = np.zeros((frames.shape[0], b, 4, 4))
     expected[:, :, :3, :] = np.einsum("ij,tia,ib->tjab", wd, frames.astype(np.float64), homogeneous(rest))
-    out = km.frame_moments(wp_vec3(frames, device), wp_vec3d(rest, device), w_d, segments, b)
+    out = km.frame_moments(wp_vec3(frames, device), wp_vec3d(rest, device), w_d, segments, b, chunks=chunks)
     assert out.shape == (frames.shape[0], b)
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(out.numpy()[:, b - 1], 0.0)  # the unused bone

@@ -22,9 +22,9 @@ FRAME_BLOCK = 4
 
 
 @wp.func
-def _store_moment(out: wp.array2d(dtype=wp.mat44d), t: int, j: int, a: wp.mat33d, b: wp.vec3d):
-    if t < out.shape[0]:
-        out[t, j] = wp.mat44d(
+def _store_moment(out: wp.array3d(dtype=wp.mat44d), c: int, t: int, j: int, a: wp.mat33d, b: wp.vec3d):
+    if t < out.shape[1]:
+        out[c, t, j] = wp.mat44d(
             a[0, 0], a[0, 1], a[0, 2], b[0],
             a[1, 0], a[1, 1], a[1, 2], b[1],
             a[2, 0], a[2, 1], a[2, 2], b[2],
@@ -40,11 +40,15 @@ def _frame_moments(
     vertex: wp.array(dtype=wp.int32),
     weight: wp.array(dtype=wp.float64),
     offsets: wp.array(dtype=wp.int32),
-    out: wp.array2d(dtype=wp.mat44d),
+    out: wp.array3d(dtype=wp.mat44d),
 ):
     # Four frames per thread: each slot's vertex, weight and rest point are read
     # once for all four (the loop is bound by these reads, not by arithmetic).
-    tb, j = wp.tid()
+    # Thread (tb, j, c) takes every chunks-th slot of bone j from c on: neighbouring
+    # threads (c) read neighbouring slots, and so neighbouring vertices of one frame
+    # (coalesced on CUDA); partial table c is summed afterwards, in a fixed order.
+    tb, j, c = wp.tid()
+    chunks = out.shape[0]
     t0 = (tb + offset) * 4
     last = frames.shape[0] - 1
     t1 = wp.min(t0 + 1, last)
@@ -58,7 +62,7 @@ def _frame_moments(
     b1 = wp.vec3d()
     b2 = wp.vec3d()
     b3 = wp.vec3d()
-    for e in range(offsets[j], offsets[j + 1]):
+    for e in range(offsets[j] + c, offsets[j + 1], chunks):
         i = vertex[e]
         w = weight[e]
         r = rest[i]
@@ -74,10 +78,10 @@ def _frame_moments(
         b1 += p1
         b2 += p2
         b3 += p3
-    _store_moment(out, t0, j, a0, b0)
-    _store_moment(out, t0 + 1, j, a1, b1)
-    _store_moment(out, t0 + 2, j, a2, b2)
-    _store_moment(out, t0 + 3, j, a3, b3)
+    _store_moment(out, c, t0, j, a0, b0)
+    _store_moment(out, c, t0 + 1, j, a1, b1)
+    _store_moment(out, c, t0 + 2, j, a2, b2)
+    _store_moment(out, c, t0 + 3, j, a3, b3)
 
 
 @wp.kernel
@@ -123,6 +127,19 @@ def _sum_chunks(partial: wp.array3d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.m
     out[j, k] = total
 
 
+@wp.kernel
+def _sum_frame_chunks(partial: wp.array3d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.mat44d)):
+    t, j = wp.tid()
+    total = wp.mat44d()
+    for c in range(partial.shape[0]):
+        total += partial[c, t, j]
+    out[t, j] = total
+
+
+#: Threads per (4 frames, bone) of the frame moments on CUDA (one warp).
+FRAME_CHUNKS = 32
+#: Most bytes of their partial tables (chunks x T x B mat44d).
+FRAME_SCRATCH_BYTES = 1 << 30
 #: Scratch of the chunked pair moments on CUDA (chunks x B x B mat44d), at most this many bytes.
 PAIR_SCRATCH_BYTES = 1 << 27
 #: Most chunks per bone on CUDA: one thread per bone would leave the GPU idle (B threads).
@@ -156,17 +173,31 @@ def _transform_gram(transforms: wp.array2d(dtype=wp.mat44d), out: wp.array2d(dty
     out[j, k] = acc
 
 
-def frame_moments(frames, rest, weights, segments, bone_count: int, out=None):
-    """``Y[t, j]`` for every frame and bone, shape [T, B] of mat44d (row 3 zero)."""
+def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, chunks: int | None = None):
+    """``Y[t, j]`` for every frame and bone, shape [T, B] of mat44d (row 3 zero).
+
+    On the CPU one thread per (4 frames, bone), split over the cores. On CUDA
+    ``FRAME_CHUNKS`` threads per (4 frames, bone) interleave over the bone's
+    slots, so that a warp reads consecutive vertices of a frame, then a second
+    pass sums the partial tables. ``chunks`` forces a count (tests).
+    """
     t_count = frames.shape[0]
+    device = frames.device
     if out is None:
-        out = wp.empty((t_count, bone_count), dtype=wp.mat44d, device=frames.device)
-    launch(
-        _frame_moments,
-        dim=((t_count + FRAME_BLOCK - 1) // FRAME_BLOCK, bone_count),
-        inputs=[frames, rest, segments.vertex, segments.weight, segments.offsets, out],
-        device=frames.device,
-    )
+        out = wp.empty((t_count, bone_count), dtype=wp.mat44d, device=device)
+    if bone_count == 0 or t_count == 0:
+        return out
+    blocks = (t_count + FRAME_BLOCK - 1) // FRAME_BLOCK
+    inputs = [frames, rest, segments.vertex, segments.weight, segments.offsets]
+    if chunks is None:
+        chunks = 1 if not device.is_cuda else max(1, min(FRAME_CHUNKS, FRAME_SCRATCH_BYTES // (t_count * bone_count * 128)))
+    if chunks == 1:
+        launch(_frame_moments, dim=(blocks, bone_count, 1), inputs=[*inputs, out.reshape((1, t_count, bone_count))],
+               device=device)
+        return out
+    partial = wp.empty((chunks, t_count, bone_count), dtype=wp.mat44d, device=device)
+    launch(_frame_moments, dim=(blocks, bone_count, chunks), inputs=[*inputs, partial], device=device)
+    wp.launch(_sum_frame_chunks, dim=(t_count, bone_count), inputs=[partial, out], device=device)
     return out
 
 
