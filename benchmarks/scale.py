@@ -150,17 +150,17 @@ def table(rows: list[dict], machine: str) -> str:
     out = [
         f"machine: {machine}",
         "",
-        "| vertices | frames | bones | K | iterations | E_RMS | s/iteration | init s | total s | peak GPU GiB |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| vertices | frames | bones | K | iterations | E_RMS | s/iteration | upload s | init s | total s | peak GPU GiB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "error" in r:
-            out.append(f"| {r['vertices']} | {r['frames']} | {r['bones']} | | | {r['error']} | | | | |")
+            out.append(f"| {r['vertices']} | {r['frames']} | {r['bones']} | | | {r['error']} | | | | | |")
             continue
         peak = f"{r['peak_device_gib']:.1f}" if "peak_device_gib" in r else "-"
         out.append(
             f"| {r['vertices']:,} | {r['frames']} | {r['bones']} | {r['max_influences']} | {r['iterations']} | "
-            f"{r['e_rms']:.3f} | {r['seconds_per_iteration']:.3f} | {r['init_seconds']:.2f} | {r['seconds']:.1f} | {peak} |"
+            f"{r['e_rms']:.3f} | {r['seconds_per_iteration']:.3f} | {r['upload_seconds']:.2f} | {r['init_seconds']:.2f} | {r['seconds']:.1f} | {peak} |"
         )
     return "\n".join(out) + "\n"
 
@@ -191,7 +191,8 @@ def main(argv=None) -> int:
             configs.append((HEADLINE, args.profile))
         sweeps = QUICK if args.quick else SWEEPS
         for s in args.sweeps:
-            configs += [(c, False) for c in sweeps.get(s, [])]
+            # A size shared by two sweeps runs once.
+            configs += [(c, False) for c in sweeps.get(s, []) if (c, False) not in configs and (c, True) not in configs]
     rows = []
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for (n, t, b), prof in configs:
