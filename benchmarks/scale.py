@@ -4,7 +4,7 @@ Large procedural sequences (``warpskin.synthetic.articulated``: a random tree
 of bones with a quad tube each) decomposed with a fixed number of iterations
 (tolerance 0), one configuration at a time, in one process:
 
-    python benchmarks/scale.py --device cuda:0                     # the headline case + sweeps
+    python benchmarks/scale.py --device cuda:0 --profile --sweep-iterations 5   # headline + sweeps
     python benchmarks/scale.py --device cuda:0 --only 1000000x1000x100
     python benchmarks/scale.py --device cpu --quick                # a small CPU sweep
 
@@ -27,10 +27,12 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 HEADLINE = (1_000_000, 1000, 100)
+# Around a 100k-vertex, 100-frame, 50-bone base: each sweep varies one of N, T, B
+# (the headline case is the 1M x 1000 x 100 corner).
 SWEEPS = {
-    "vertices": [(n, 200, 50) for n in (100_000, 250_000, 500_000, 1_000_000)],
-    "frames": [(250_000, t, 50) for t in (100, 250, 500, 1000)],
-    "bones": [(250_000, 200, b) for b in (25, 50, 100, 200)],
+    "vertices": [(n, 100, 50) for n in (100_000, 250_000, 500_000, 1_000_000)],
+    "frames": [(100_000, t, 50) for t in (100, 250, 500, 1000)],
+    "bones": [(100_000, 100, b) for b in (25, 50, 100, 200)],
 }
 QUICK = {"vertices": [(n, 40, 20) for n in (5_000, 10_000, 20_000)], "frames": [(10_000, t, 20) for t in (20, 40, 80)]}
 
@@ -65,7 +67,8 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
         "e_rms": rep["e_rms"], "seconds": rep["seconds"], "generate_seconds": generate,
         "upload_seconds": rep["upload_seconds"], "init_seconds": rep["init_seconds"],
         "iterate_seconds": rep["iterate_seconds"],
-        "seconds_per_iteration": rep["iterate_seconds"] / max(rep["iterations"], 1),
+        # Rounds after the first (which has no transform fit): the steady cost of one iteration.
+        "seconds_per_iteration": _steady_round(rep["history_seconds"], rep["iterate_seconds"]),
         "frames_gib": anim.frames.nbytes / 2**30, "device": str(dev),
     }
     if dev.is_cuda:
@@ -75,6 +78,12 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
         row["profile"] = window.summary(anim.frames.nbytes, dev)
     del anim, result
     return row
+
+
+def _steady_round(clock: list[float], total: float) -> float:
+    if len(clock) >= 2:
+        return (clock[-1] - clock[0]) / (len(clock) - 1)
+    return total / max(len(clock), 1)
 
 
 # Bytes per second each card's memory can move (the vendors' figures), for the bandwidth analysis.
@@ -169,6 +178,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cuda:0")
     p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--sweep-iterations", type=int, help="iterations of the sweep runs (default: --iterations)")
     p.add_argument("--max-influences", type=int, default=4)
     p.add_argument("--only", nargs="*", help="configurations NxTxB, e.g. 1000000x1000x100")
     p.add_argument("--sweeps", nargs="*", default=list(SWEEPS), help="which sweeps: vertices frames bones")
@@ -183,21 +193,23 @@ def main(argv=None) -> int:
 
     dev = warpskin.device.init_warp(args.device)
     name = machine() + (f", {dev.name}" if dev.is_cuda else "")
-    configs: list[tuple[tuple[int, int, int], bool]] = []
+    sweep_iterations = args.sweep_iterations or args.iterations
+    configs: list[tuple[tuple[int, int, int], bool, int]] = []
     if args.only:
-        configs = [(parse(c), args.profile) for c in args.only]
+        configs = [(parse(c), args.profile, args.iterations) for c in args.only]
     else:
         if not args.no_headline and not args.quick:
-            configs.append((HEADLINE, args.profile))
+            configs.append((HEADLINE, args.profile, args.iterations))
         sweeps = QUICK if args.quick else SWEEPS
         for s in args.sweeps:
-            # A size shared by two sweeps runs once.
-            configs += [(c, False) for c in sweeps.get(s, []) if (c, False) not in configs and (c, True) not in configs]
+            for c in sweeps.get(s, []):
+                if all(c != seen for seen, _, _ in configs):  # a size shared by two sweeps runs once
+                    configs.append((c, False, sweep_iterations))
     rows = []
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    for (n, t, b), prof in configs:
+    for (n, t, b), prof, iterations in configs:
         try:
-            row = run_one(n, t, b, args.max_influences, args.iterations, args.device, prof)
+            row = run_one(n, t, b, args.max_influences, iterations, args.device, prof)
         except Exception as exc:  # report and go on: one size failing must not hide the others
             row = {"vertices": n, "frames": t, "bones": b, "error": f"{type(exc).__name__}: {exc}"}
         rows.append(row)
