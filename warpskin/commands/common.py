@@ -59,23 +59,30 @@ def write_json(data: dict, path: Path) -> None:
         Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def summary(args, report: dict, out: Path) -> None:
-    """The run's one summary line (or one JSON object with ``--json``) on stdout."""
+def emit(args, report: dict, out: Path, keys: tuple[str, ...], line: str) -> None:
+    """A command's result on stdout: the ``keys`` of ``report`` as one JSON object
+    with ``--json``, else ``line`` unless ``--quiet``."""
     if args.json:
-        keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device")
-        extra = ("joints", "start_bones", "bone_length_change")
-        print(json.dumps({k: report[k] for k in keys + extra if k in report} | {"output": str(out)}))
+        print(json.dumps({k: report[k] for k in keys if k in report} | {"output": str(out)}))
     elif not args.quiet:
-        rig = (
-            f"{report['joints']} joints (from {report['start_bones']} bones)"
-            if "joints" in report
-            else f"{report['bones']} bones"
-        )
-        print(
-            f"{PROG}: E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
-            f"{rig} x {report['max_influences']} influences, {report['iterations']} iterations, "
-            f"{report['seconds']:.2f} s on {report['device']} -> {out}"
-        )
+        print(f"{PROG}: {line}")
+
+
+def summary(args, report: dict, out: Path) -> None:
+    """The decompose run's one summary line (or one JSON object with ``--json``) on stdout."""
+    keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device",
+            "joints", "start_bones", "bone_length_change")
+    rig = (
+        f"{report['joints']} joints (from {report['start_bones']} bones)"
+        if "joints" in report
+        else f"{report['bones']} bones"
+    )
+    line = (
+        f"E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
+        f"{rig} x {report['max_influences']} influences, {report['iterations']} iterations, "
+        f"{report['seconds']:.2f} s on {report['device']} -> {out}"
+    )
+    emit(args, report, out, keys, line)
 
 
 class Progress:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 from ..errors import InputError
-from .common import PROG, add_common, check_outputs, finish_report, native_stderr_quiet, Progress
+from .common import Progress, add_common, check_outputs, emit, finish_report, native_stderr_quiet
 
 
 def register(sub) -> None:
@@ -96,17 +95,15 @@ def run(args) -> int:
         progress.close()
     write_two_layer(result, out)
     report = finish_report(result.report, args, out, report_path, start)
-    if args.json:
-        keys = (
-            "e_rms", "max_error", "vertices", "frames", "bones", "virtual_bones", "dictionary_influences",
-            "card_two_layer", "card_weights", "max_influences", "iterations", "seconds", "device",
-        )
-        print(json.dumps({k: report[k] for k in keys} | {"output": str(out)}))
-    elif not args.quiet:
-        print(
-            f"{PROG}: E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
-            f"{report['bones']} bones -> {report['virtual_bones']} virtual bones x 2 per vertex, "
-            f"card(D)+card(A) {report['card_two_layer']} vs card(W) {report['card_weights']}, "
-            f"{report['iterations']} iterations, {report['seconds']:.2f} s on {report['device']} -> {out}"
-        )
+    keys = (
+        "e_rms", "max_error", "vertices", "frames", "bones", "virtual_bones", "dictionary_influences",
+        "card_two_layer", "card_weights", "max_influences", "iterations", "seconds", "device",
+    )
+    line = (
+        f"E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
+        f"{report['bones']} bones -> {report['virtual_bones']} virtual bones x 2 per vertex, "
+        f"card(D)+card(A) {report['card_two_layer']} vs card(W) {report['card_weights']}, "
+        f"{report['iterations']} iterations, {report['seconds']:.2f} s on {report['device']} -> {out}"
+    )
+    emit(args, report, out, keys, line)
     return 0

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 from ..errors import InputError
-from .common import PROG, add_common, check_outputs, finish_report, native_stderr_quiet
+from .common import add_common, check_outputs, emit, finish_report, native_stderr_quiet
 
 
 def register(sub) -> None:
@@ -53,17 +52,15 @@ def run(args) -> int:
     result = reduce_weights(rig, args.max_influences, device=args.device)
     write_usd(result, out)
     report = finish_report(result.report, args, out, report_path, start)
-    if args.json:
-        keys = (
-            "e_rms", "max_error", "truncation_e_rms", "truncation_max_error", "vertices", "frames", "bones",
-            "max_influences", "input_max_influences", "seconds", "device",
-        )
-        print(json.dumps({k: report[k] for k in keys} | {"output": str(out)}))
-    elif not args.quiet:
-        print(
-            f"{PROG}: E_RMS {report['e_rms']:.4f} (truncation {report['truncation_e_rms']:.4f}), "
-            f"max error {report['max_error']:.3f} (truncation {report['truncation_max_error']:.3f}), "
-            f"{report['bones']} bones x {report['max_influences']} influences "
-            f"(from {report['input_max_influences']}), {report['seconds']:.2f} s on {report['device']} -> {out}"
-        )
+    keys = (
+        "e_rms", "max_error", "truncation_e_rms", "truncation_max_error", "vertices", "frames", "bones",
+        "max_influences", "input_max_influences", "seconds", "device",
+    )
+    line = (
+        f"E_RMS {report['e_rms']:.4f} (truncation {report['truncation_e_rms']:.4f}), "
+        f"max error {report['max_error']:.3f} (truncation {report['truncation_max_error']:.3f}), "
+        f"{report['bones']} bones x {report['max_influences']} influences "
+        f"(from {report['input_max_influences']}), {report['seconds']:.2f} s on {report['device']} -> {out}"
+    )
+    emit(args, report, out, keys, line)
     return 0
