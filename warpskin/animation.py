@@ -138,9 +138,12 @@ def vertex_adjacency(face_counts: np.ndarray, face_indices: np.ndarray, vertex_c
     a, b = idx, idx[nxt]
     keep = a != b
     a, b = a[keep], b[keep]
-    # One int64 key per directed edge: a 1-D unique sorts by (from, to) many times faster
-    # than np.unique(axis=0) on pairs.
-    keys = np.unique(np.concatenate([a * vertex_count + b, b * vertex_count + a]))
+    # One int64 key per directed edge, sorted by (from, to), duplicates dropped. A sort is
+    # many times faster than np.unique(axis=0) on pairs, and than np.unique's hashing.
+    keys = np.concatenate([a * vertex_count + b, b * vertex_count + a])
+    keys.sort()
+    if keys.size:
+        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
     source, target = np.divmod(keys, vertex_count)
     offsets = np.zeros(vertex_count + 1, np.int64)
     offsets[1:] = np.cumsum(np.bincount(source, minlength=vertex_count))
