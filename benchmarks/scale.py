@@ -90,6 +90,10 @@ def _steady_round(clock: list[float], total: float) -> float:
 PEAK_BANDWIDTH = {"H100 80GB HBM3": 3.35e12, "H100 PCIe": 2.0e12, "H200": 4.8e12, "A100": 2.0e12}
 
 
+#: Kernels that read all the frames once per launch (names as Warp reports them).
+FRAME_KERNELS = ("_frame_moments", "solve_weights", "_skin_error_blocks", "_project", "_trajectory_norms", "_normalise")
+
+
 def card_bandwidth(name: str) -> float | None:
     for key, bw in PEAK_BANDWIDTH.items():
         if key in name:
@@ -146,11 +150,12 @@ def _kernel_table(results, rounds: int, frames_bytes: int, device) -> list[dict]
     for kernel, (count, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1]):
         row = {"kernel": kernel, "launches_per_round": count / rounds, "ms_per_round": ms / rounds,
                "share": ms / all_ms}
-        # Only the kernels that stream the frames have them as their floor of bytes
-        # (frame moments, weights, errors): for those, frames bytes / time against the card's peak.
-        row["frames_read_gb_per_s"] = frames_bytes * count / (ms / 1000.0) / 1e9
-        if peak:
-            row["fraction_of_peak_bandwidth"] = row["frames_read_gb_per_s"] * 1e9 / peak
+        # The kernels that stream every frame of every vertex have those bytes as their floor:
+        # for them, frames bytes / time against the card's peak (the others read small tables).
+        if any(tag in kernel for tag in FRAME_KERNELS):
+            row["frames_read_gb_per_s"] = frames_bytes * count / (ms / 1000.0) / 1e9
+            if peak:
+                row["fraction_of_peak_bandwidth"] = row["frames_read_gb_per_s"] * 1e9 / peak
         rows.append(row)
     return rows
 
