@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -179,6 +181,19 @@ def table(rows: list[dict], machine: str) -> str:
     return "\n".join(out) + "\n"
 
 
+def run_in_subprocess(n: int, t: int, b: int, iterations: int, profile: bool, args) -> dict:
+    """One size through ``scale.py --only`` in a fresh process; its row (or an error row)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "row.json"
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--device", args.device, "--iterations", str(iterations),
+               "--max-influences", str(args.max_influences), "--only", f"{n}x{t}x{b}", "--out", str(out)]
+        proc = subprocess.run(cmd + (["--profile"] if profile else []), capture_output=True, text=True)
+        if out.exists():
+            return json.loads(out.read_text())["rows"][0]
+        last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+        return {"vertices": n, "frames": t, "bones": b, "error": last}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cuda:0")
@@ -213,10 +228,15 @@ def main(argv=None) -> int:
     rows = []
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for (n, t, b), prof, iterations in configs:
-        try:
-            row = run_one(n, t, b, args.max_influences, iterations, args.device, prof)
-        except Exception as exc:  # report and go on: one size failing must not hide the others
-            row = {"vertices": n, "frames": t, "bones": b, "error": f"{type(exc).__name__}: {exc}"}
+        if len(configs) == 1:
+            try:
+                row = run_one(n, t, b, args.max_influences, iterations, args.device, prof)
+            except Exception as exc:  # one line in the table, not a traceback
+                row = {"vertices": n, "frames": t, "bones": b, "error": f"{type(exc).__name__}: {exc}"}
+        else:
+            # Each size in a process of its own: the memory pool's high-water mark cannot be
+            # reset, so in one process every row after the largest would report its peak.
+            row = run_in_subprocess(n, t, b, iterations, prof, args)
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k != "profile"}), flush=True)
         for phase, kernels in row.get("profile", {}).items():

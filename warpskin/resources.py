@@ -120,6 +120,15 @@ def estimate_decompose_memory(
         # Alternation: indices/weights x2, errors, global candidates, neighbour weights, Gram, bone basis.
         + 24 * n * k + 8 * n + 4 * n * g + 8 * e + _MAT44D * b * b + 16 * b * r
     )
+    if str(device).startswith("cuda"):
+        from .kernels import moments as km, subspace as kss  # only here: the host checks need no Warp
+
+        # Partial tables of the chunked moment sums (kernels/moments.py, kernels/subspace.py).
+        device_bytes += (
+            min(km.FRAME_CHUNKS * _MAT44D * t * b, km.FRAME_SCRATCH_BYTES)
+            + min(km.PAIR_CHUNKS * _MAT44D * b * b, max(km.PAIR_SCRATCH_BYTES, _MAT44D * b * b))
+            + 32 * b * r * kss.FACTOR_CHUNKS
+        )
     host_bytes = (
         # upload: neighbour pairs (int64, stacked, concatenated, unique), offsets, normalised rest.
         64 * e + 8 * n + 48 * n
