@@ -11,6 +11,8 @@ and the weight update needs ``Q[j, k] = sum_t M_tj^T M_tk``. All are float64.
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 from .launch import launch
@@ -119,21 +121,19 @@ def _pair_moments(
 
 
 @wp.kernel
-def _sum_chunks(partial: wp.array3d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.mat44d)):
-    j, k = wp.tid()
-    total = wp.mat44d()
-    for c in range(partial.shape[0]):
-        total += partial[c, j, k]
-    out[j, k] = total
+def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
+    # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
+    x, y = wp.tid()
+    total = partial[0, x, y]
+    for c in range(1, partial.shape[0]):
+        total += partial[c, x, y]
+    out[x, y] = total
 
 
-@wp.kernel
-def _sum_frame_chunks(partial: wp.array3d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.mat44d)):
-    t, j = wp.tid()
-    total = wp.mat44d()
-    for c in range(partial.shape[0]):
-        total += partial[c, t, j]
-    out[t, j] = total
+def sum_chunks(partial, out):
+    """``out[x, y] = sum_c partial[c, x, y]`` for the chunked sums' partial tables (any dtype)."""
+    wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device)
+    return out
 
 
 #: Threads per (4 frames, bone) of the frame moments on CUDA (one warp).
@@ -197,7 +197,7 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
         return out
     partial = wp.empty((chunks, t_count, bone_count), dtype=wp.mat44d, device=device)
     launch(_frame_moments, dim=(blocks, bone_count, chunks), inputs=[*inputs, partial], device=device)
-    wp.launch(_sum_frame_chunks, dim=(t_count, bone_count), inputs=[partial, out], device=device)
+    sum_chunks(partial, out)
     return out
 
 
@@ -224,7 +224,7 @@ def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, ch
         chunks = max(1, min(PAIR_CHUNKS, PAIR_SCRATCH_BYTES // per_chunk))
     partial = wp.empty((chunks, bone_count, bone_count), dtype=wp.mat44d, device=device)
     wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device)
-    wp.launch(_sum_chunks, dim=(bone_count, bone_count), inputs=[partial, out], device=device)
+    sum_chunks(partial, out)
     return out
 
 

@@ -12,6 +12,7 @@ that is kept is then computed exactly.
 import warp as wp
 
 from .launch import launch
+from .moments import sum_chunks
 
 wp.set_module_options({"enable_backward": False})
 
@@ -157,7 +158,7 @@ def _subspace_moments(
     # Thread (j, k, c) sums chunk c of bone j's slots (fixed chunks: deterministic sums).
     j, k, c = wp.tid()
     j += offset
-    chunks = out.shape[2]
+    chunks = out.shape[0]
     first = offsets[j]
     length = offsets[j + 1] - first
     acc = wp.vec4d()
@@ -165,16 +166,7 @@ def _subspace_moments(
         i = vertex[e]
         v = rest[i]
         acc += (weight[e] * wp.float64(coeffs[i, k])) * wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-    out[j, k, c] = acc
-
-
-@wp.kernel
-def _sum_factor_chunks(partial: wp.array3d(dtype=wp.vec4d), out: wp.array2d(dtype=wp.vec4d)):
-    j, k = wp.tid()
-    acc = wp.vec4d()
-    for c in range(partial.shape[2]):
-        acc += partial[j, k, c]
-    out[j, k] = acc
+    out[c, j, k] = acc
 
 
 #: Chunks per bone of the subspace moments on CUDA: while the clustering has few bones,
@@ -285,14 +277,14 @@ def subspace_frame_moments(
         out = wp.empty((t, bone_count), dtype=wp.mat44d, device=device)
     if chunks is None:
         chunks = FACTOR_CHUNKS if device.is_cuda else 1
-    partial = wp.empty((bone_count, r, chunks), dtype=wp.vec4d, device=device)
+    partial = wp.empty((chunks, bone_count, r), dtype=wp.vec4d, device=device)
     launch(
         _subspace_moments,
         dim=(bone_count, r, chunks),
         inputs=[coeffs, rest, segments.vertex, segments.weight, segments.offsets, partial],
         device=device,
     )
-    wp.launch(_sum_factor_chunks, dim=(bone_count, r), inputs=[partial, factors], device=device)
+    sum_chunks(partial, factors[:bone_count])
     launch(_expand_moments, dim=(t, bone_count), inputs=[basis, factors, out], device=device)
     return out
 
