@@ -280,9 +280,9 @@ def objective(dense, dictionary, pairs, coeffs, g):
     return float(np.einsum("nj,njk,nk->", r, g, r))
 
 
-def test_dictionary_sums_match_numpy(device):
-    rest, idx, w, dictionary, pairs, coeffs, q = dictionary_problem(device)
-    n, v, b = rest.shape[0], dictionary.shape[1], dictionary.shape[0]
+def dictionary_sums_on(device, rest, idx, w, pairs, coeffs, q, v):
+    """The solver's set-up on ``device`` for V = ``v``: (Q, rig products y, Φ, γ) as Warp arrays."""
+    b = q.shape[0]
     q_wp = wp.array(q, dtype=wp.mat44d, device=device)
     rest_wp = wp.array(rest, dtype=wp.vec3d, device=device)
     products, _ = k2.rig_products(
@@ -294,6 +294,13 @@ def test_dictionary_sums_match_numpy(device):
     phi = wp.zeros((v, v), dtype=wp.mat44d, device=device)
     gamma = wp.zeros((v, b), dtype=wp.float64, device=device)
     k2.dictionary_sums(rest_wp, ind, cf, products, segments, phi, gamma)
+    return q_wp, products, phi, gamma
+
+
+def test_dictionary_sums_match_numpy(device):
+    rest, idx, w, dictionary, pairs, coeffs, q = dictionary_problem(device)
+    n, v = rest.shape[0], dictionary.shape[1]
+    q_wp, products, phi, gamma = dictionary_sums_on(device, rest, idx, w, pairs, coeffs, q, v)
     a = np.zeros((n, v))
     np.add.at(a, (np.arange(n)[:, None].repeat(2, 1), pairs), coeffs)
     vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
@@ -307,17 +314,7 @@ def test_dictionary_step_descends_to_column_optimality(device, cap):
     n, v, b = rest.shape[0], dictionary.shape[1], dictionary.shape[0]
     dense = Skinning(rest, idx, w, np.tile(np.eye(4), (1, b, 1, 1))).dense_weights()
     g = vertex_metric(q, rest)
-    q_wp = wp.array(q, dtype=wp.mat44d, device=device)
-    rest_wp = wp.array(rest, dtype=wp.vec3d, device=device)
-    products, _ = k2.rig_products(
-        rest_wp, wp.array(idx, dtype=wp.int32, device=device), wp.array(w, dtype=wp.float64, device=device), q_wp
-    )
-    ind = wp.array(pairs, dtype=wp.int32, device=device)
-    cf = wp.array(coeffs, dtype=wp.float64, device=device)
-    segments = build_segments(ind, k2.slot_magnitudes(cf), v)
-    phi = wp.zeros((v, v), dtype=wp.mat44d, device=device)
-    gamma = wp.zeros((v, b), dtype=wp.float64, device=device)
-    k2.dictionary_sums(rest_wp, ind, cf, products, segments, phi, gamma)
+    q_wp, products, phi, gamma = dictionary_sums_on(device, rest, idx, w, pairs, coeffs, q, v)
     dict_t = wp.array(dictionary.T.copy(), dtype=wp.float64, device=device)
     step = k2.DictionaryStep(v, b, device)
     before = objective(dense, dictionary, pairs, coeffs, g)
