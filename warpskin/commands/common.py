@@ -36,6 +36,14 @@ def check_outputs(args) -> tuple[Path, Path | None]:
 native_stderr_quiet = silenced_stderr
 
 
+def add_skinned_io(parser) -> None:
+    """IN, -o OUT, --mesh and --report of the commands that take a UsdSkel-skinned asset."""
+    parser.add_argument("input", help="a UsdSkel-skinned asset (.usd/.usda/.usdc/.usdz)")
+    parser.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
+    parser.add_argument("--mesh", help="prim path of the skinned mesh when the stage has several")
+    parser.add_argument("--report", help="also write the figures of the run to this JSON file")
+
+
 def finish_report(figures: dict, args, out: Path, report_path: Path | None, start: float) -> dict:
     """The run's report: the solver's figures plus input, output and the command's seconds
     since ``start`` (perf_counter); written to ``--report`` (atomically) when asked.

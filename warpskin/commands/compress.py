@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from ..errors import InputError
-from .common import Progress, add_common, check_outputs, emit, finish_report, native_stderr_quiet
+from .common import Progress, add_common, add_skinned_io, check_outputs, emit, finish_report, native_stderr_quiet
 
 
 def register(sub) -> None:
@@ -27,8 +27,7 @@ def register(sub) -> None:
             "creature_2layer.usda --virtual-bones 24"
         ),
     )
-    c.add_argument("input", help="a UsdSkel-skinned asset (.usd/.usda/.usdc/.usdz)")
-    c.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
+    add_skinned_io(c)
     c.add_argument("--virtual-bones", type=int, required=True, help="dictionary size V (at least 2)")
     c.add_argument(
         "--dictionary-influences",
@@ -50,8 +49,6 @@ def register(sub) -> None:
     )
     c.add_argument("--no-extrapolate", action="store_true", help="keep every coefficient in [0, 1] (A >= 0)")
     c.add_argument("--seed", type=int, default=0, help="seed of the initial dictionary (default 0)")
-    c.add_argument("--mesh", help="prim path of the skinned mesh when the stage has several")
-    c.add_argument("--report", help="also write the figures of the run to this JSON file")
     add_common(c)
     c.set_defaults(func=run)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from ..errors import InputError
-from .common import add_common, check_outputs, emit, finish_report, native_stderr_quiet
+from .common import add_common, add_skinned_io, check_outputs, emit, finish_report, native_stderr_quiet
 
 
 def register(sub) -> None:
@@ -25,11 +25,8 @@ def register(sub) -> None:
             "usd_samples/creature_dense.usdc -o creature_k4.usda --max-influences 4"
         ),
     )
-    r.add_argument("input", help="a UsdSkel-skinned asset (.usd/.usda/.usdc/.usdz)")
-    r.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
+    add_skinned_io(r)
     r.add_argument("--max-influences", type=int, required=True, help="most bones per vertex K")
-    r.add_argument("--mesh", help="prim path of the skinned mesh when the stage has several")
-    r.add_argument("--report", help="also write the figures of the run to this JSON file")
     add_common(r)
     r.set_defaults(func=run)
 
