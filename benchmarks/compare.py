@@ -137,11 +137,14 @@ def worker(argv: list[str]) -> None:
     frames = anim.frames.astype(np.float64)
     # Per-iteration curve: the same solver run one iteration at a time.
     solver = portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1)
-    curve, clock = [], []
-    start = time.perf_counter()
+    # The clock counts compute() only: reading the result back and measuring
+    # the error between iterations is the benchmark's cost, not Dem Bones'.
+    curve, clock, elapsed = [], [], 0.0
     for _ in range(iterations):
+        start = time.perf_counter()
         solver.compute()
-        clock.append(time.perf_counter() - start)
+        elapsed += time.perf_counter() - start
+        clock.append(elapsed)
         r = portable._read_skinning_result(solver)
         curve.append(_erms(anim, rest, frames, r))
     start = time.perf_counter()
