@@ -563,6 +563,32 @@ def test_segment_sum_argmax_split_relabel(device):
     np.testing.assert_array_equal(split.numpy(), mapping[expected_split])
 
 
+@pytest.mark.parametrize("chunks", [1, 3, 64])
+def test_chunked_segment_argmax_and_sum_match_one_pass(device, chunks):
+    # Chunk winners compared in order must give the single pass's answer, ties
+    # (first vertex wins) included, also when they fall in different chunks and
+    # when most chunks of a small cluster are empty.
+    rng = np.random.default_rng(21)
+    n, b = 400, 6
+    labels = rng.integers(0, b - 1, n).astype(np.int32)  # cluster b-1 is empty
+    values = rng.integers(0, 5, n).astype(np.float64)  # many ties
+    values[labels == 2] = 0.0  # a cluster of zeros: its first vertex
+    labels_d = wp_i32(labels, device)
+    seg = build_segments(labels_d.reshape((n, 1)), wp_f64(np.ones((n, 1)), device), b)
+    active = np.array([1, 1, 1, 0, 1, 1], np.int32)
+    best = wp.zeros(b, dtype=wp.int32, device=device)
+    kc.segment_argmax(wp_f64(values, device), seg.order, seg.offsets, wp_i32(active, device), best, chunks=chunks)
+    expected = [
+        int(np.flatnonzero(labels == j)[np.argmax(values[labels == j])]) if active[j] and (labels == j).any() else -1
+        for j in range(b)
+    ]
+    assert best.numpy().tolist() == expected
+
+    sums = wp.zeros(b, dtype=wp.float64, device=device)
+    kc.segment_sum(wp_f64(values, device), seg.order, seg.offsets, sums, chunks=chunks)
+    np.testing.assert_allclose(sums.numpy(), np.bincount(labels, weights=values, minlength=b), rtol=1e-12)
+
+
 def test_jittered_is_a_seeded_factor_in_range(device):
     values = np.linspace(1.0, 2.0, 200)
     outs = []

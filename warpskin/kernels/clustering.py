@@ -11,6 +11,7 @@ from __future__ import annotations
 import warp as wp
 
 from .launch import launch
+from .moments import sum_chunks
 from .subspace import _vec8d, keep_best
 
 wp.set_module_options({"enable_backward": False})
@@ -61,18 +62,40 @@ def _segment_argmax(
     order: wp.array(dtype=wp.int32),
     offsets: wp.array(dtype=wp.int32),
     active: wp.array(dtype=wp.int32),
-    out: wp.array(dtype=wp.int32),
+    out_index: wp.array2d(dtype=wp.int32),
+    out_value: wp.array2d(dtype=wp.float64),
 ):
-    # Vertex with the largest value in each active cluster (first one on ties).
-    j = wp.tid()
+    # Vertex with the largest value in chunk c of each active cluster (first one on ties).
+    j, c = wp.tid()
+    chunks = out_index.shape[1]
     best = int(-1)
+    best_val = wp.float64(0.0)
     if active[j] != 0:
-        best_val = wp.float64(0.0)
-        for e in range(offsets[j], offsets[j + 1]):
+        first = offsets[j]
+        length = offsets[j + 1] - first
+        for e in range(first + (length * c) // chunks, first + (length * (c + 1)) // chunks):
             i = order[e]
             if best < 0 or values[i] > best_val:
                 best = i
                 best_val = values[i]
+    out_index[j, c] = best
+    out_value[j, c] = best_val
+
+
+@wp.kernel
+def _argmax_chunks(
+    index: wp.array2d(dtype=wp.int32), value: wp.array2d(dtype=wp.float64), out: wp.array(dtype=wp.int32)
+):
+    # Chunks in order, strictly greater wins: the same vertex as one pass over the cluster.
+    j = wp.tid()
+    best = int(-1)
+    best_val = wp.float64(0.0)
+    for c in range(index.shape[1]):
+        i = index[j, c]
+        if i >= 0:
+            if best < 0 or value[j, c] > best_val:
+                best = i
+                best_val = value[j, c]
     out[j] = best
 
 
@@ -81,13 +104,17 @@ def _segment_sum(
     values: wp.array(dtype=wp.float64),
     order: wp.array(dtype=wp.int32),
     offsets: wp.array(dtype=wp.int32),
-    out: wp.array(dtype=wp.float64),
+    out: wp.array3d(dtype=wp.float64),
 ):
-    j = wp.tid()
+    # Chunk c of cluster j, in order; the chunks are summed in a fixed order after.
+    c, j = wp.tid()
+    chunks = out.shape[0]
+    first = offsets[j]
+    length = offsets[j + 1] - first
     acc = wp.float64(0.0)
-    for e in range(offsets[j], offsets[j + 1]):
+    for e in range(first + (length * c) // chunks, first + (length * (c + 1)) // chunks):
         acc += values[order[e]]
-    out[j] = acc
+    out[c, j, 0] = acc
 
 
 @wp.kernel
@@ -119,12 +146,37 @@ def jittered(values, seed: int, out):
     wp.launch(_jittered, dim=values.shape[0], inputs=[values, seed, out], device=values.device)
 
 
-def segment_argmax(values, order, offsets, active, out):
-    wp.launch(_segment_argmax, dim=active.shape[0], inputs=[values, order, offsets, active, out], device=values.device)
+#: Threads per cluster of the CUDA segment argmax and sum: the first split level has
+#: one cluster of every vertex, and one thread walking a million of them took seconds.
+SEGMENT_CHUNKS = 256
 
 
-def segment_sum(values, order, offsets, out):
-    wp.launch(_segment_sum, dim=out.shape[0], inputs=[values, order, offsets, out], device=values.device)
+def segment_argmax(values, order, offsets, active, out, chunks: int | None = None):
+    """``out[j]``: the vertex of cluster j with the largest value (first on ties); -1 where inactive.
+
+    On CUDA each cluster is cut into ``SEGMENT_CHUNKS`` chunks, one thread each,
+    then the chunks' winners are compared in order, so the answer is the
+    single-pass one. ``chunks`` forces a count (tests).
+    """
+    device = values.device
+    if chunks is None:
+        chunks = SEGMENT_CHUNKS if device.is_cuda else 1
+    clusters = active.shape[0]
+    index = wp.empty((clusters, chunks), dtype=wp.int32, device=device)
+    value = wp.empty((clusters, chunks), dtype=wp.float64, device=device)
+    wp.launch(_segment_argmax, dim=(clusters, chunks), inputs=[values, order, offsets, active, index, value], device=device)
+    wp.launch(_argmax_chunks, dim=clusters, inputs=[index, value, out], device=device)
+
+
+def segment_sum(values, order, offsets, out, chunks: int | None = None):
+    """``out[j]``: the sum of cluster j's values, in a fixed order (chunked on CUDA, see segment_argmax)."""
+    device = values.device
+    if chunks is None:
+        chunks = SEGMENT_CHUNKS if device.is_cuda else 1
+    clusters = out.shape[0]
+    partial = wp.empty((chunks, clusters, 1), dtype=wp.float64, device=device)
+    wp.launch(_segment_sum, dim=(chunks, clusters), inputs=[values, order, offsets, partial], device=device)
+    sum_chunks(partial, out.reshape((clusters, 1)))
 
 
 def split(dist_a, dist_b, new_label_of, labels):
