@@ -5,6 +5,9 @@ For each sequence and bone count, in one run on one machine:
 * warpskin: the whole ``warpskin decompose`` command in a subprocess (start-up,
   loading, solving and writing included); its E_RMS is measured by re-skinning
   the written file with OpenUSD's own ``UsdSkel.BakeSkinning``.
+* warpskin, warm: ``warpskin.decompose`` called twice in one subprocess, the
+  second call timed: the solve without a process's one-off costs (CUDA
+  context, loading the compiled kernels), as in a batch of many files.
 * Dem Bones: ``py_dem_bones`` in a subprocess; the time is its compute alone
   (the call to ``solve_skinning``), E_RMS from its weights and transforms.
 
@@ -109,7 +112,15 @@ def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, w
 
 
 def run_dembones(path: Path, bones: int, k: int, iterations: int) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "dembones", str(path), str(bones), str(k), str(iterations)]
+    return _run_worker("dembones", path, bones, k, iterations)
+
+
+def run_warm(path: Path, bones: int, k: int, iterations: int, device: str) -> dict:
+    return _run_worker("warm", path, bones, k, iterations, device)
+
+
+def _run_worker(kind: str, path: Path, *params) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", kind, str(path), *map(str, params)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
@@ -123,11 +134,19 @@ def _peak_mib() -> float:
 
 
 def worker(argv: list[str]) -> None:
-    """Subprocess entry: one measured job, one JSON line on stdout."""
-    path, bones, k, iterations = Path(argv[1]), int(argv[2]), int(argv[3]), int(argv[4])  # argv[0]: "dembones"
+    """Subprocess entry: one measured job (argv[0]: "dembones" or "warm"), one JSON line on stdout."""
+    path, bones, k, iterations = Path(argv[1]), int(argv[2]), int(argv[3]), int(argv[4])
     from warpskin.io import load_animation
 
     anim = load_animation(path)
+    if argv[0] == "warm":
+        import warpskin
+
+        opts = dict(bones=bones, max_influences=k, iterations=iterations, seed=0, device=argv[5])
+        warpskin.decompose(anim, **opts)
+        report = warpskin.decompose(anim, **opts).report
+        print(json.dumps({"seconds": report["seconds"], "e_rms": report["e_rms"]}))
+        return
     import py_dem_bones as pdb
     from py_dem_bones import portable
 
@@ -177,23 +196,26 @@ def table(rows: list[dict], title: str) -> str:
     lines = [
         f"### {title}",
         "",
-        "| sequence | V | T | bones | warpskin E_RMS | Dem Bones E_RMS | warpskin s (whole command) | warpskin s (solve) | Dem Bones s (compute) | speed-up (command) | speed-up (solve) | warpskin MiB | Dem Bones MiB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| sequence | V | T | bones | warpskin E_RMS | Dem Bones E_RMS | warpskin s (whole command) | warpskin s (solve) | warpskin s (warm solve) | Dem Bones s (compute) | speed-up (command) | speed-up (solve) | speed-up (warm solve) | warpskin MiB | Dem Bones MiB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         w, d = r["warpskin"], r.get("dembones", {})
         if "error" in w:
-            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['error']} | | | | | | | | |")
+            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['error']} |" + " |" * 10)
             continue
         de = f"{d['e_rms']:.3f}" if "e_rms" in d else d.get("error", "-")
         ds = f"{d['seconds']:.2f}" if "seconds" in d else "-"
         ratio = f"{d['seconds'] / w['seconds']:.1f}x" if "seconds" in d else "-"
         solve_ratio = f"{d['seconds'] / w['solve_seconds']:.1f}x" if "seconds" in d else "-"
+        warm = r.get("warm", {})
+        ws = f"{warm['seconds']:.3f}" if "seconds" in warm else "-"
+        warm_ratio = f"{d['seconds'] / warm['seconds']:.1f}x" if "seconds" in d and "seconds" in warm else "-"
         dm = f"{d['peak_mib']:.0f}" if d.get("peak_mib") else "-"
         wm = f"{w['peak_mib']:.0f}" if w.get("peak_mib") else "-"
         lines.append(
             f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['e_rms']:.3f} | {de} | "
-            f"{w['seconds']:.2f} | {w['solve_seconds']:.2f} | {ds} | {ratio} | {solve_ratio} | {wm} | {dm} |"
+            f"{w['seconds']:.2f} | {w['solve_seconds']:.2f} | {ws} | {ds} | {ratio} | {solve_ratio} | {warm_ratio} | {wm} | {dm} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -268,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-dembones", action="store_true", help="skip the peer (e.g. when py-dem-bones is missing)")
+    p.add_argument("--no-warm", action="store_true", help="skip the warm in-process solve (a second run per row)")
     p.add_argument("--out", type=Path, default=HERE / "results")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -288,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
             for b in args.bones:
                 row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": b}
                 row["warpskin"] = run_warpskin(path, b, args.max_influences, args.iterations, args.device, Path(tmp))
+                if not args.no_warm:
+                    row["warm"] = run_warm(path, b, args.max_influences, args.iterations, args.device)
                 if not args.no_dembones:
                     row["dembones"] = run_dembones(path, b, args.max_influences, args.iterations)
                 rows.append(row)

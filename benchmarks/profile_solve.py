@@ -1,6 +1,7 @@
 """Where one decompose of a real file spends its time: first call, warm call, kernels, host.
 
     python benchmarks/profile_solve.py ../shared/data/horse_gallop.usdc --bones 30 --device cuda:0
+    python benchmarks/profile_solve.py 1000000x100 --bones 50 --device cuda:0   # synthetic N x T
 
 Runs the same seeded decompose three times in one process:
 1. cold: includes the one-off costs of a process (module loads, CUDA context);
@@ -27,7 +28,7 @@ from scale import ProfileWindow, _kernel_table  # noqa: E402
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("path")
+    ap.add_argument("path", help="an animation file, or NxT for a synthetic articulated sequence")
     ap.add_argument("--bones", type=int, default=30)
     ap.add_argument("--max-influences", type=int, default=4)
     ap.add_argument("--iterations", type=int, default=30)
@@ -39,7 +40,13 @@ def main(argv: list[str] | None = None) -> None:
     import warpskin
     import warp as wp
 
-    anim = warpskin.load_animation(args.path)
+    if Path(args.path).exists() or "x" not in args.path:
+        anim = warpskin.load_animation(args.path)
+    else:
+        from warpskin import synthetic
+
+        n, t = (int(v) for v in args.path.split("x"))
+        anim, _, _ = synthetic.articulated(n, t, args.bones, seed=0, max_influences=args.max_influences)
     opts = dict(bones=args.bones, max_influences=args.max_influences, iterations=args.iterations, seed=0,
                 device=args.device)
     phases = lambda r: {k: round(v, 4) for k, v in r.items() if k.endswith("seconds") and k != "history_seconds"}
