@@ -126,7 +126,7 @@ def estimate_decompose_memory(
         # Partial tables of the chunked moment sums (kernels/moments.py, kernels/subspace.py).
         device_bytes += (
             min(km.FRAME_CHUNKS * _MAT44D * t * b, km.FRAME_SCRATCH_BYTES)
-            + min(km.PAIR_CHUNKS * _MAT44D * b * b, max(km.PAIR_SCRATCH_BYTES, _MAT44D * b * b))
+            + km.pair_chunks(b) * _MAT44D * b * b  # largest at the final bone count
             + 32 * b * r * kss.FACTOR_CHUNKS
         )
     host_bytes = (

@@ -106,6 +106,9 @@ def _pair_moments(
         out[c, j, k] = wp.mat44d()
     first = offsets[j]
     length = offsets[j + 1] - first
+    # Every slot has a diagonal term (its own bone): summed in registers, in the
+    # same order as before, so only the off-diagonal terms go through memory.
+    diag = wp.mat44d()
     for e in range(first + (length * c) // chunks, first + (length * (c + 1)) // chunks):
         slot = order[e]
         i = slot // k_count
@@ -117,7 +120,11 @@ def _pair_moments(
             w2 = weights[i, s]
             if w2 > wp.float64(0.0):
                 k = indices[i, s]
-                out[c, j, k] = out[c, j, k] + (w * w2) * o
+                if k == j:
+                    diag = diag + (w * w2) * o
+                else:
+                    out[c, j, k] = out[c, j, k] + (w * w2) * o
+    out[c, j, j] = diag
 
 
 @wp.kernel
@@ -142,8 +149,13 @@ FRAME_CHUNKS = 32
 FRAME_SCRATCH_BYTES = 1 << 30
 #: Scratch of the chunked pair moments on CUDA (chunks x B x B mat44d), at most this many bytes.
 PAIR_SCRATCH_BYTES = 1 << 27
-#: Most chunks per bone on CUDA: one thread per bone would leave the GPU idle (B threads).
+#: Fewest chunks per bone on CUDA: one thread per bone would leave the GPU idle (B threads).
 PAIR_CHUNKS = 64
+#: Threads of the chunked pair moments on CUDA when bones are few (the clustering's first
+#: levels have 1, 2, 4 ... bones over every vertex), capped at PAIR_MAX_CHUNKS a bone so
+#: that the summing pass stays short.
+PAIR_THREADS = 8192
+PAIR_MAX_CHUNKS = 1024
 
 
 @wp.kernel
@@ -201,6 +213,12 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
     return out
 
 
+def pair_chunks(bone_count: int) -> int:
+    """Chunks per bone of the CUDA pair moments (their scratch: chunks x B x B mat44d)."""
+    wanted = min(PAIR_MAX_CHUNKS, max(PAIR_CHUNKS, PAIR_THREADS // max(bone_count, 1)))
+    return max(1, min(wanted, PAIR_SCRATCH_BYTES // (max(bone_count, 1) ** 2 * 128)))
+
+
 def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, chunks: int | None = None):
     """``P[j, k]`` for every bone pair, shape [B, B] of mat44d.
 
@@ -219,9 +237,8 @@ def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, ch
         launch(_pair_moments, dim=(bone_count, 1), inputs=[*inputs, out.reshape((1, bone_count, bone_count))],
                device=device)
         return out
-    per_chunk = bone_count * bone_count * 128  # one mat44d table
     if chunks is None:
-        chunks = max(1, min(PAIR_CHUNKS, PAIR_SCRATCH_BYTES // per_chunk))
+        chunks = pair_chunks(bone_count)
     partial = wp.empty((chunks, bone_count, bone_count), dtype=wp.mat44d, device=device)
     wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device)
     sum_chunks(partial, out)
