@@ -127,7 +127,7 @@ def estimate_decompose_memory(
         device_bytes += (
             min(km.FRAME_CHUNKS * _MAT44D * t * b, km.FRAME_SCRATCH_BYTES)
             + km.pair_chunks(b) * _MAT44D * b * b  # largest at the final bone count
-            + 32 * b * r * kss.FACTOR_CHUNKS
+            + 32 * b * r * kss.factor_chunks(b, r)
         )
     host_bytes = (
         # upload: neighbour pairs (int64, stacked, concatenated, unique), offsets, normalised rest.

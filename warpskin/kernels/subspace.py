@@ -169,9 +169,17 @@ def _subspace_moments(
     out[c, j, k] = acc
 
 
-#: Chunks per bone of the subspace moments on CUDA: while the clustering has few bones,
-#: one thread per (bone, direction) would each walk a large part of the mesh alone.
+#: Fewest chunks per bone of the subspace moments on CUDA: while the clustering has few
+#: bones, one thread per (bone, direction) would each walk a large part of the mesh alone.
 FACTOR_CHUNKS = 32
+#: Threads to aim for when bones are few (more chunks each, at most FACTOR_MAX_CHUNKS).
+FACTOR_THREADS = 16384
+FACTOR_MAX_CHUNKS = 1024
+
+
+def factor_chunks(bone_count: int, rank: int) -> int:
+    """Chunks per (bone, direction) of the CUDA subspace moments (scratch: chunks x B x r vec4d)."""
+    return min(FACTOR_MAX_CHUNKS, max(FACTOR_CHUNKS, FACTOR_THREADS // max(bone_count * rank, 1)))
 
 
 @wp.kernel
@@ -266,7 +274,7 @@ def subspace_frame_moments(
     """Frame moments ``Y[t, j]`` [T, B] of the subspace-projected frames (approximate, O(N r)).
 
     ``chunks``: threads per (bone, direction), each summing a fixed part of the
-    bone's slots (default 1 on the CPU, ``FACTOR_CHUNKS`` on CUDA).
+    bone's slots (default 1 on the CPU, :func:`factor_chunks` on CUDA).
     """
     r = basis.shape[1]
     t = basis.shape[0]
@@ -276,7 +284,7 @@ def subspace_frame_moments(
     if out is None:
         out = wp.empty((t, bone_count), dtype=wp.mat44d, device=device)
     if chunks is None:
-        chunks = FACTOR_CHUNKS if device.is_cuda else 1
+        chunks = factor_chunks(bone_count, r) if device.is_cuda else 1
     partial = wp.empty((chunks, bone_count, r), dtype=wp.vec4d, device=device)
     launch(
         _subspace_moments,
