@@ -126,8 +126,8 @@ def estimate_decompose_memory(
         # Partial tables of the chunked moment sums (kernels/moments.py, kernels/subspace.py).
         device_bytes += (
             min(km.FRAME_CHUNKS * _MAT44D * t * b, km.FRAME_SCRATCH_BYTES)
-            + km.pair_chunks(b) * _MAT44D * b * b  # largest at the final bone count
-            + 32 * b * r * kss.factor_chunks(b, r)
+            + km.pair_chunks(b, n * k) * _MAT44D * b * b  # largest at the final bone count
+            + 32 * b * r * kss.factor_chunks(b, r, n * k)
         )
     host_bytes = (
         # upload: neighbour pairs (int64, stacked, concatenated, unique), offsets, normalised rest.

@@ -213,10 +213,22 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
     return out
 
 
-def pair_chunks(bone_count: int) -> int:
-    """Chunks per bone of the CUDA pair moments (their scratch: chunks x B x B mat44d)."""
-    wanted = min(PAIR_MAX_CHUNKS, max(PAIR_CHUNKS, PAIR_THREADS // max(bone_count, 1)))
-    return max(1, min(wanted, PAIR_SCRATCH_BYTES // (max(bone_count, 1) ** 2 * 128)))
+#: Fewest slots a chunk should sum before more chunks pay for the longer summing pass.
+MIN_CHUNK_SLOTS = 256
+
+
+def pair_chunks(bone_count: int, slot_count: int | None = None) -> int:
+    """Chunks per bone of the CUDA pair moments (their scratch: chunks x B x B mat44d).
+
+    ``slot_count`` (N x K): with it, more than ``PAIR_CHUNKS`` chunks only where each
+    still sums ``MIN_CHUNK_SLOTS`` slots on average (a small mesh gains nothing from them).
+    """
+    b = max(bone_count, 1)
+    wanted = min(PAIR_MAX_CHUNKS, PAIR_THREADS // b)
+    if slot_count is not None:
+        wanted = min(wanted, slot_count // (b * MIN_CHUNK_SLOTS))
+    wanted = max(PAIR_CHUNKS, wanted)
+    return max(1, min(wanted, PAIR_SCRATCH_BYTES // (b * b * 128)))
 
 
 def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, chunks: int | None = None):
@@ -238,7 +250,7 @@ def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, ch
                device=device)
         return out
     if chunks is None:
-        chunks = pair_chunks(bone_count)
+        chunks = pair_chunks(bone_count, indices.shape[0] * indices.shape[1])
     partial = wp.empty((chunks, bone_count, bone_count), dtype=wp.mat44d, device=device)
     wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device)
     sum_chunks(partial, out)

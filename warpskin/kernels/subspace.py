@@ -12,7 +12,7 @@ that is kept is then computed exactly.
 import warp as wp
 
 from .launch import launch
-from .moments import sum_chunks
+from .moments import MIN_CHUNK_SLOTS, sum_chunks
 
 wp.set_module_options({"enable_backward": False})
 
@@ -177,9 +177,16 @@ FACTOR_THREADS = 16384
 FACTOR_MAX_CHUNKS = 1024
 
 
-def factor_chunks(bone_count: int, rank: int) -> int:
-    """Chunks per (bone, direction) of the CUDA subspace moments (scratch: chunks x B x r vec4d)."""
-    return min(FACTOR_MAX_CHUNKS, max(FACTOR_CHUNKS, FACTOR_THREADS // max(bone_count * rank, 1)))
+def factor_chunks(bone_count: int, rank: int, slot_count: int | None = None) -> int:
+    """Chunks per (bone, direction) of the CUDA subspace moments (scratch: chunks x B x r vec4d).
+
+    ``slot_count`` (N x K) caps them as in :func:`moments.pair_chunks`.
+    """
+    b = max(bone_count, 1)
+    wanted = min(FACTOR_MAX_CHUNKS, FACTOR_THREADS // max(b * rank, 1))
+    if slot_count is not None:
+        wanted = min(wanted, slot_count // (b * MIN_CHUNK_SLOTS))
+    return max(FACTOR_CHUNKS, wanted)
 
 
 @wp.kernel
@@ -284,7 +291,7 @@ def subspace_frame_moments(
     if out is None:
         out = wp.empty((t, bone_count), dtype=wp.mat44d, device=device)
     if chunks is None:
-        chunks = factor_chunks(bone_count, r) if device.is_cuda else 1
+        chunks = factor_chunks(bone_count, r, segments.vertex.shape[0]) if device.is_cuda else 1
     partial = wp.empty((chunks, bone_count, r), dtype=wp.vec4d, device=device)
     launch(
         _subspace_moments,
