@@ -196,7 +196,7 @@ def run_in_subprocess(n: int, t: int, b: int, iterations: int, profile: bool, ar
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--device", help="warp device (default: cuda:0, or cpu with --quick)")
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--sweep-iterations", type=int, help="iterations of the sweep runs (default: --iterations)")
     p.add_argument("--max-influences", type=int, default=4)
@@ -211,7 +211,14 @@ def main(argv=None) -> int:
 
     import warpskin.device
 
-    dev = warpskin.device.init_warp(args.device)
+    from warpskin.errors import InputError
+
+    args.device = args.device or ("cpu" if args.quick else "cuda:0")
+    try:
+        dev = warpskin.device.init_warp(args.device)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     name = machine() + (f", {dev.name}" if dev.is_cuda else "")
     sweep_iterations = args.sweep_iterations or args.iterations
     configs: list[tuple[tuple[int, int, int], bool, int]] = []
