@@ -264,10 +264,17 @@ def plots(rows: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+def iteration_text(args) -> str:
+    own = args.warpskin_iterations or args.iterations
+    if own == args.iterations:
+        return f"{own} iterations"
+    return f"warpskin {own} iterations, Dem Bones {args.iterations}"
+
+
 def write_results(rows: list[dict], args) -> str:
     """Write results.md and results.json into ``args.out``; returns the markdown."""
     title = (
-        f"K={args.max_influences}, {args.iterations} iterations, warpskin on {args.device}{gpu_name(args.device)}; "
+        f"K={args.max_influences}, {iteration_text(args)}, warpskin on {args.device}{gpu_name(args.device)}; "
         f"machine: {machine()}"
     )
     md = table(rows, title)
@@ -288,6 +295,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bones", nargs="+", type=int, default=list(BONES))
     p.add_argument("--max-influences", type=int, default=4)
     p.add_argument("--iterations", type=int, default=30)
+    p.add_argument(
+        "--warpskin-iterations", type=int,
+        help="warpskin's own iteration count (default: --iterations); fewer asks how fast it gets to Dem Bones' error",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-dembones", action="store_true", help="skip the peer (e.g. when py-dem-bones is missing)")
     p.add_argument("--no-warm", action="store_true", help="skip the warm in-process solve (a second run per row)")
@@ -310,9 +321,10 @@ def main(argv: list[str] | None = None) -> int:
             anim = load_animation(path)
             for b in args.bones:
                 row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": b}
-                row["warpskin"] = run_warpskin(path, b, args.max_influences, args.iterations, args.device, Path(tmp))
+                own = args.warpskin_iterations or args.iterations
+                row["warpskin"] = run_warpskin(path, b, args.max_influences, own, args.device, Path(tmp))
                 if not args.no_warm:
-                    row["warm"] = run_warm(path, b, args.max_influences, args.iterations, args.device)
+                    row["warm"] = run_warm(path, b, args.max_influences, own, args.device)
                 if not args.no_dembones:
                     row["dembones"] = run_dembones(path, b, args.max_influences, args.iterations)
                 rows.append(row)
