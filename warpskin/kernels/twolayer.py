@@ -50,13 +50,13 @@ import warp as wp
 
 from .launch import launch
 from .simplex import simplex_funcs
+from .subspace import _vec8d, keep_best
 
 wp.set_module_options({"enable_backward": False})
 
 #: Most candidates per vertex in the coefficient solve.
 CANDIDATES = 32
 
-_vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 # ----------------------------------------------------------------- playback
 
@@ -442,18 +442,7 @@ def _coefficient_kernel(cand_size: int):
                         best_a = pb
                         best_b = c
                         best_s = fit[1]
-                e = qc - wp.float64(2.0) * gc
-                pos = n_out
-                for s in range(n_out):
-                    if pos == n_out and (extra[i, s] < 0 or e < singles[s]):
-                        pos = s
-                if pos < n_out:
-                    for ss in range(n_out - 1 - pos):
-                        s = n_out - 1 - ss
-                        extra[i, s] = extra[i, s - 1]
-                        singles[s] = singles[s - 1]
-                    extra[i, pos] = c
-                    singles[pos] = e
+                singles = keep_best(extra, i, singles, c, qc - wp.float64(2.0) * gc)
         if best_a < 0:
             # A single candidate: it alone, and any other virtual bone at coefficient 0.
             best_a = cand[0]
