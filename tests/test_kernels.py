@@ -345,6 +345,27 @@ def test_transform_gram_first_bones_only(device):
     np.testing.assert_allclose(out.numpy()[:3, :3], expected, rtol=1e-12, atol=1e-12)
 
 
+def test_transform_gram_triangle_indexing_and_diagonal_mode(device):
+    # 40 bones: 820 upper-triangle entries, enough that the CPU launch is split over
+    # threads and that the row guess from the float square root is exercised.
+    rng = np.random.default_rng(8)
+    t, b = 3, 40
+    m = rigid_transforms(t, b, rng)
+    expected = np.einsum("tjab,tkac->jkbc", m[:, :, :3, :], m[:, :, :3, :])
+    out = km.transform_gram(wp_mat44d(m, device)).numpy()
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(out, out.transpose(1, 0, 3, 2))  # the lower triangle is the exact transpose
+
+    sentinel = np.full((b, b, 4, 4), 7.0)
+    diag = wp_mat44d(sentinel, device)
+    km.transform_gram(wp_mat44d(m, device), out=diag, diagonal=True)
+    got = diag.numpy()
+    idx = np.arange(b)
+    np.testing.assert_array_equal(got[idx, idx], out[idx, idx])
+    off = ~np.eye(b, dtype=bool)
+    assert (got[off] == 7.0).all()  # only the diagonal is written
+
+
 # -------------------------------------------------------------------- subspace
 
 

@@ -62,7 +62,7 @@ def cluster_bones(
 
     def reassign(nb: int) -> None:
         # New labels into `spare`, approximate fit errors into `errors`.
-        km.transform_gram(transforms, nb, out=gram_q)
+        km.transform_gram(transforms, nb, out=gram_q, diagonal=True)  # reassign reads Q[b, b] only
         kss.bone_basis(subspace.basis, transforms, nb, out=basis)
         kss.reassign(
             subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank

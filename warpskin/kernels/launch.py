@@ -31,15 +31,20 @@ def cpu_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def launch(kernel, dim, inputs, device) -> None:
-    """``wp.launch(kernel, dim, [offset] + inputs)``, split over CPU threads on the CPU."""
+def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
+    """``wp.launch(kernel, dim, [offset] + inputs)``, split over CPU threads on the CPU.
+
+    A 1-D launch is split only into chunks of at least ``min_chunk`` threads
+    (cheap per-vertex threads are not worth a pool hand-off); kernels whose
+    every thread is heavy (a frame's whole transform update) pass a small one.
+    """
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     first = dims[0]
     threads = cpu_threads()
     device = wp.get_device(device)
     if first == 0:
         return
-    small = len(dims) == 1 and first < 2 * _MIN_CHUNK
+    small = len(dims) == 1 and first < 2 * min_chunk
     if device.is_cuda or threads == 1 or small or first < threads:
         wp.launch(kernel, dim=dims, inputs=[0, *inputs], device=device)
         return

@@ -174,15 +174,45 @@ def _pair_neighbours(
     counts[j] = n
 
 
+@wp.func
+def _triangle_start(j: int, b: int) -> int:
+    # Index of (j, j) when the upper triangle of a b x b table is stored row by row.
+    return j * (2 * b - j + 1) // 2
+
+
 @wp.kernel
-def _transform_gram(transforms: wp.array2d(dtype=wp.mat44d), out: wp.array2d(dtype=wp.mat44d)):
-    j, k = wp.tid()
+def _transform_gram(
+    offset: int,
+    transforms: wp.array2d(dtype=wp.mat44d),
+    bone_count: int,
+    diagonal: int,
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    # Thread p: entry p of the upper triangle (j <= k) in row order, or (p, p) with
+    # `diagonal`. Q[k, j] = Q[j, k]^T holds bit for bit (the same products, summed
+    # in the same order), so the lower triangle is written as the transpose.
+    p = wp.tid() + offset
+    j = p
+    k = p
+    if diagonal == 0:
+        b = bone_count
+        disc = wp.float64((2 * b + 1) * (2 * b + 1) - 8 * p)
+        j = int(wp.floor((wp.float64(2 * b + 1) - wp.sqrt(disc)) / wp.float64(2.0)))
+        j = wp.clamp(j, 0, b - 1)
+        # The float guess can be one off either way.
+        while j > 0 and _triangle_start(j, b) > p:
+            j -= 1
+        while j < b - 1 and _triangle_start(j + 1, b) <= p:
+            j += 1
+        k = j + p - _triangle_start(j, b)
     acc = wp.mat44d()
     for t in range(transforms.shape[0]):
         acc += wp.transpose(transforms[t, j]) * transforms[t, k]
     # Only the three point rows count: drop the homogeneous row's 1 * 1 per frame.
     acc[3, 3] = acc[3, 3] - wp.float64(transforms.shape[0])
     out[j, k] = acc
+    if k != j:
+        out[k, j] = wp.transpose(acc)
 
 
 def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, chunks: int | None = None):
@@ -268,10 +298,17 @@ def pair_neighbours(pair, counts=None, neighbours=None):
     return counts, neighbours
 
 
-def transform_gram(transforms, bone_count: int | None = None, out=None):
-    """``Q[j, k] = sum_t M_tj^T M_tk`` for the first ``bone_count`` bones, [B, B] of mat44d."""
+def transform_gram(transforms, bone_count: int | None = None, out=None, diagonal: bool = False):
+    """``Q[j, k] = sum_t M_tj^T M_tk`` for the first ``bone_count`` bones, [B, B] of mat44d.
+
+    ``diagonal`` fills only ``Q[j, j]`` (all the clustering's one-bone fits read),
+    B entries instead of B x B; the rest of ``out`` is left as it was.
+    """
     b = transforms.shape[1] if bone_count is None else bone_count
     if out is None:
         out = wp.empty((transforms.shape[1], transforms.shape[1]), dtype=wp.mat44d, device=transforms.device)
-    wp.launch(_transform_gram, dim=(b, b), inputs=[transforms, out], device=transforms.device)
+    entries = b if diagonal else b * (b + 1) // 2
+    # Each entry sums T matrix products: worth splitting over the cores even when few.
+    launch(_transform_gram, dim=entries, inputs=[transforms, b, int(diagonal), out], device=transforms.device,
+           min_chunk=8)
     return out

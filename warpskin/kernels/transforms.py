@@ -128,6 +128,7 @@ def update_transforms(
             sweeps, proximal, min_mass, transforms,
         ],
         device=transforms.device,
+        min_chunk=1,  # a thread is a frame's whole Gauss-Seidel pass
     )
     return transforms
 
