@@ -26,6 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scale import ProfileWindow, _kernel_table  # noqa: E402
 
 
+def phases(report: dict) -> dict:
+    """The phase seconds of a decompose report."""
+    return {k: round(v, 4) for k, v in report.items() if k.endswith("seconds") and k != "history_seconds"}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("path", help="an animation file, or NxT for a synthetic articulated sequence")
@@ -49,7 +54,6 @@ def main(argv: list[str] | None = None) -> None:
         anim, _, _ = synthetic.articulated(n, t, args.bones, seed=0, max_influences=args.max_influences)
     opts = dict(bones=args.bones, max_influences=args.max_influences, iterations=args.iterations, seed=0,
                 device=args.device)
-    phases = lambda r: {k: round(v, 4) for k, v in r.items() if k.endswith("seconds") and k != "history_seconds"}
 
     start = time.perf_counter()
     cold = warpskin.decompose(anim, **opts).report

@@ -247,17 +247,21 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
 MIN_CHUNK_SLOTS = 256
 
 
-def pair_chunks(bone_count: int, slot_count: int | None = None) -> int:
-    """Chunks per bone of the CUDA pair moments (their scratch: chunks x B x B mat44d).
+def chunk_count(groups: int, group_slots: int | None, fewest: int, threads: int, most: int) -> int:
+    """Chunks per group of a chunked CUDA sum: enough that ``groups`` x chunks reaches
+    ``threads``, within [fewest, most], and above ``fewest`` only while each chunk still
+    sums ``MIN_CHUNK_SLOTS`` of the group's ``group_slots`` (a small mesh gains nothing)."""
+    wanted = min(most, threads // max(groups, 1))
+    if group_slots is not None:
+        wanted = min(wanted, group_slots // MIN_CHUNK_SLOTS)
+    return max(fewest, wanted)
 
-    ``slot_count`` (N x K): with it, more than ``PAIR_CHUNKS`` chunks only where each
-    still sums ``MIN_CHUNK_SLOTS`` slots on average (a small mesh gains nothing from them).
-    """
+
+def pair_chunks(bone_count: int, slot_count: int | None = None) -> int:
+    """Chunks per bone of the CUDA pair moments (their scratch: chunks x B x B mat44d);
+    ``slot_count`` is N x K."""
     b = max(bone_count, 1)
-    wanted = min(PAIR_MAX_CHUNKS, PAIR_THREADS // b)
-    if slot_count is not None:
-        wanted = min(wanted, slot_count // (b * MIN_CHUNK_SLOTS))
-    wanted = max(PAIR_CHUNKS, wanted)
+    wanted = chunk_count(b, None if slot_count is None else slot_count // b, PAIR_CHUNKS, PAIR_THREADS, PAIR_MAX_CHUNKS)
     return max(1, min(wanted, PAIR_SCRATCH_BYTES // (b * b * 128)))
 
 

@@ -12,7 +12,7 @@ that is kept is then computed exactly.
 import warp as wp
 
 from .launch import launch
-from .moments import MIN_CHUNK_SLOTS, sum_chunks
+from .moments import chunk_count, sum_chunks
 
 wp.set_module_options({"enable_backward": False})
 
@@ -178,15 +178,11 @@ FACTOR_MAX_CHUNKS = 1024
 
 
 def factor_chunks(bone_count: int, rank: int, slot_count: int | None = None) -> int:
-    """Chunks per (bone, direction) of the CUDA subspace moments (scratch: chunks x B x r vec4d).
-
-    ``slot_count`` (N x K) caps them as in :func:`moments.pair_chunks`.
-    """
+    """Chunks per (bone, direction) of the CUDA subspace moments (scratch: chunks x B x r vec4d);
+    ``slot_count`` is N x K, as for :func:`moments.pair_chunks`."""
     b = max(bone_count, 1)
-    wanted = min(FACTOR_MAX_CHUNKS, FACTOR_THREADS // max(b * rank, 1))
-    if slot_count is not None:
-        wanted = min(wanted, slot_count // (b * MIN_CHUNK_SLOTS))
-    return max(FACTOR_CHUNKS, wanted)
+    slots = None if slot_count is None else slot_count // b
+    return chunk_count(b * rank, slots, FACTOR_CHUNKS, FACTOR_THREADS, FACTOR_MAX_CHUNKS)
 
 
 @wp.kernel
