@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 import threading
@@ -17,7 +18,7 @@ import traceback
 from importlib import import_module
 
 from . import __version__
-from .commands.common import PROG
+from .commands.common import PROG, Terminated
 from .errors import WarpskinError
 
 #: Subcommands, each a module of ``warpskin.commands`` with ``register(subparsers)``.
@@ -65,12 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         # One line whatever the message holds (a path or a library message with newlines).
-        print(f"{PROG}: error: {' '.join(str(exc).splitlines())}", file=sys.stderr)
+        print(f"{PROG}: error: {' '.join(flag_text(str(exc)).splitlines())}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt as exc:
         # Ctrl-C, or SIGTERM (a batch system's kill): temporary files are gone by now.
         print(f"{PROG}: interrupted; no output written", file=sys.stderr)
-        return 143 if isinstance(exc, _Terminated) else 130
+        return 143 if isinstance(exc, Terminated) else 130
     except MemoryError:
         print(f"{PROG}: error: out of memory", file=sys.stderr)
         return 1
@@ -85,16 +86,21 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so that ``finally`` blocks (temporary files) run."""
+_PARAMETER = re.compile(r"`([a-z][a-z0-9_]*)`")
+
+
+def flag_text(message: str) -> str:
+    """A library message as the command line says it: the parameters it names in
+    backquotes become flags (`` `max_influences` `` -> ``--max-influences``)."""
+    return _PARAMETER.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
 
 
 def _raise_terminated(signum, frame):
-    raise _Terminated()
+    raise Terminated()
 
 
 def _catch_sigterm():
-    """Turn SIGTERM into :class:`_Terminated` for the run; returns the handler to restore (None: not set)."""
+    """Turn SIGTERM into :class:`Terminated` for the run; returns the handler to restore (None: not set)."""
     if threading.current_thread() is not threading.main_thread():
         return None  # signal handlers can only be set from the main thread
     try:

@@ -42,10 +42,18 @@ def stats_from_sums(frame_squared: np.ndarray, max_distance: float, vertex_count
     """
     frame_squared = np.asarray(frame_squared, dtype=np.float64)
     scale = 1000.0 / diagonal
-    frames = frame_squared.shape[0]
-    e_rms = scale * np.sqrt(frame_squared.sum() / (3.0 * vertex_count * frames))
+    total = e_rms_from_sum(frame_squared.sum(), vertex_count, frame_squared.shape[0], diagonal)
     frame_e = scale * np.sqrt(frame_squared / (3.0 * vertex_count))
-    return ErrorStats(float(e_rms), float(scale * max_distance), frame_e)
+    return ErrorStats(total, float(scale * max_distance), frame_e)
+
+
+def e_rms_from_sum(squared: float, vertex_count: int, frame_count: int, diagonal: float = 1.0) -> float:
+    """E_RMS from the total squared distance over all frames and vertices.
+
+    Solvers keep their data in units where the rest diagonal is 1 (the default)
+    and call this on the one scalar they sum on the device each round.
+    """
+    return 1000.0 / diagonal * float(np.sqrt(max(float(squared), 0.0) / (3.0 * vertex_count * frame_count)))
 
 
 def reconstruction_error(reference: np.ndarray, reconstruction: np.ndarray, diagonal: float) -> ErrorStats:

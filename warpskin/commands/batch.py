@@ -90,7 +90,7 @@ def _gpu_list(text: str | None) -> list[int] | None:
 
 def run(args) -> int:
     from ..batching import DONE, FAILED, SKIPPED, batch
-    from ..cli import _Terminated
+    from .common import Terminated
 
     memory = args.memory_limit
     if memory == "0":
@@ -125,7 +125,7 @@ def run(args) -> int:
             "rerun the same command to do the rest",
             file=sys.stderr,
         )
-        return 143 if isinstance(exc, _Terminated) else 130
+        return 143 if isinstance(exc, Terminated) else 130
     counts = result.counts
     for row in result.failed:
         print(f"{PROG}: failed: {row['name']}: {row['error']}", file=sys.stderr)

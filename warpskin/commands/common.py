@@ -13,6 +13,10 @@ from ..stderr import silenced_stderr
 PROG = "warpskin"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that ``finally`` blocks (temporary files) run."""
+
+
 def add_common(p: argparse.ArgumentParser) -> None:
     """``--device``, ``--quiet``, ``--json``, ``--debug``."""
     p.add_argument("--device", default="cpu", help="Warp device: cpu (default) or cuda:0")

@@ -1,0 +1,266 @@
+"""File-to-file jobs: check paths -> load -> solve -> write -> report.
+
+One function per job, called by the ``warpskin`` commands and (for
+:func:`decompose_file`) by the batch runner on each of its items:
+
+* :func:`decompose_file` - an animated mesh to a UsdSkel rig (SSDR, or a
+  joint hierarchy with ``skeleton=True``);
+* :func:`reduce_file` - a skinned asset to the same rig with at most K influences;
+* :func:`compress_file` - a skinned asset to two-layer skinning.
+
+Options come as a small dataclass (:class:`DecomposeJob`, ...) with the
+command's defaults; every output path is checked before any work, OUT and
+the report are written atomically, and a :class:`~warpskin.report.Report`
+comes back with ``input``, ``output`` and the job's ``seconds`` set (the
+solver's own seconds as ``solve_seconds``). Errors are
+:class:`~warpskin.errors.WarpskinError` naming the job's fields in
+backquotes; signals and flags are the command line's business.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import time
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Callable
+
+from .errors import InputError
+from .report import Report
+from .stderr import silenced_stderr
+
+#: ``callback(iteration, e_rms)`` after every solver round.
+ProgressCallback = Callable[[int, float], None]
+
+
+@dataclass(frozen=True)
+class DecomposeJob:
+    """What :func:`decompose_file` does (the options of ``warpskin decompose``).
+
+    Attributes:
+        input: an animated mesh: a USD stage, or a folder / glob of OBJ/PLY/OFF frames.
+        output: the UsdSkel stage to write (``.usd``, ``.usda``, ``.usdc``).
+        report: also write the report to this JSON file.
+        bones: B (default 20); with ``skeleton`` the count to start from
+            (default: chosen from the mesh size).
+        skeleton: extract a joint hierarchy (Le & Deng 2014) instead of free bones.
+        max_influences: K, the most bones per vertex.
+        iterations: most solver rounds (default 30; 40 with ``skeleton``).
+        tolerance: stop when a round lowers the squared error by less than this fraction.
+        seed: seed of the initial clustering.
+        mesh: prim path of the mesh when the stage has several animated ones.
+        rest_frame: frame (0-based) used as the rest pose.
+        fps: frame rate of a mesh sequence.
+        device: ``"cpu"`` or ``"cuda:N"``.
+    """
+
+    input: str
+    output: str
+    report: str | None = None
+    bones: int | None = None
+    skeleton: bool = False
+    max_influences: int = 4
+    iterations: int | None = None
+    tolerance: float = 1e-3
+    seed: int = 0
+    mesh: str | None = None
+    rest_frame: int | None = None
+    fps: float = 24.0
+    device: str = "cpu"
+
+    def resolved(self) -> "DecomposeJob":
+        """The job with the defaults that depend on other options filled in (iterations
+        30, or 40 with a skeleton; 20 bones without one), checked."""
+        job = replace(
+            self,
+            iterations=self.iterations if self.iterations is not None else (40 if self.skeleton else 30),
+            bones=self.bones if self.bones is not None or self.skeleton else 20,
+        )
+        _at_least("bones", job.bones, 1)
+        _at_least("max_influences", job.max_influences, 1)
+        _at_least("iterations", job.iterations, 1)
+        if not job.tolerance >= 0.0:  # NaN fails too
+            raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
+        if not 0.0 < job.fps < math.inf:
+            raise InputError(f"`fps` must be a positive number, got {job.fps}")
+        return job
+
+    def solver_options(self) -> dict:
+        """The options that decide the result (what a batch fingerprint records)."""
+        skip = {"input", "output", "report", "device"}
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
+
+
+@dataclass(frozen=True)
+class ReduceJob:
+    """What :func:`reduce_file` does (``warpskin reduce``): IN, a UsdSkel-skinned
+    asset, to OUT with at most ``max_influences`` weights per vertex."""
+
+    input: str
+    output: str
+    max_influences: int
+    report: str | None = None
+    mesh: str | None = None
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class CompressJob:
+    """What :func:`compress_file` does (``warpskin compress``): IN, a UsdSkel-skinned
+    asset, to two-layer skinning with ``virtual_bones`` virtual bones (see
+    :func:`warpskin.compress` for the options)."""
+
+    input: str
+    output: str
+    virtual_bones: int
+    report: str | None = None
+    mesh: str | None = None
+    dictionary_influences: int | None = None
+    iterations: int = 100
+    tolerance: float = 1e-5
+    metric: str = "deformation"
+    extrapolate: bool = True
+    seed: int = 0
+    device: str = "cpu"
+
+
+def decompose_file(
+    job: DecomposeJob, *, callback: ProgressCallback | None = None, exclusive: bool = True, quiet: bool = True
+) -> Report:
+    """Load ``job.input``, decompose it, write ``job.output`` (and ``job.report``).
+
+    Args:
+        job: the options (defaults filled in by :meth:`DecomposeJob.resolved`).
+        callback: ``callback(iteration, e_rms)`` after every round (a progress bar).
+        exclusive: the process runs nothing else meanwhile, so fd 2 may be
+            silenced and the address space capped while loading (both are
+            process-wide); ``False`` in a worker that runs several jobs at once.
+        quiet: silence native libraries' own messages while loading.
+
+    Returns:
+        The report, ``input``/``output`` set, ``seconds`` of the whole job.
+
+    Raises:
+        WarpskinError: bad options, paths or input; a failure during the run.
+    """
+    start = time.perf_counter()
+    job = job.resolved()
+    out, report_path = _check_outputs(job.input, job.output, job.report)
+
+    from .device import init_warp
+    from .io import load_animation, write_usd
+    from .problem import check_problem
+    from .resources import address_space_limit
+
+    init_warp(job.device)
+    # Capped: a damaged file that claims huge arrays fails with an error instead
+    # of meeting the OOM killer.
+    cap = address_space_limit() if exclusive else contextlib.nullcontext()
+    with silenced_stderr(exclusive and quiet), cap:
+        anim = load_animation(job.input, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps)
+    options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
+                   device=job.device, seed=job.seed, callback=callback)  # fmt: skip
+    if job.skeleton:
+        from .skeleton import default_start_bones, extract_skeleton
+
+        bones = job.bones if job.bones is not None else default_start_bones(anim.vertex_count)
+        check_problem(anim, bones, job.max_influences)
+        result = extract_skeleton(anim, bones, **options)
+    else:
+        from .decompose import decompose
+
+        check_problem(anim, job.bones, job.max_influences)
+        result = decompose(anim, job.bones, **options)
+    write_usd(result, out)
+    return _finish(result.report, job.input, out, report_path, start)
+
+
+def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
+    """Load the skinned asset ``job.input``, reduce its weights, write ``job.output``.
+
+    Returns:
+        The :class:`~warpskin.report.ReductionReport`, files and seconds set.
+    """
+    start = time.perf_counter()
+    _at_least("max_influences", job.max_influences, 1)
+    out, report_path = _check_outputs(job.input, job.output, job.report)
+
+    from .compress import reduce_weights
+    from .device import init_warp
+    from .io import load_skinned, write_usd
+    from .problem import check_rig
+
+    init_warp(job.device)
+    with silenced_stderr(quiet):
+        rig = load_skinned(job.input, mesh=job.mesh)
+    check_rig(rig.skinning, where=job.input)
+    result = reduce_weights(rig, job.max_influences, device=job.device)
+    write_usd(result, out)
+    return _finish(result.report, job.input, out, report_path, start)
+
+
+def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None, quiet: bool = True) -> Report:
+    """Load the skinned asset ``job.input``, compress it to two layers, write ``job.output``.
+
+    Returns:
+        The :class:`~warpskin.report.TwoLayerReport`, files and seconds set.
+    """
+    start = time.perf_counter()
+    _at_least("virtual_bones", job.virtual_bones, 2)
+    if job.dictionary_influences is not None:
+        _at_least("dictionary_influences", job.dictionary_influences, 1)
+    _at_least("iterations", job.iterations, 1)
+    if not job.tolerance >= 0.0:
+        raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
+    out, report_path = _check_outputs(job.input, job.output, job.report)
+
+    from .compress import check_compress, compress
+    from .device import init_warp
+    from .io import load_skinned, write_two_layer
+
+    init_warp(job.device)
+    with silenced_stderr(quiet):
+        rig = load_skinned(job.input, mesh=job.mesh)
+    check_compress(rig.skinning, job.virtual_bones, job.dictionary_influences, where=job.input)
+    result = compress(
+        rig, job.virtual_bones, iterations=job.iterations, tolerance=job.tolerance, device=job.device,
+        seed=job.seed, metric=job.metric, dictionary_influences=job.dictionary_influences,
+        extrapolate=job.extrapolate, callback=callback,
+    )  # fmt: skip
+    write_two_layer(result, out)
+    return _finish(result.report, job.input, out, report_path, start)
+
+
+def write_json(data: dict, path: str | Path) -> None:
+    """Write ``data`` as indented JSON, atomically."""
+    from .io.atomic import atomic_output
+
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _at_least(name: str, value: int, least: int) -> None:
+    if value < least:
+        raise InputError(f"`{name}` must be at least {least}, got {value}")
+
+
+def _check_outputs(source: str, output: str, report: str | None) -> tuple[Path, Path | None]:
+    """Refuse bad OUT / report paths before any work (neither may be the input)."""
+    from .io.atomic import check_output_path
+
+    out = check_output_path(output, inputs=(source,))
+    report_path = None
+    if report:
+        report_path = check_output_path(report, inputs=(source, output), extensions=(".json",))
+    return out, report_path
+
+
+def _finish(report: Report, source: str, out: Path, report_path: Path | None, start: float) -> Report:
+    """The solver's report with the files and the job's seconds; written when asked."""
+    report = replace(report, input=str(source), output=str(out), solve_seconds=report.seconds,
+                     seconds=time.perf_counter() - start)  # fmt: skip
+    if report_path is not None:
+        write_json(report.to_dict(), report_path)
+    return report

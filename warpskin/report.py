@@ -1,0 +1,121 @@
+"""What a run reports: typed figures, written as the CLI's ``--report`` JSON.
+
+Every solver returns one of these dataclasses in ``Decomposition.report``;
+:meth:`Report.to_dict` gives the JSON object (unset fields left out). The
+E_RMS figures follow :mod:`warpskin.metrics`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(kw_only=True)
+class Report:
+    """Figures of one solve.
+
+    Attributes:
+        e_rms: E_RMS of the result (1000 x RMS vertex error / rest bounding-box diagonal).
+        max_error: largest vertex error on the same scale.
+        frame_e_rms: E_RMS of each frame, [frame_count].
+        vertices, frames, bones, max_influences: the problem's size (bones and
+            influences as the result really has them).
+        iterations: solver rounds run.
+        device: the Warp device that ran it.
+        seconds: wall time of the solve (of the whole command once the file
+            pipeline has set ``solve_seconds``).
+        history, history_seconds: E_RMS after each round, and the seconds since
+            the loop started at that point.
+        tolerance, seed: the settings that decide where the solve stops and starts.
+        upload_seconds, init_seconds, iterate_seconds: the phases of a decomposition.
+        input, output, solve_seconds: set by :mod:`warpskin.pipeline` (the files,
+            and the solver's own seconds when ``seconds`` is the command's).
+    """
+
+    e_rms: float
+    max_error: float
+    frame_e_rms: list[float]
+    vertices: int
+    frames: int
+    bones: int
+    max_influences: int
+    iterations: int
+    device: str
+    seconds: float
+    history: list[float] | None = None
+    history_seconds: list[float] | None = None
+    tolerance: float | None = None
+    seed: int | None = None
+    upload_seconds: float | None = None
+    init_seconds: float | None = None
+    iterate_seconds: float | None = None
+    input: str | None = None
+    output: str | None = None
+    solve_seconds: float | None = None
+
+    def to_dict(self) -> dict:
+        """The figures as a JSON-ready dict; fields that were not set are left out."""
+        return {key: value for key, value in asdict(self).items() if value is not None}
+
+
+@dataclass(kw_only=True)
+class SkeletonReport(Report):
+    """A skeleton extraction's figures (:func:`warpskin.extract_skeleton`).
+
+    Attributes:
+        joints: joints of the extracted hierarchy (``bones`` is the same count).
+        start_bones: bones of the over-complete start.
+        root: name of the root joint.
+        bone_length_change: largest change of a parent-child joint distance over
+            the animation, as a fraction of the rest bounding-box diagonal.
+        smoothness, joint_weight: the weights of the smoothness and joint terms.
+    """
+
+    joints: int
+    start_bones: int
+    root: str
+    bone_length_change: float
+    smoothness: float
+    joint_weight: float
+
+
+@dataclass(kw_only=True)
+class ReductionReport(Report):
+    """A weight reduction's figures (:func:`warpskin.reduce_weights`); E_RMS is
+    against the input rig's own deformation.
+
+    Attributes:
+        truncation_e_rms, truncation_max_error: the baseline (K largest weights, renormalised).
+        input_max_influences: the most influences a vertex had in the input.
+        reference: what the errors are measured against.
+    """
+
+    truncation_e_rms: float
+    truncation_max_error: float
+    input_max_influences: int
+    reference: str = "the input rig's own deformation"
+
+
+@dataclass(kw_only=True)
+class TwoLayerReport(Report):
+    """A two-layer compression's figures (:func:`warpskin.compress`); E_RMS is
+    against the input rig's own deformation.
+
+    Attributes:
+        metric: ``"deformation"`` or ``"weights"``.
+        virtual_bones: V, the dictionary size.
+        dictionary_influences: the most master bones a virtual bone uses.
+        card_dictionary, card_two_layer, card_weights: stored weights: card(D),
+            card(D) + card(A), and card(W) of the input rig.
+        input_max_influences: the most influences a vertex had in the input.
+        reference: what the errors are measured against.
+    """
+
+    metric: str
+    virtual_bones: int
+    dictionary_influences: int
+    card_dictionary: int
+    card_two_layer: int
+    card_weights: int
+    input_max_influences: int
+    reference: str = "the input rig's own deformation"
