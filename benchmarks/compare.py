@@ -145,7 +145,7 @@ def worker(argv: list[str]) -> None:
         opts = dict(bones=bones, max_influences=k, iterations=iterations, seed=0, device=argv[5])
         warpskin.decompose(anim, **opts)
         report = warpskin.decompose(anim, **opts).report
-        print(json.dumps({"seconds": report["seconds"], "e_rms": report["e_rms"]}))
+        print(json.dumps({"seconds": report.seconds, "e_rms": report.e_rms}))
         return
     import py_dem_bones as pdb
     from py_dem_bones import portable

@@ -78,7 +78,7 @@ def dense_rig(name: str, bones: int, influences: int, cache: Path):
         start = time.perf_counter()
         result = warpskin.decompose(anim, bones, max_influences=influences)
         write_usd(result, path)
-        info.write_text(json.dumps({"e_rms": result.report["e_rms"], "seconds": time.perf_counter() - start}))
+        info.write_text(json.dumps({"e_rms": result.report.e_rms, "seconds": time.perf_counter() - start}))
     return anim, load_skinned(path), json.loads(info.read_text())
 
 
@@ -109,9 +109,9 @@ def quality(name: str, args) -> tuple[dict, dict]:
     start = time.perf_counter()
     reduced = warpskin.reduce_weights(rig, args.max_influences, device=args.quality_device)
     row["reduce_seconds"] = time.perf_counter() - start
-    row["truncation_e_rms"] = reduced.report["truncation_e_rms"]
+    row["truncation_e_rms"] = reduced.report.truncation_e_rms
     row["truncation_e_rms_animation"] = against_animation(truncated)
-    row["reduce_e_rms"] = reduced.report["e_rms"]
+    row["reduce_e_rms"] = reduced.report.e_rms
     row["reduce_e_rms_animation"] = against_animation(reduced.skinning.skin())
     row["card_reduced"] = int(np.count_nonzero(reduced.skinning.weights))
     row["two_layer"] = []

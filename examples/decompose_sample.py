@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ev = evaluate(anim, path)  # UsdSkel.BakeSkinning of the file, at the animation's time codes
     worst = ", ".join(f"{t:g} ({e:.4f})" for t, e in ev.worst_frames(3))
     print(f"evaluate: E_RMS {ev.e_rms:.4f}, max error {ev.max_error:.3f}; worst frames {worst}")
-    assert abs(ev.e_rms - result.report["e_rms"]) <= 1e-3 * result.report["e_rms"] + 1e-4
+    assert abs(ev.e_rms - result.report.e_rms) <= 1e-3 * result.report.e_rms + 1e-4
     return 0
 
 

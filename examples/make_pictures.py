@@ -44,8 +44,8 @@ def decompose_and_judge(name: str, bones: int, folder: Path, max_influences: int
     rig = warpskin.write_usd(result, folder / f"{name}_{bones}_bones.usdc")
     ev = evaluate(anim, rig)
     report = result.report
-    assert abs(ev.e_rms - report["e_rms"]) <= 1e-3 * report["e_rms"] + 1e-4, (ev.e_rms, report["e_rms"])
-    print(f"{name}: {bones} bones, E_RMS {ev.e_rms:.4f} (decompose said {report['e_rms']:.4f}), "
+    assert abs(ev.e_rms - report.e_rms) <= 1e-3 * report.e_rms + 1e-4, (ev.e_rms, report.e_rms)
+    print(f"{name}: {bones} bones, E_RMS {ev.e_rms:.4f} (decompose said {report.e_rms:.4f}), "
           f"max error {ev.max_error:.3f}")  # fmt: skip
     return ev
 

@@ -34,7 +34,7 @@ def skeleton_picture(path: Path, out: Path, size=(1200, 600)) -> dict:
     start = time.perf_counter()
     rig = warpskin.extract_skeleton(anim)
     seconds = time.perf_counter() - start
-    free = warpskin.decompose(anim, rig.report["joints"], max_influences=rig.report["max_influences"])
+    free = warpskin.decompose(anim, rig.report.joints, max_influences=rig.report.max_influences)
     recon = rig.skinning.skin()
     judged = compare(anim, recon, rig=rig)
     rows = np.arange(anim.vertex_count)
@@ -43,13 +43,13 @@ def skeleton_picture(path: Path, out: Path, size=(1200, 600)) -> dict:
         "sequence": path.stem,
         "vertices": anim.vertex_count,
         "frames": anim.frame_count,
-        "start_bones": rig.report["start_bones"],
-        "joints": rig.report["joints"],
-        "e_rms_skeleton": rig.report["e_rms"],
-        "e_rms_free_bones": free.report["e_rms"],
-        "bone_length_change": rig.report["bone_length_change"],
+        "start_bones": rig.report.start_bones,
+        "joints": rig.report.joints,
+        "e_rms_skeleton": rig.report.e_rms,
+        "e_rms_free_bones": free.report.e_rms,
+        "bone_length_change": rig.report.bone_length_change,
         "seconds": seconds,
-        "free_bones_seconds": free.report["seconds"],
+        "free_bones_seconds": free.report.seconds,
     }
     render_error_and_bones(
         out / f"skeleton_{path.stem}.png",

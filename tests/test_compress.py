@@ -62,7 +62,7 @@ def exact_two_layer(virtual_count: int = 6, seed: int = 1):
 def test_recovers_an_exactly_two_layer_weight_matrix(metric, iterations):
     rig, w = exact_two_layer()
     result = compress(rig, 6, iterations=iterations, tolerance=0.0, metric=metric)
-    assert result.report["e_rms"] < 1e-3
+    assert result.report.e_rms < 1e-3
     if metric == "weights":
         np.testing.assert_allclose(result.two_layer.dense_weights(), w, atol=1e-4)
 
@@ -83,7 +83,7 @@ def test_factors_are_affine_and_two_per_vertex(dense_rig, compressed):
     # The default cap: the input's most influences + 1 master bones per virtual bone.
     cap = int((dense_rig.skinning.weights > 0).sum(axis=1).max()) + 1
     assert (np.count_nonzero(tl.dictionary, axis=0) <= cap).all()
-    assert compressed.report["card_two_layer"] == np.count_nonzero(tl.dictionary) + 2 * n
+    assert compressed.report.card_two_layer == np.count_nonzero(tl.dictionary) + 2 * n
     # The ordinary weights written to USD are exactly D·A.
     np.testing.assert_allclose(compressed.skinning.dense_weights(), product, atol=1e-12)
 
@@ -105,10 +105,10 @@ def test_error_against_the_rig_and_more_virtual_bones_help(dense_rig, compressed
     rig_frames = dense_rig.skinning.skin()
     diag = dense_rig.animation.bbox_diagonal()
     mine = warpskin.metrics.e_rms(rig_frames, compressed.two_layer.skin(), diag)
-    assert compressed.report["e_rms"] == pytest.approx(mine, rel=1e-4)
-    assert compressed.report["history"][-1] <= compressed.report["history"][0]
+    assert compressed.report.e_rms == pytest.approx(mine, rel=1e-4)
+    assert compressed.report.history[-1] <= compressed.report.history[0]
     fewer = compress(dense_rig, 8, iterations=40)
-    assert fewer.report["e_rms"] > compressed.report["e_rms"]
+    assert fewer.report.e_rms > compressed.report.e_rms
 
 
 def test_dictionary_influences_cap_and_no_extrapolation(dense_rig):

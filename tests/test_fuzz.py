@@ -373,8 +373,8 @@ def test_fuzz_decompose_tiny_meshes(case):
     used = skin.indices[skin.weights > 0]
     assert used.size == 0 or (used.min() >= 0 and used.max() < options["bones"])
     for key in ("e_rms", "max_error"):
-        assert np.isfinite(result.report[key]), key
-    assert np.isfinite(result.report["frame_e_rms"]).all()
+        assert np.isfinite(getattr(result.report, key)), key
+    assert np.isfinite(result.report.frame_e_rms).all()
 
 
 @fuzz_settings("arrays")

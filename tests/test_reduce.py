@@ -64,17 +64,17 @@ def test_error_is_against_the_rig_deformation(dense_rig):
     result = reduce_weights(dense_rig, 3)
     diag = dense_rig.animation.bbox_diagonal()
     expected = warpskin.metrics.e_rms(dense_rig.skinning.skin(), result.skinning.skin(), diag)
-    assert result.report["e_rms"] == pytest.approx(expected, rel=1e-4)
+    assert result.report.e_rms == pytest.approx(expected, rel=1e-4)
 
 
 def test_nothing_to_reduce_keeps_the_weights():
     rig = creature_rig(4)  # two bones per vertex at most
     result = reduce_weights(rig, 2)
-    assert result.report["e_rms"] < 1e-4
+    assert result.report.e_rms < 1e-4
     np.testing.assert_allclose(result.skinning.dense_weights(), rig.skinning.dense_weights(), atol=1e-12)
     wider = reduce_weights(rig, 6)
     assert wider.skinning.max_influences == 4
-    assert wider.report["e_rms"] < 1e-4
+    assert wider.report.e_rms < 1e-4
 
 
 def test_reduce_to_one_bone_is_the_best_single_bone():

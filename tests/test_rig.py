@@ -42,26 +42,26 @@ def test_chain_recovered_and_redundant_bones_pruned(device):
     # A rigid 4-segment chain, started from twice the bones: the halves move as one.
     anim, truth, skeleton = synthetic.tube(segments=4, frames=40, max_influences=1)
     result = extract_skeleton(anim, bones=8, iterations=40, smoothness=0.0, device=str(device))
-    assert result.report["joints"] == 4
+    assert result.report.joints == 4
     to_true, edges, truth_edges, errors = matched_tree(result, truth, skeleton)
     assert sorted(to_true) == [0, 1, 2, 3]
     assert edges == truth_edges
     diag = anim.bbox_diagonal()
     assert errors.max() < 0.02 * diag
-    assert result.report["e_rms"] < 0.1
-    assert result.report["bone_length_change"] < 0.005
+    assert result.report.e_rms < 0.1
+    assert result.report.bone_length_change < 0.005
 
 
 def test_tree_recovered_from_an_over_complete_start():
     # 14 bones in a tree (spine, neck, head, four two-segment legs, a tail), from 20.
     anim, truth, skeleton = synthetic.creature(frames=40)
     result = extract_skeleton(anim, bones=20, iterations=40, smoothness=0.0)
-    assert result.report["joints"] == skeleton.joint_count
+    assert result.report.joints == skeleton.joint_count
     to_true, edges, truth_edges, errors = matched_tree(result, truth, skeleton)
     assert sorted(to_true) == list(range(skeleton.joint_count))
     assert edges == truth_edges
     assert errors.max() < 0.02 * anim.bbox_diagonal()
-    assert result.report["e_rms"] < 0.1
+    assert result.report.e_rms < 0.1
 
 
 def test_rig_contract_and_usd_round_trip(tmp_path, device):
@@ -73,7 +73,7 @@ def test_rig_contract_and_usd_round_trip(tmp_path, device):
     w = result.skinning.weights
     assert (w >= 0).all() and np.allclose(w.sum(axis=1), 1.0)
     for key in ("joints", "start_bones", "bone_length_change", "root", "e_rms", "history"):
-        assert key in result.report
+        assert hasattr(result.report, key)
     path = write_usd(result, tmp_path / "rig.usda")
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.TransferContent(Sdf.Layer.FindOrOpen(str(path)))
@@ -102,7 +102,7 @@ def test_smoothness_smooths_the_weights():
     fixed = dict(bones=5, iterations=15, merge_angle=0.0, merge_tolerance=0.0, prune=0.0)
     weak = extract_skeleton(anim, smoothness=0.01, **fixed)
     strong = extract_skeleton(anim, smoothness=1.0, **fixed)
-    assert weak.report["joints"] == strong.report["joints"] == 5
+    assert weak.report.joints == strong.report.joints == 5
     assert roughness(strong) < 0.9 * roughness(weak)
 
 

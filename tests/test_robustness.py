@@ -908,7 +908,7 @@ def test_disconnected_parts_sharing_bones_are_recovered():
     # and finite, but a poor fit; a solver-quality issue, not a robustness one.
     anim, truth = _tube()
     result = ssdr.decompose(_two_parts(anim, truth, truth.transforms), bones=4, max_influences=2, iterations=30)
-    assert result.report["e_rms"] < 0.1
+    assert result.report.e_rms < 0.1
 
 
 # -------------------------------------------------------------------- numerics
@@ -948,7 +948,7 @@ def test_degenerate_bone_geometry_gives_proper_rotations(shape):
     np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-6)
     np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-6)
     np.testing.assert_allclose(skin.weights.sum(axis=1), 1.0, atol=1e-9)
-    assert np.isfinite(result.report["e_rms"]) and np.isfinite(result.report["max_error"])
+    assert np.isfinite(result.report.e_rms) and np.isfinite(result.report.max_error)
 
 
 def test_no_nan_ever_reaches_a_file(tmp_path):

@@ -54,20 +54,20 @@ def check_weights(skinning, bone_count: int, k: int) -> None:
 
 def check_report(result, anim, bones: int, k: int) -> None:
     report = result.report
-    assert REPORT_KEYS <= set(report)
-    assert report["vertices"] == anim.vertex_count and report["frames"] == anim.frame_count
-    assert report["bones"] == bones and report["max_influences"] == k
-    assert report["iterations"] == len(report["history"]) >= 1
-    assert len(report["frame_e_rms"]) == anim.frame_count
-    assert report["seconds"] > 0.0
+    assert REPORT_KEYS <= set(report.to_dict())
+    assert report.vertices == anim.vertex_count and report.frames == anim.frame_count
+    assert report.bones == bones and report.max_influences == k
+    assert report.iterations == len(report.history) >= 1
+    assert len(report.frame_e_rms) == anim.frame_count
+    assert report.seconds > 0.0
     stats = reconstruction_error(anim.frames, result.skinning.skin(), anim.bbox_diagonal())
     # The solver measures in float32 frames and normalised units: agreement to 1e-4 relative
     # (plus 1e-3 absolute for exact fits, where both are float32 round-off).
-    assert report["e_rms"] == pytest.approx(stats.e_rms, rel=1e-4, abs=1e-3)
-    assert report["max_error"] == pytest.approx(stats.max_error, rel=1e-4, abs=1e-2)
-    np.testing.assert_allclose(report["frame_e_rms"], stats.frame_e_rms, rtol=1e-4, atol=1e-3)
-    assert report["history"][-1] == pytest.approx(report["e_rms"], rel=1e-4, abs=1e-3)
-    history = np.array(report["history"])
+    assert report.e_rms == pytest.approx(stats.e_rms, rel=1e-4, abs=1e-3)
+    assert report.max_error == pytest.approx(stats.max_error, rel=1e-4, abs=1e-2)
+    np.testing.assert_allclose(report.frame_e_rms, stats.frame_e_rms, rtol=1e-4, atol=1e-3)
+    assert report.history[-1] == pytest.approx(report.e_rms, rel=1e-4, abs=1e-3)
+    history = np.array(report.history)
     assert (np.diff(history) <= 1e-9 * history[:-1]).all(), f"E_RMS rose: {history}"
 
 
@@ -77,8 +77,8 @@ def check_report(result, anim, bones: int, k: int) -> None:
 def test_tube_rig_is_recovered(device, tube):
     anim, truth, _ = tube
     result = decompose(anim, bones=truth.bone_count, max_influences=2, iterations=30, device=str(device))
-    assert result.report["e_rms"] < 0.1
-    assert result.report["device"] == str(device)
+    assert result.report.e_rms < 0.1
+    assert result.report.device == str(device)
     check_weights(result.skinning, truth.bone_count, 2)
     check_report(result, anim, truth.bone_count, 2)
     assert result.skeleton.joint_count == truth.bone_count
@@ -89,7 +89,7 @@ def test_tube_rig_is_recovered(device, tube):
 def test_articulated_rig_is_recovered(device, seed):
     anim, truth, _ = synthetic.articulated(300, 16, 4, seed=seed, max_influences=2)
     result = decompose(anim, bones=4, max_influences=2, iterations=30, device=str(device))
-    assert result.report["e_rms"] < 0.1
+    assert result.report.e_rms < 0.1
     check_weights(result.skinning, 4, 2)
     check_report(result, anim, 4, 2)
 
@@ -105,7 +105,7 @@ def test_units_and_topology_do_not_matter(tube, variant):
     else:
         anim = dataclasses.replace(anim, face_counts=np.zeros(0, np.int32), face_indices=np.zeros(0, np.int32))
     result = decompose(anim, bones=truth.bone_count, max_influences=2, iterations=30)
-    assert result.report["e_rms"] < 0.1
+    assert result.report.e_rms < 0.1
     check_weights(result.skinning, truth.bone_count, 2)
     check_report(result, anim, truth.bone_count, 2)
 
@@ -116,20 +116,20 @@ def test_underfit_report_matches_numpy_metrics(device, tube):
     result = decompose(anim, bones=2, max_influences=2, iterations=6, device=str(device))
     stats = reconstruction_error(anim.frames, result.skinning.skin(), anim.bbox_diagonal())
     assert stats.e_rms > 1.0
-    assert result.report["e_rms"] == pytest.approx(stats.e_rms, rel=1e-5)
-    assert result.report["max_error"] == pytest.approx(stats.max_error, rel=1e-5)
+    assert result.report.e_rms == pytest.approx(stats.e_rms, rel=1e-5)
+    assert result.report.max_error == pytest.approx(stats.max_error, rel=1e-5)
     check_report(result, anim, 2, 2)
 
 
 def test_more_influences_than_bones_and_a_single_bone(tube):
     anim, _, _ = tube
     result = decompose(anim, bones=3, max_influences=8, iterations=3)
-    assert result.report["max_influences"] == 3
+    assert result.report.max_influences == 3
     check_weights(result.skinning, 3, 3)
     one = decompose(anim, bones=1, max_influences=4, iterations=3)
     check_weights(one.skinning, 1, 1)
     np.testing.assert_array_equal(one.skinning.indices, 0)
-    assert np.isfinite(one.report["e_rms"]) and one.report["e_rms"] > 1.0  # one rigid motion cannot bend
+    assert np.isfinite(one.report.e_rms) and one.report.e_rms > 1.0  # one rigid motion cannot bend
     check_report(one, anim, 1, 1)
 
 
@@ -137,16 +137,16 @@ def test_callback_sees_every_round(tube):
     anim, _, _ = tube
     seen = []
     result = decompose(anim, bones=4, max_influences=2, iterations=5, callback=lambda it, e: seen.append((it, e)))
-    assert [it for it, _ in seen] == list(range(1, result.report["iterations"] + 1))
-    np.testing.assert_allclose([e for _, e in seen], result.report["history"])
+    assert [it for it, _ in seen] == list(range(1, result.report.iterations + 1))
+    np.testing.assert_allclose([e for _, e in seen], result.report.history)
 
 
 def test_tolerance_stops_early():
     anim, _, _ = synthetic.articulated(300, 12, 5, seed=1, max_influences=4)
     loose = decompose(anim, bones=5, iterations=30, tolerance=0.5)
     tight = decompose(anim, bones=5, iterations=30, tolerance=0.0)
-    assert loose.report["iterations"] < tight.report["iterations"]
-    assert tight.report["e_rms"] <= loose.report["e_rms"]
+    assert loose.report.iterations < tight.report.iterations
+    assert tight.report.e_rms <= loose.report.e_rms
 
 
 # ------------------------------------------------------------------ clustering
@@ -188,7 +188,7 @@ def test_as_many_bones_as_vertices():
     anim, _, _ = synthetic.tube(segments=2, rings_per_segment=2, sides=4, frames=6)
     result = decompose(anim, bones=anim.vertex_count, max_influences=2, iterations=3)
     check_weights(result.skinning, anim.vertex_count, 2)
-    assert result.report["e_rms"] < 0.1
+    assert result.report.e_rms < 0.1
 
 
 # ----------------------------------------------------------------- determinism
@@ -201,7 +201,7 @@ def test_same_seed_gives_identical_arrays(device, tube):
     np.testing.assert_array_equal(a.indices, b.indices)
     np.testing.assert_array_equal(a.weights, b.weights)
     np.testing.assert_array_equal(a.transforms, b.transforms)
-    assert runs[0].report["history"] == runs[1].report["history"]
+    assert runs[0].report.history == runs[1].report.history
     other = decompose(anim, bones=5, max_influences=3, iterations=4, seed=4, device=str(device))
     check_weights(other.skinning, 5, 3)  # may differ from seed 3; must still be a valid rig
     check_report(other, anim, 5, 3)
@@ -227,9 +227,9 @@ def test_result_does_not_depend_on_the_cpu_thread_count(monkeypatch):
     "options, message",
     [
         (dict(bones=301), "only 300 vertices"),
-        (dict(bones=0), "--bones must be at least 1"),
-        (dict(bones=-3), "--bones must be at least 1"),
-        (dict(bones=4, max_influences=0), "--max-influences must be at least 1"),
+        (dict(bones=0), "`bones` must be at least 1"),
+        (dict(bones=-3), "`bones` must be at least 1"),
+        (dict(bones=4, max_influences=0), "`max_influences` must be at least 1"),
     ],
 )
 def test_bad_counts_raise_input_error(options, message):
@@ -277,7 +277,7 @@ def test_usd_round_trip_bakes_to_the_model(tmp_path, tube, suffix):
     assert np.abs(baked - expected).max() < tolerance
     # And the rig still reproduces the animation it was fitted to.
     stats = reconstruction_error(anim.frames, baked, anim.bbox_diagonal())
-    assert stats.e_rms < 0.1 + result.report["e_rms"]
+    assert stats.e_rms < 0.1 + result.report.e_rms
 
 
 # ---------------------------------------------------------------- real data
@@ -291,7 +291,7 @@ def test_dembones_bone_sample(tmp_path):
     check_weights(result.skinning, 10, 4)
     check_report(result, anim, 10, 4)
     # Dem Bones itself reaches 1.07 with 27 bones and 30 iterations; 10 bones in 5 rounds land near 1.1-1.5.
-    assert result.report["e_rms"] < 2.5
+    assert result.report.e_rms < 2.5
     out = write_usd(result, tmp_path / "bone_rig.usdc")
     assert validation_errors(out) == []
 
@@ -307,4 +307,4 @@ def test_many_bones_settle_on_real_data():
     used = np.unique(result.skinning.indices[result.skinning.weights > 0])
     assert result.skinning.bone_count == 100
     assert used.size >= 95
-    assert np.isfinite(result.report["e_rms"])
+    assert np.isfinite(result.report.e_rms)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import signal
 import sys
 import threading
@@ -18,7 +17,7 @@ import traceback
 from importlib import import_module
 
 from . import __version__
-from .commands.common import PROG, Terminated
+from .commands.common import PROG, Terminated, flag_text
 from .errors import WarpskinError
 
 #: Subcommands, each a module of ``warpskin.commands`` with ``register(subparsers)``.
@@ -84,15 +83,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-
-
-_PARAMETER = re.compile(r"`([a-z][a-z0-9_]*)`")
-
-
-def flag_text(message: str) -> str:
-    """A library message as the command line says it: the parameters it names in
-    backquotes become flags (`` `max_influences` `` -> ``--max-influences``)."""
-    return _PARAMETER.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
 
 
 def _raise_terminated(signum, frame):

@@ -44,7 +44,9 @@ from .errors import InputError, SolveError
 from .kernels import moments as km
 from .kernels import twolayer as k2
 from .kernels.segments import build_segments
+from .metrics import e_rms_from_sum
 from .model import Decomposition, TwoLayer
+from .report import TwoLayerReport
 from .reduce import check_rig, rig_error, upload_rig
 
 ProgressCallback = Callable[[int, float], None]
@@ -58,11 +60,11 @@ def check_compress(rig: Decomposition, virtual_bones: int, dictionary_influences
     where = rig.animation.source or rig.animation.name
     n = rig.skinning.vertex_count
     if int(virtual_bones) < 2:
-        raise InputError(f"--virtual-bones must be at least 2, got {virtual_bones}")
+        raise InputError(f"`virtual_bones` must be at least 2, got {virtual_bones}")
     if int(virtual_bones) > n:
         raise InputError(f"{virtual_bones} virtual bones asked for but the mesh has only {n} vertices", where)
     if dictionary_influences is not None and int(dictionary_influences) < 1:
-        raise InputError(f"--dictionary-influences must be at least 1, got {dictionary_influences}")
+        raise InputError(f"`dictionary_influences` must be at least 1, got {dictionary_influences}")
 
 
 def compress(
@@ -146,29 +148,15 @@ def compress(
         )
         skinning = two_layer.skinning()
         stats = rig_error(r, skinning.indices, skinning.weights)
-    report = {
-        "e_rms": stats.e_rms,
-        "max_error": stats.max_error,
-        "frame_e_rms": [float(x) for x in stats.frame_e_rms],
-        "history": history,
-        "reference": "the input rig's own deformation",
-        "metric": metric,
-        "vertices": n,
-        "frames": sk.frame_count,
-        "bones": b,
-        "virtual_bones": v,
-        "dictionary_influences": int(np.count_nonzero(dictionary, axis=0).max()),
-        "card_dictionary": int(np.count_nonzero(dictionary)),
-        "card_two_layer": two_layer.card(),
-        "card_weights": int(np.count_nonzero(sk.weights)),
-        "max_influences": skinning.max_influences,
-        "input_max_influences": rig_k,
-        "iterations": rounds,
-        "tolerance": tolerance,
-        "seed": seed,
-        "device": str(dev),
-        "seconds": time.perf_counter() - start,
-    }
+    report = TwoLayerReport(
+        e_rms=stats.e_rms, max_error=stats.max_error, frame_e_rms=[float(x) for x in stats.frame_e_rms],
+        history=history, metric=metric, vertices=n, frames=sk.frame_count, bones=b, virtual_bones=v,
+        dictionary_influences=int(np.count_nonzero(dictionary, axis=0).max()),
+        card_dictionary=int(np.count_nonzero(dictionary)), card_two_layer=two_layer.card(),
+        card_weights=int(np.count_nonzero(sk.weights)), max_influences=skinning.max_influences,
+        input_max_influences=rig_k, iterations=rounds, tolerance=tolerance, seed=seed, device=str(dev),
+        seconds=time.perf_counter() - start,
+    )  # fmt: skip
     return Decomposition(rig.animation, skinning, rig.skeleton, report, two_layer=two_layer)
 
 
@@ -339,7 +327,7 @@ class _Solver:
                 self.solve_d(sweeps)
             sq = self.solve_a(screen=it % every == 0)
             objective.append(sq)
-            e_rms = 1000.0 * float(np.sqrt(max(sq, 0.0) / (3.0 * n * t)))
+            e_rms = e_rms_from_sum(sq, n, t)
             if not np.isfinite(e_rms):
                 raise SolveError(f"the compression diverged at iteration {it + 1} (non-finite error)")
             history.append(e_rms)

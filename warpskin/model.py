@@ -13,11 +13,12 @@ Conventions (used everywhere in warpskin):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .animation import MeshAnimation
+from .report import Report
 
 
 @dataclass
@@ -118,14 +119,14 @@ class Decomposition:
         animation: the input the model was fitted to (topology, time codes, units).
         skinning: weights and per-frame bone transforms.
         skeleton: the joints the bones are written as.
-        report: figures of the run (keys as in the CLI's report JSON: ``e_rms``,
-            ``max_error``, ``frame_e_rms``, ``history``, ``seconds``, ``device``, ...).
+        report: figures of the run (:class:`~warpskin.report.Report`; ``None`` for a
+            rig read from a file).
     """
 
     animation: MeshAnimation
     skinning: Skinning
     skeleton: Skeleton
-    report: dict = field(default_factory=dict)
+    report: Report | None = None
     #: The two-layer factors when the model came from :func:`warpskin.compress`
     #: (``skinning`` then holds their product D·A as ordinary sparse weights).
     two_layer: "TwoLayer | None" = None

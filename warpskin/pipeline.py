@@ -163,13 +163,13 @@ def decompose_file(
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton:
-        from .skeleton import default_start_bones, extract_skeleton
+        from .rig import default_start_bones, extract_skeleton
 
         bones = job.bones if job.bones is not None else default_start_bones(anim.vertex_count)
         check_problem(anim, bones, job.max_influences)
         result = extract_skeleton(anim, bones, **options)
     else:
-        from .decompose import decompose
+        from .ssdr import decompose
 
         check_problem(anim, job.bones, job.max_influences)
         result = decompose(anim, job.bones, **options)
@@ -187,15 +187,14 @@ def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
     _at_least("max_influences", job.max_influences, 1)
     out, report_path = _check_outputs(job.input, job.output, job.report)
 
-    from .compress import reduce_weights
     from .device import init_warp
     from .io import load_skinned, write_usd
-    from .problem import check_rig
+    from .reduce import check_rig, reduce_weights
 
     init_warp(job.device)
     with silenced_stderr(quiet):
         rig = load_skinned(job.input, mesh=job.mesh)
-    check_rig(rig.skinning, where=job.input)
+    check_rig(rig)
     result = reduce_weights(rig, job.max_influences, device=job.device)
     write_usd(result, out)
     return _finish(result.report, job.input, out, report_path, start)
@@ -216,14 +215,15 @@ def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None,
         raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
     out, report_path = _check_outputs(job.input, job.output, job.report)
 
-    from .compress import check_compress, compress
+    from .compression import check_compress, compress
     from .device import init_warp
-    from .io import load_skinned, write_two_layer
+    from .io import load_skinned
+    from .io.twolayer import write_two_layer
 
     init_warp(job.device)
     with silenced_stderr(quiet):
         rig = load_skinned(job.input, mesh=job.mesh)
-    check_compress(rig.skinning, job.virtual_bones, job.dictionary_influences, where=job.input)
+    check_compress(rig, job.virtual_bones, job.dictionary_influences)
     result = compress(
         rig, job.virtual_bones, iterations=job.iterations, tolerance=job.tolerance, device=job.device,
         seed=job.seed, metric=job.metric, dictionary_influences=job.dictionary_influences,

@@ -14,11 +14,23 @@ import numpy as np
 import warp as wp
 
 from .animation import MeshAnimation, vertex_adjacency
+from .errors import InputError
 from .kernels import moments as km
 from .kernels import prep
 from .kernels import subspace as kss
 from .kernels import transforms as kt
 from .kernels.segments import build_segments
+
+
+def check_problem(anim: MeshAnimation, bones: int, max_influences: int) -> None:
+    """Raise :class:`InputError` for bone or influence counts the data cannot support."""
+    where = anim.source or anim.name
+    if int(bones) < 1:
+        raise InputError(f"`bones` must be at least 1, got {bones}")
+    if int(max_influences) < 1:
+        raise InputError(f"`max_influences` must be at least 1, got {max_influences}")
+    if bones > anim.vertex_count:
+        raise InputError(f"{bones} bones asked for but the mesh has only {anim.vertex_count} vertices", where)
 
 
 @dataclass

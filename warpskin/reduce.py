@@ -36,6 +36,7 @@ from .kernels import twolayer as k2
 from .kernels import weights as kw
 from .metrics import ErrorStats, stats_from_sums
 from .model import Decomposition, Skinning
+from .report import ReductionReport
 from .problem import DeviceAnimation, build_subspace
 
 
@@ -195,7 +196,7 @@ def reduce_weights(
     """
     start = time.perf_counter()
     if int(max_influences) < 1:
-        raise InputError(f"--max-influences must be at least 1, got {max_influences}")
+        raise InputError(f"`max_influences` must be at least 1, got {max_influences}")
     check_rig(rig)
     sk = rig.skinning
     k = int(min(max_influences, sk.bone_count))
@@ -246,20 +247,11 @@ def reduce_weights(
             stats = rig_error(r, new_idx, new_w)
             indices, weights = new_idx.numpy(), new_w.numpy()
     skinning = Skinning(rest=sk.rest.copy(), indices=indices, weights=weights, transforms=sk.transforms.copy())
-    report = {
-        "e_rms": stats.e_rms,
-        "max_error": stats.max_error,
-        "frame_e_rms": [float(x) for x in stats.frame_e_rms],
-        "truncation_e_rms": truncation.e_rms,
-        "truncation_max_error": truncation.max_error,
-        "reference": "the input rig's own deformation",
-        "vertices": sk.vertex_count,
-        "frames": sk.frame_count,
-        "bones": sk.bone_count,
-        "max_influences": int(indices.shape[1]),
-        "input_max_influences": int((sk.weights > 0.0).sum(axis=1).max()),
-        "iterations": 1,
-        "device": str(dev),
-        "seconds": time.perf_counter() - start,
-    }
+    report = ReductionReport(
+        e_rms=stats.e_rms, max_error=stats.max_error, frame_e_rms=[float(x) for x in stats.frame_e_rms],
+        truncation_e_rms=truncation.e_rms, truncation_max_error=truncation.max_error,
+        vertices=sk.vertex_count, frames=sk.frame_count, bones=sk.bone_count,
+        max_influences=int(indices.shape[1]), input_max_influences=int((sk.weights > 0.0).sum(axis=1).max()),
+        iterations=1, device=str(dev), seconds=time.perf_counter() - start,
+    )  # fmt: skip
     return Decomposition(rig.animation, skinning, rig.skeleton, report)

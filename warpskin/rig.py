@@ -34,10 +34,10 @@ from .kernels import skinning as ks
 from .kernels import subspace as kss
 from .kernels import weights as kw
 from .kernels.transforms import JointConstraints
-from .metrics import stats_from_sums
+from .metrics import e_rms_from_sum, stats_from_sums
 from .model import Decomposition, Skeleton, Skinning
-from .problem import TransformFitter, build_subspace, to_world, upload
-from .ssdr import check_problem
+from .report import SkeletonReport
+from .problem import TransformFitter, build_subspace, check_problem, to_world, upload
 
 
 def default_start_bones(vertex_count: int) -> int:
@@ -139,7 +139,7 @@ def extract_skeleton(
             else:
                 stable = False
             sq = state.update_weights()
-            e_rms = 1000.0 * float(np.sqrt(max(sq, 0.0) / (3.0 * n * data.frame_count)))
+            e_rms = e_rms_from_sum(sq, n, data.frame_count)
             history.append(e_rms)
             clock.append(time.perf_counter() - loop_start)
             rounds = it + 1
@@ -156,28 +156,15 @@ def extract_skeleton(
     sq_sum, sq_max = result.pop("errors")
     stats = stats_from_sums(sq_sum, float(np.sqrt(sq_max.max())), n, 1.0)
     skinning, skeleton = result["skinning"], result["skeleton"]
-    report = {
-        "e_rms": stats.e_rms,
-        "max_error": stats.max_error,
-        "frame_e_rms": [float(x) for x in stats.frame_e_rms],
-        "history": history,
-        "history_seconds": clock,
-        "vertices": n,
-        "frames": anim.frame_count,
-        "bones": skeleton.joint_count,
-        "joints": skeleton.joint_count,
-        "start_bones": b0,
-        "max_influences": k,
-        "iterations": rounds,
-        "tolerance": tolerance,
-        "seed": seed,
-        "device": str(dev),
-        "root": skeleton.joint_names[int(np.flatnonzero(skeleton.parents < 0)[0])],
-        "bone_length_change": bone_length_change(skinning, skeleton, anim.bbox_diagonal()),
-        "smoothness": smoothness,
-        "joint_weight": joint_weight,
-        "seconds": time.perf_counter() - start,
-    }
+    report = SkeletonReport(
+        e_rms=stats.e_rms, max_error=stats.max_error, frame_e_rms=[float(x) for x in stats.frame_e_rms],
+        history=history, history_seconds=clock, vertices=n, frames=anim.frame_count,
+        bones=skeleton.joint_count, joints=skeleton.joint_count, start_bones=b0, max_influences=k,
+        iterations=rounds, tolerance=tolerance, seed=seed, device=str(dev),
+        root=skeleton.joint_names[int(np.flatnonzero(skeleton.parents < 0)[0])],
+        bone_length_change=bone_length_change(skinning, skeleton, anim.bbox_diagonal()),
+        smoothness=smoothness, joint_weight=joint_weight, seconds=time.perf_counter() - start,
+    )  # fmt: skip
     return Decomposition(anim, skinning, skeleton, report)
 
 

@@ -22,23 +22,13 @@ from .kernels import moments as km
 from .kernels import skinning as ks
 from .kernels import subspace as kss
 from .kernels import weights as kw
-from .metrics import stats_from_sums
+from .metrics import e_rms_from_sum, stats_from_sums
 from .model import Decomposition, Skeleton, Skinning
-from .problem import TransformFitter, build_subspace, to_world, upload
+from .report import Report
+from .problem import TransformFitter, build_subspace, check_problem, to_world, upload
 from .resources import check_decompose_memory
 
 ProgressCallback = Callable[[int, float], None]
-
-
-def check_problem(anim: MeshAnimation, bones: int, max_influences: int) -> None:
-    """Raise :class:`InputError` for bone or influence counts the data cannot support."""
-    where = anim.source or anim.name
-    if int(bones) < 1:
-        raise InputError(f"--bones must be at least 1, got {bones}")
-    if int(max_influences) < 1:
-        raise InputError(f"--max-influences must be at least 1, got {max_influences}")
-    if bones > anim.vertex_count:
-        raise InputError(f"{bones} bones asked for but the mesh has only {anim.vertex_count} vertices", where)
 
 
 def decompose(
@@ -132,23 +122,12 @@ def decompose(
         )
     stats = stats_from_sums(sq_sum, float(np.sqrt(sq_max.max())), anim.vertex_count, 1.0)
     skeleton = Skeleton.free_bones(_bone_centers(skinning))
-    report = {
-        "e_rms": stats.e_rms,
-        "max_error": stats.max_error,
-        "frame_e_rms": [float(x) for x in stats.frame_e_rms],
-        "history": history,
-        "history_seconds": clock,
-        "vertices": anim.vertex_count,
-        "frames": anim.frame_count,
-        "bones": bones,
-        "max_influences": k,
-        "iterations": rounds,
-        "tolerance": tolerance,
-        "seed": seed,
-        "device": str(dev),
-        "seconds": time.perf_counter() - start,
-        **phases,
-    }
+    report = Report(
+        e_rms=stats.e_rms, max_error=stats.max_error, frame_e_rms=[float(x) for x in stats.frame_e_rms],
+        history=history, history_seconds=clock, vertices=anim.vertex_count, frames=anim.frame_count,
+        bones=bones, max_influences=k, iterations=rounds, tolerance=tolerance, seed=seed, device=str(dev),
+        seconds=time.perf_counter() - start, **phases,
+    )  # fmt: skip
     return Decomposition(anim, skinning, skeleton, report)
 
 
@@ -194,7 +173,7 @@ def _alternate(
         weights, new_weights = new_weights, weights
         wp.utils.array_sum(errors, out=total)
         sq = float(total.numpy()[0])
-        e_rms = 1000.0 * float(np.sqrt(max(sq, 0.0) / (3.0 * n * data.frame_count)))
+        e_rms = e_rms_from_sum(sq, n, data.frame_count)
         if not np.isfinite(e_rms):
             raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
         history.append(e_rms)

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import time
-
-from ..errors import InputError
-from .common import Progress, add_common, add_skinned_io, check_outputs, emit, finish_report, native_stderr_quiet
+from .common import Progress, add_common, add_skinned_io, emit
 
 
 def register(sub) -> None:
@@ -54,53 +51,27 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    start = time.perf_counter()
-    if args.virtual_bones < 2:
-        raise InputError(f"--virtual-bones must be at least 2, got {args.virtual_bones}")
-    if args.dictionary_influences is not None and args.dictionary_influences < 1:
-        raise InputError(f"--dictionary-influences must be at least 1, got {args.dictionary_influences}")
-    if args.iterations < 1:
-        raise InputError(f"--iterations must be at least 1, got {args.iterations}")
-    if not args.tolerance >= 0.0:  # NaN fails too
-        raise InputError(f"--tolerance must be 0 or more, got {args.tolerance}")
-    out, report_path = check_outputs(args)
+    from ..pipeline import CompressJob, compress_file
 
-    from ..compression import check_compress, compress
-    from ..device import init_warp
-    from ..io.skinned import load_skinned
-    from ..io.twolayer import write_two_layer
-
-    init_warp(args.device)
-    with native_stderr_quiet(not args.debug):
-        rig = load_skinned(args.input, mesh=args.mesh)
-    check_compress(rig, args.virtual_bones, args.dictionary_influences)
-    progress = Progress(args.iterations, enabled=not (args.quiet or args.json), desc="compress")
+    job = CompressJob(
+        input=args.input, output=args.output, virtual_bones=args.virtual_bones, report=args.report, mesh=args.mesh,
+        dictionary_influences=args.dictionary_influences, iterations=args.iterations, tolerance=args.tolerance,
+        metric=args.metric, extrapolate=not args.no_extrapolate, seed=args.seed, device=args.device,
+    )  # fmt: skip
+    progress = Progress(max(job.iterations, 1), enabled=not (args.quiet or args.json), desc="compress")
     try:
-        result = compress(
-            rig,
-            args.virtual_bones,
-            iterations=args.iterations,
-            tolerance=args.tolerance,
-            device=args.device,
-            seed=args.seed,
-            metric=args.metric,
-            dictionary_influences=args.dictionary_influences,
-            extrapolate=not args.no_extrapolate,
-            callback=progress.update,
-        )
+        report = compress_file(job, callback=progress.update, quiet=not args.debug)
     finally:
         progress.close()
-    write_two_layer(result, out)
-    report = finish_report(result.report, args, out, report_path, start)
     keys = (
         "e_rms", "max_error", "vertices", "frames", "bones", "virtual_bones", "dictionary_influences",
         "card_two_layer", "card_weights", "max_influences", "iterations", "seconds", "device",
     )
     line = (
-        f"E_RMS {report['e_rms']:.4f}, max error {report['max_error']:.3f}, "
-        f"{report['bones']} bones -> {report['virtual_bones']} virtual bones x 2 per vertex, "
-        f"card(D)+card(A) {report['card_two_layer']} vs card(W) {report['card_weights']}, "
-        f"{report['iterations']} iterations, {report['seconds']:.2f} s on {report['device']} -> {out}"
+        f"E_RMS {report.e_rms:.4f}, max error {report.max_error:.3f}, "
+        f"{report.bones} bones -> {report.virtual_bones} virtual bones x 2 per vertex, "
+        f"card(D)+card(A) {report.card_two_layer} vs card(W) {report.card_weights}, "
+        f"{report.iterations} iterations, {report.seconds:.2f} s on {report.device} -> {report.output}"
     )
-    emit(args, report, out, keys, line)
+    emit(args, report, keys, line)
     return 0

@@ -2,12 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
-import time
-from pathlib import Path
-
-from ..errors import InputError
-from .common import add_common, check_outputs, finish_report, native_stderr_quiet, Progress, summary
+from .common import Progress, add_common, summary
 
 
 def register(sub) -> None:
@@ -58,75 +53,17 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    report, out = decompose_file(args)
-    summary(args, report, out)
-    return 0
+    from ..pipeline import DecomposeJob, decompose_file
 
-
-def decompose_file(args, *, exclusive: bool = True) -> tuple[dict, Path]:
-    """What ``warpskin decompose`` does to one input, less the summary line: check the
-    options and output paths, load, solve, write OUT (and ``--report``) atomically.
-
-    ``warpskin batch`` runs it once per item (:func:`warpskin.batching.run_item`).
-
-    Args:
-        args: the parsed ``decompose`` options (an :class:`argparse.Namespace`).
-        exclusive: the process runs nothing else meanwhile, so fd 2 may be
-            silenced and the address space capped while loading (both are
-            process-wide); ``False`` in a worker that runs several items at once.
-
-    Returns:
-        The report (the dict ``--report`` writes) and OUT.
-
-    Raises:
-        WarpskinError: bad options, paths or input; a failure during the run.
-    """
-    start = time.perf_counter()
-    if args.iterations is None:
-        args.iterations = 40 if args.skeleton else 30
-    if args.bones is None and not args.skeleton:
-        args.bones = 20
-    if args.bones is not None and args.bones < 1:
-        raise InputError(f"--bones must be at least 1, got {args.bones}")
-    if args.max_influences < 1:
-        raise InputError(f"--max-influences must be at least 1, got {args.max_influences}")
-    if args.iterations < 1:
-        raise InputError(f"--iterations must be at least 1, got {args.iterations}")
-    if not args.tolerance >= 0.0:  # NaN fails too
-        raise InputError(f"--tolerance must be 0 or more, got {args.tolerance}")
-    if not 0.0 < args.fps < float("inf"):
-        raise InputError(f"--fps must be a positive number, got {args.fps}")
-    out, report_path = check_outputs(args)
-
-    from ..device import init_warp
-    from ..io import load_animation, write_usd
-    from ..resources import address_space_limit
-    from ..rig import default_start_bones, extract_skeleton
-    from ..ssdr import check_problem, decompose
-
-    init_warp(args.device)
-    # Quiet: OpenUSD's own warnings about a damaged file. Capped: a damaged file that
-    # claims huge arrays fails with an error instead of meeting the OOM killer.
-    cap = address_space_limit() if exclusive else contextlib.nullcontext()
-    with native_stderr_quiet(exclusive and not args.debug), cap:
-        anim = load_animation(args.input, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps)
-    bones = args.bones if args.bones is not None else default_start_bones(anim.vertex_count)
-    check_problem(anim, bones, args.max_influences)
-    progress = Progress(args.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if args.skeleton else "decompose")
-    solve = extract_skeleton if args.skeleton else decompose
+    job = DecomposeJob(
+        input=args.input, output=args.output, report=args.report, bones=args.bones, skeleton=args.skeleton,
+        max_influences=args.max_influences, iterations=args.iterations, tolerance=args.tolerance, seed=args.seed,
+        mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device,
+    ).resolved()  # fmt: skip
+    progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "decompose")
     try:
-        result = solve(
-            anim,
-            bones,
-            max_influences=args.max_influences,
-            iterations=args.iterations,
-            tolerance=args.tolerance,
-            device=args.device,
-            seed=args.seed,
-            callback=progress.update,
-        )
+        report = decompose_file(job, callback=progress.update, quiet=not args.debug)
     finally:
         progress.close()
-    write_usd(result, out)
-    report = finish_report(result.report, args, out, report_path, start)
-    return report, out
+    summary(args, report)
+    return 0

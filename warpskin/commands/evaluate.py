@@ -7,7 +7,8 @@ import json
 import time
 
 from ..errors import InputError
-from .common import PROG, write_json
+from ..pipeline import write_json
+from .common import PROG
 
 
 def _size(text: str) -> tuple[int, int]:

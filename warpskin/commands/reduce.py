@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import time
-
-from ..errors import InputError
-from .common import add_common, add_skinned_io, check_outputs, emit, finish_report, native_stderr_quiet
+from .common import add_common, add_skinned_io, emit
 
 
 def register(sub) -> None:
@@ -32,32 +29,22 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    start = time.perf_counter()
-    if args.max_influences < 1:
-        raise InputError(f"--max-influences must be at least 1, got {args.max_influences}")
-    out, report_path = check_outputs(args)
+    from ..pipeline import ReduceJob, reduce_file
 
-    from ..device import init_warp
-    from ..io import write_usd
-    from ..io.skinned import load_skinned
-    from ..reduce import check_rig, reduce_weights
-
-    init_warp(args.device)
-    with native_stderr_quiet(not args.debug):
-        rig = load_skinned(args.input, mesh=args.mesh)
-    check_rig(rig)
-    result = reduce_weights(rig, args.max_influences, device=args.device)
-    write_usd(result, out)
-    report = finish_report(result.report, args, out, report_path, start)
+    job = ReduceJob(
+        input=args.input, output=args.output, max_influences=args.max_influences, report=args.report,
+        mesh=args.mesh, device=args.device,
+    )  # fmt: skip
+    report = reduce_file(job, quiet=not args.debug)
     keys = (
         "e_rms", "max_error", "truncation_e_rms", "truncation_max_error", "vertices", "frames", "bones",
         "max_influences", "input_max_influences", "seconds", "device",
     )
     line = (
-        f"E_RMS {report['e_rms']:.4f} (truncation {report['truncation_e_rms']:.4f}), "
-        f"max error {report['max_error']:.3f} (truncation {report['truncation_max_error']:.3f}), "
-        f"{report['bones']} bones x {report['max_influences']} influences "
-        f"(from {report['input_max_influences']}), {report['seconds']:.2f} s on {report['device']} -> {out}"
+        f"E_RMS {report.e_rms:.4f} (truncation {report.truncation_e_rms:.4f}), "
+        f"max error {report.max_error:.3f} (truncation {report.truncation_max_error:.3f}), "
+        f"{report.bones} bones x {report.max_influences} influences "
+        f"(from {report.input_max_influences}), {report.seconds:.2f} s on {report.device} -> {report.output}"
     )
-    emit(args, report, out, keys, line)
+    emit(args, report, keys, line)
     return 0
