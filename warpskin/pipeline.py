@@ -78,7 +78,8 @@ class DecomposeJob:
             iterations=self.iterations if self.iterations is not None else (40 if self.skeleton else 30),
             bones=self.bones if self.bones is not None or self.skeleton else 20,
         )
-        _at_least("bones", job.bones, 1)
+        if job.bones is not None:  # with a skeleton, None: chosen from the mesh once it is loaded
+            _at_least("bones", job.bones, 1)
         _at_least("max_influences", job.max_influences, 1)
         _at_least("iterations", job.iterations, 1)
         if not job.tolerance >= 0.0:  # NaN fails too
