@@ -98,21 +98,14 @@ def run_batch(items, outdir: Path, options: dict, workers: int, device: str, war
 
 def run_loop(items, outdir: Path, options: dict, device: str) -> dict:
     """The baseline: one item after the other in this process, every core on each."""
-    import argparse as ap
-
-    from warpskin.commands.decompose import decompose_file
+    from warpskin.pipeline import DecomposeJob, decompose_file
 
     outdir.mkdir(parents=True, exist_ok=True)
     _warm(str(items[-1]), device)  # compiles what the kernel cache lacks (after a kernel edit), untimed
     os.environ.pop("WARPSKIN_THREADS", None)  # set by the item run: back to every core
     start = time.perf_counter()
     for path in items:
-        args = ap.Namespace(
-            input=str(path), output=str(outdir / f"{path.stem}.usda"), report=None, device=device, quiet=True,
-            json=False, debug=False, bones=options["bones"], max_influences=4, iterations=None, tolerance=1e-3,
-            seed=0, skeleton=False, mesh=None, rest_frame=None, fps=24.0,
-        )  # fmt: skip
-        decompose_file(args)
+        decompose_file(DecomposeJob(str(path), str(outdir / f"{path.stem}.usda"), bones=options["bones"], device=device))
     seconds = time.perf_counter() - start
     return {"workers": 1, "seconds": seconds, "items_per_minute": 60.0 * len(items) / seconds}
 

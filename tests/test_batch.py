@@ -33,8 +33,8 @@ import warpskin  # noqa: E402
 from warpskin import batching, cli, synthetic  # noqa: E402
 from warpskin.batching import BatchItem, collect_inputs, cuda_worker_cards, gpu_worker_specs, read_manifest  # noqa: E402
 from warpskin.errors import InputError  # noqa: E402
-from warpskin.io import write_animation  # noqa: E402
-from warpskin.io.usd import validation_errors  # noqa: E402
+from warpskin.io import validation_errors, write_animation  # noqa: E402
+from warpskin.pipeline import DecomposeJob  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CREATURE = ROOT / "usd_samples" / "creature.usdc"
@@ -63,6 +63,11 @@ def make_samples(folder: Path) -> Path:
     (folder / "bad.usda").write_text("this is not a stage\n")
     (folder / "notes.txt").write_text("not an input: ignored\n")
     return folder
+
+
+def effective_options(options: dict) -> dict:
+    """What a fingerprint records of an item's options (the resolved decompose job's)."""
+    return DecomposeJob("in.usdc", "out.usda", **options).resolved().solver_options()
 
 
 def hidden(folder: Path) -> list[str]:
@@ -355,10 +360,15 @@ def test_manifests(samples, tmp_path):
 
 
 def test_fingerprint_follows_content_and_options(samples, tmp_path):
-    options = batching.effective_options(OPTIONS)
-    assert options == {**batching.DEFAULT_OPTIONS, **OPTIONS, "iterations": 3}
-    assert batching.effective_options({"skeleton": True})["iterations"] == 40
-    assert batching.effective_options({})["bones"] == 20
+    # The effective options, as run_item records them: the decompose job's, defaults filled in.
+    options = effective_options(OPTIONS)
+    assert options == {
+        "bones": 4, "max_influences": 2, "iterations": 3, "tolerance": 1e-3, "seed": 0,
+        "skeleton": False, "mesh": None, "rest_frame": None, "fps": 24.0,
+    }  # fmt: skip
+    on_skeleton = effective_options({"skeleton": True})
+    assert (on_skeleton["bones"], on_skeleton["iterations"]) == (None, 40)  # bones chosen from the mesh
+    assert effective_options({})["bones"] == 20
     base = batching.fingerprint(str(samples / "tube_s0.usdc"), options)
     copy = tmp_path / "copy.usdc"
     copy.write_bytes((samples / "tube_s0.usdc").read_bytes())
@@ -386,16 +396,16 @@ def test_run_item_in_process(samples, tmp_path, monkeypatch):
     failed = batching.run_item({**spec, "input": str(samples / "bad.usda"), "name": "b"})
     assert failed["status"] == "failed" and "not a readable USD file" in failed["error"]
     failed = batching.run_item({**spec, "options": {**OPTIONS, "bones": 0}, "name": "z"})
-    assert failed["status"] == "failed" and "--bones must be at least 1" in failed["error"]
+    assert failed["status"] == "failed" and "`bones` must be at least 1" in failed["error"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.json", "t.usda"]
 
 
 def test_bad_arguments(samples, tmp_path, capfd):
     with pytest.raises(InputError, match="exclude"):
         warpskin.batch(samples, tmp_path, local=2, scheduler="tcp://127.0.0.1:1")
-    with pytest.raises(InputError, match="--local must be at least 1"):
+    with pytest.raises(InputError, match="`local` must be at least 1"):
         warpskin.batch(samples, tmp_path, local=0)
-    with pytest.raises(InputError, match="--gpus needs --device cuda"):
+    with pytest.raises(InputError, match="`gpus` needs `device` cuda"):
         warpskin.batch(samples, tmp_path, gpus=[0])
     with pytest.raises(InputError, match="output folder holds inputs"):
         warpskin.batch(samples, samples)
