@@ -135,9 +135,9 @@ def _writer():
     except ImportError:
         pass
     try:
-        from warpskin.io.usd import write_animation
+        from warpskin.io.usd_write import write_animation
 
-        return write_animation, "warpskin.io.usd.write_animation"
+        return write_animation, "warpskin.io.usd_write.write_animation"
     except ImportError:
         return _write_animation_fallback, "the script's own pxr fallback"
 

@@ -19,7 +19,7 @@ import warp as wp
 from pxr import Usd, UsdSkel
 
 from warpskin import cli
-from warpskin.io.usd import validation_errors
+from warpskin.io import validation_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 TUBE = ROOT / "usd_samples" / "tube.usdc"

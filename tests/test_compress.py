@@ -14,7 +14,7 @@ from warpskin.compression import compress
 from warpskin.errors import InputError
 from warpskin.io.skinned import bake_points, load_skinned
 from warpskin.io.twolayer import load_two_layer, write_two_layer
-from warpskin.io.usd import validation_errors, write_usd
+from warpskin.io import validation_errors, write_usd
 from warpskin.model import Decomposition, Skinning
 from warpskin import synthetic
 

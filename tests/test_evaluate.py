@@ -15,13 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pxr import Usd
 
 from warpskin import cli, synthetic
 from warpskin.errors import InputError
-from warpskin.evaluate import compare, evaluate, match_time_codes
+from warpskin.evaluate import compare, evaluate, load_reference, match_time_codes
 from warpskin.io import load_animation, write_animation, write_usd
 from warpskin.model import Decomposition, Skeleton, Skinning
 from warpskin.render import png_size, render_error_and_bones
+
+from test_io_usd import author_mesh, random_points, save, two_mesh_stage
 
 ROOT = Path(__file__).resolve().parents[1]
 TUBE = ROOT / "usd_samples" / "tube.usdc"
@@ -99,6 +102,21 @@ def test_report_file(tube_rig, tmp_path, capfd):
     assert cli.main(["evaluate", str(TUBE), str(rig), "--report", str(report), "--quiet"]) == 0
     data = json.loads(report.read_text())
     assert data["frames"] == 40 and data["result"] == str(rig)
+
+
+def test_reference_is_an_animation_else_a_rig(true_tube_rig, tmp_path):
+    path, _ = true_tube_rig
+    rig_mesh = load_reference(path).mesh_path
+    anim = load_reference(path, mesh=rig_mesh, rest_frame=3)  # a named static mesh: the rig's skinned points
+    assert anim.mesh_path == rig_mesh and anim.frame_count == 40
+    np.testing.assert_array_equal(anim.rest, anim.frames[3])
+    assert load_reference(TUBE).frame_count == 40
+    stage = Usd.Stage.CreateInMemory()
+    author_mesh(stage, "/still", {}, default=random_points())
+    with pytest.raises(InputError, match="no animated mesh"):  # neither: load_animation says why
+        load_reference(save(stage, tmp_path / "still.usda"))
+    with pytest.raises(InputError, match="rest frame 40 is out of range"):
+        load_reference(path, rest_frame=40)
 
 
 def test_in_memory_decomposition_and_rig_against_rig(true_tube_rig):
@@ -209,13 +227,14 @@ def error_cases(tmp_path: Path, rig: Path) -> dict[str, tuple[list[str], str]]:
         ),
         "worst": (["evaluate", str(TUBE), str(rig), "--worst", "-1"], "--worst must be at least 0"),
         "vmax": (["evaluate", str(TUBE), str(rig), "--vmax", "0"], "--vmax must be positive"),
+        "several meshes": (["evaluate", str(two_mesh_stage(tmp_path)), str(rig)], "choose one with --mesh"),
     }
 
 
 @pytest.mark.parametrize(
     "case",
     ["vertex counts", "time codes", "not skinned", "missing result", "missing animation", "plot extension",
-     "render folder", "same outputs", "worst", "vmax"],
+     "render folder", "same outputs", "worst", "vmax", "several meshes"],
 )  # fmt: skip
 def test_errors_are_one_line_exit_2(tube_rig, tmp_path, capfd, case):
     rig, _ = tube_rig

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +120,18 @@ def test_stage_without_meshes(tmp_path, capfd):
     info = stage_info(tmp_path / "empty.usda")
     assert info["meshes"] == [] and info["start_time_code"] is None
     assert "no meshes" in format_info(info)
+
+
+def test_info_reads_through_io_and_imports_no_pxr(tmp_path):
+    # The pxr reading lives in warpskin.io.usd_info; info.py only dispatches and formats.
+    for k in range(2):
+        (tmp_path / f"f{k}.obj").write_text(f"v 0 0 0\nv 1 0 {k}\nv 0 1 0\nf 1 2 3\n")
+    code = (
+        "import sys; from warpskin.info import format_info, stage_info; "
+        f"format_info(stage_info({str(tmp_path)!r})); "
+        "assert 'pxr' not in sys.modules, 'a mesh sequence loaded pxr'; "
+        f"format_info(stage_info({str(TUBE)!r})); assert 'warpskin.io.usd_info' in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    source = (ROOT / "warpskin" / "info.py").read_text()
+    assert not re.search(r"^\s*(import|from)\s+pxr\b", source, re.MULTILINE)

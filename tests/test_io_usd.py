@@ -8,6 +8,7 @@ registry the reference checker).
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -17,13 +18,16 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from scipy.spatial.transform import Rotation
 
-import warpskin.io.usd as usd_io
+import warpskin.io
+import warpskin.io.usd_write as usd_write
 from warpskin.animation import MeshAnimation
 from warpskin.errors import InputError, OutputError
 from warpskin.io import atomic_output, load_animation, write_animation, write_usd
 from warpskin.io.atomic import check_output_path
-from warpskin.io.usd import load_usd, validation_errors
+from warpskin.io.usd_read import has_animated_mesh, load_usd
+from warpskin.io.usd_write import author_skinned_stage, report_figures, validation_errors
 from warpskin.model import Decomposition, Skeleton, Skinning
+from warpskin.report import Report
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -288,7 +292,7 @@ def test_several_animated_meshes_need_mesh_option(tmp_path):
     with pytest.raises(InputError, match="2 animated meshes") as info:
         load_usd(path)
     assert "/a/mesh" in info.value.message and "/b/mesh" in info.value.message
-    assert "--mesh" in info.value.message
+    assert "choose one with `mesh`" in info.value.message  # the CLI shows it as --mesh
     assert info.value.where == str(path)
 
 
@@ -318,6 +322,19 @@ def test_no_animated_mesh(tmp_path):
     author_mesh(stage, "/still", {}, default=random_points())
     with pytest.raises(InputError, match="no animated mesh"):
         load_usd(save(stage, tmp_path / "still.usda"))
+
+
+def test_has_animated_mesh_asks_before_reading(tmp_path):
+    path = two_mesh_stage(tmp_path)
+    assert has_animated_mesh(path) and has_animated_mesh(path, "/a/mesh")
+    assert not has_animated_mesh(path, "/static/mesh") and not has_animated_mesh(path, "/group")
+    assert not has_animated_mesh(path, "/nothing/here")
+    rig = write_usd(random_decomposition("free"), tmp_path / "rig.usda")
+    assert not has_animated_mesh(rig)  # a UsdSkel rig: rest points, moved by the skeleton
+    with pytest.raises(InputError, match="not an absolute prim path"):
+        has_animated_mesh(path, "a/mesh")
+    with pytest.raises(InputError, match="file not found"):
+        has_animated_mesh(tmp_path / "nope.usda")
 
 
 # ----------------------------------------------------------------- bad input
@@ -512,13 +529,44 @@ def test_write_usd_layout(tmp_path):
     assert not root.GetAttribute("warpskin:frame_e_rms")  # not a scalar
 
 
+def test_author_skinned_stage_is_in_memory_and_valid(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    stage, mesh = author_skinned_stage(random_decomposition("chain"))
+    assert stage.GetRootLayer().anonymous and list(tmp_path.iterdir()) == []
+    assert mesh.GetPath() == Sdf.Path("/synthetic/mesh") and mesh.IsA(UsdGeom.Mesh)
+    assert UsdSkel.BindingAPI(mesh).GetSkeletonRel().GetTargets() == [Sdf.Path("/synthetic/Skeleton")]
+    assert validation_errors(stage) == []
+
+
+def test_report_figures_from_a_report_a_dict_or_none(tmp_path):
+    result = random_decomposition("free")
+    figures = result.report
+    report = Report(e_rms=0.5, max_error=2.0, frame_e_rms=[0.4, 0.6], vertices=12, frames=5, bones=3,
+                    max_influences=2, iterations=9, device="cuda:0", seconds=0.1)
+    assert report_figures(report) == report.to_dict()
+    assert report_figures(figures) == figures and report_figures(figures) is not figures
+    assert report_figures(None) == {}
+    with pytest.raises(TypeError):
+        report_figures([("e_rms", 1.0)])
+    for name, value, expected in (("typed", report, (0.5, 9, "cuda:0")), ("dict", figures, (0.25, 7, "cpu"))):
+        result.report = value
+        stage = Usd.Stage.Open(str(write_usd(result, tmp_path / f"{name}.usda")))
+        root = stage.GetPrimAtPath("/synthetic")
+        keys = ("warpskin:e_rms", "warpskin:iterations", "warpskin:device")
+        assert tuple(root.GetAttribute(k).Get() for k in keys) == expected
+    result.report = None  # a rig read from a file: nothing to write
+    stage = Usd.Stage.Open(str(write_usd(result, tmp_path / "none.usda")))
+    root = stage.GetPrimAtPath("/synthetic")
+    assert not [a.GetName() for a in root.GetAttributes() if a.GetName().startswith("warpskin:")]
+
+
 def test_write_usd_failure_leaves_no_file(tmp_path, monkeypatch):
     target = tmp_path / "rig.usdc"
 
     def broken(*args, **kwargs):
         raise RuntimeError("disk on fire")
 
-    monkeypatch.setattr(usd_io, "_write_report", broken)
+    monkeypatch.setattr(usd_write, "author_report", broken)
     with pytest.raises(RuntimeError, match="disk on fire"):
         write_usd(random_decomposition("free"), target)
     assert list(tmp_path.iterdir()) == []
@@ -534,7 +582,7 @@ def test_write_usd_export_failure_keeps_old_output(tmp_path, monkeypatch):
             assert tmp.exists()
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(usd_io, "_export", crash_after_writing)
+    monkeypatch.setattr(usd_write, "export_stage", crash_after_writing)
     with pytest.raises(KeyboardInterrupt):
         write_usd(random_decomposition("free"), target)
     assert target.read_text() == "previous run"
@@ -570,7 +618,17 @@ def test_validators_do_report_errors():
 def test_import_stays_light_and_warp_free():
     # pxr and trimesh load on first use; I/O never pulls in Warp, even when used.
     code = (
-        "import sys, warpskin.io as io; assert not {'pxr', 'trimesh', 'warp'} & set(sys.modules); "
-        "io.write_usd; assert 'pxr' in sys.modules and 'warp' not in sys.modules"
+        "import sys, importlib, pkgutil, warpskin.io as io; "
+        "assert not {'pxr', 'trimesh', 'warp'} & set(sys.modules); "
+        "io.write_usd; assert 'pxr' in sys.modules and 'warp' not in sys.modules; "
+        "names = [m.name for m in pkgutil.iter_modules(io.__path__, 'warpskin.io.')]; "
+        "assert {'warpskin.io.usd_read', 'warpskin.io.usd_write', 'warpskin.io.usd_info'} <= set(names), names; "
+        "[importlib.import_module(n) for n in names]; "
+        "[getattr(io, n) for n in io.__all__]; "
+        "assert 'warp' not in sys.modules, sorted(m for m in sys.modules if m.startswith('warp'))"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+    # Nor later, inside a function: no io module names Warp at all.
+    folder = Path(warpskin.io.__file__).parent
+    for source in folder.glob("*.py"):
+        assert not re.search(r"^\s*(import|from)\s+warp\b", source.read_text(), re.MULTILINE), source.name

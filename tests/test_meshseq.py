@@ -10,7 +10,7 @@ import pytest
 from warpskin.errors import InputError
 from warpskin.io import load_animation, write_animation
 from warpskin.io.meshseq import load_mesh_sequence, natural_key, sequence_files
-from warpskin.io.usd import load_usd
+from warpskin.io.usd_read import load_usd
 
 TRIANGLES = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])  # a tetrahedron
 

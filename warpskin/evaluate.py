@@ -89,7 +89,7 @@ class Evaluation:
         """RESULT as a :class:`~warpskin.model.Decomposition` (read with
         :func:`warpskin.io.load_skinned` on first use)."""
         if self._rig is None:
-            from .io.skinned import load_skinned
+            from .io import load_skinned
 
             self._rig = load_skinned(self.result, mesh=self.result_mesh)
         return self._rig
@@ -254,29 +254,37 @@ def load_reference(
     path: str | os.PathLike, *, mesh: str | None = None, rest_frame: int | None = None, fps: float = 24.0
 ) -> MeshAnimation:
     """The animation to compare with: :func:`warpskin.io.load_animation`, or, for a
-    UsdSkel asset with no time-sampled points, its skinned points (so two rigs
-    can be compared)."""
-    from .io import load_animation
+    UsdSkel asset with no time-sampled points (:func:`warpskin.io.has_animated_mesh`
+    says so), its skinned points (so two rigs can be compared).
+
+    When the stage is neither an animation nor a skinned asset,
+    :func:`~warpskin.io.load_animation`'s error says why."""
+    from .io import has_animated_mesh, load_animation
+    from .io.load import USD_EXTENSIONS
+
+    if Path(path).suffix.lower() in USD_EXTENSIONS and not has_animated_mesh(path, mesh=mesh):
+        anim = _skinned_reference(path, mesh, rest_frame)
+        if anim is not None:
+            return anim
+    return load_animation(path, mesh=mesh, rest_frame=rest_frame, fps=fps)
+
+
+def _skinned_reference(path, mesh: str | None, rest_frame: int | None) -> MeshAnimation | None:
+    """A UsdSkel asset's skinned points as the animation; None when it is not one."""
+    from .io import load_skinned
 
     try:
-        return load_animation(path, mesh=mesh, rest_frame=rest_frame, fps=fps)
-    except InputError as exc:
-        if "no animated mesh" not in exc.message:
-            raise
-        from .io.skinned import load_skinned
-
-        try:
-            anim = load_skinned(path, mesh=mesh).animation
-        except InputError:
-            raise exc from None
-        if rest_frame is not None:
-            if not 0 <= rest_frame < anim.frame_count:
-                raise InputError(
-                    f"rest frame {rest_frame} is out of range: the animation has frames 0..{anim.frame_count - 1}",
-                    str(path),
-                ) from None
-            anim.rest = anim.frames[rest_frame].astype(np.float64)
-        return anim.validate()
+        anim = load_skinned(path, mesh=mesh).animation
+    except InputError:
+        return None
+    if rest_frame is not None:
+        if not 0 <= rest_frame < anim.frame_count:
+            raise InputError(
+                f"rest frame {rest_frame} is out of range: the animation has frames 0..{anim.frame_count - 1}",
+                str(path),
+            )
+        anim.rest = anim.frames[rest_frame].astype(np.float64)
+    return anim.validate()
 
 
 def evaluate(
@@ -325,7 +333,7 @@ def evaluate(
         points = result.skinning.skin()
         where, rig = result.animation.source or "result", result
     else:
-        from .io.skinned import bake_points
+        from .io import bake_points
 
         where, rig = str(result), None
         if not Path(where).exists():

@@ -10,7 +10,7 @@ from ..animation import MeshAnimation
 from ..errors import InputError
 from .meshseq import MESH_EXTENSIONS
 
-#: Single-file formats read by :func:`warpskin.io.usd.load_usd`.
+#: Single-file formats read by :func:`warpskin.io.usd_read.load_usd`.
 USD_EXTENSIONS: tuple[str, ...] = (".usd", ".usda", ".usdc", ".usdz")
 
 
@@ -63,13 +63,13 @@ def load_animation(
     suffix = source.suffix.lower()
     if source.is_dir() or (not source.exists() and glob.has_magic(text)) or suffix in MESH_EXTENSIONS:
         if mesh is not None:
-            raise InputError("--mesh applies to USD stages only, not to mesh sequences", text)
+            raise InputError("`mesh` applies to USD stages only, not to mesh sequences", text)
         from .meshseq import load_mesh_sequence
 
         return load_mesh_sequence(text, rest_frame=rest_frame, fps=fps)
     if suffix in USD_EXTENSIONS:
         # Imported here so that mesh-sequence users never pay for pxr.
-        from .usd import load_usd
+        from .usd_read import load_usd
 
         return load_usd(text, mesh=mesh, rest_frame=rest_frame)
     if not source.exists():

@@ -71,7 +71,7 @@ def _skinned_mesh(stage: Usd.Stage, mesh: str | None, where: str) -> Usd.Prim:
     if not found:
         raise InputError("no mesh bound to a skeleton under a SkelRoot", where)
     if len(found) > 1:
-        raise InputError(f"{len(found)} skinned meshes; name one with --mesh", where)
+        raise InputError(f"{len(found)} skinned meshes; name one with `mesh`", where)
     return found[0]
 
 
@@ -89,7 +89,8 @@ def load_skinned(path: str | os.PathLike, mesh: str | None = None):
         mesh: prim path of the skinned mesh; default: the only skinned mesh.
 
     Returns:
-        A :class:`~warpskin.model.Decomposition` with an empty report.
+        A :class:`~warpskin.model.Decomposition` with no report (``None``:
+        nothing was solved).
 
     Raises:
         InputError: not a stage, no (or several) skinned meshes, no animation.
@@ -173,7 +174,7 @@ def load_skinned(path: str | os.PathLike, mesh: str | None = None):
         source=where,
         mesh_path=str(prim.GetPath()),
     )
-    return Decomposition(anim, skinning, Skeleton(names, parents, bind_world), {})
+    return Decomposition(anim, skinning, Skeleton(names, parents, bind_world), None)
 
 
 def _remap(indices: np.ndarray, mapper, joint_count: int) -> np.ndarray:

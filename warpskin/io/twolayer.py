@@ -1,10 +1,11 @@
 """Two-layer skinning in USD: standard UsdSkel weights plus the factors D and A.
 
 :func:`write_two_layer` writes the compressed rig as an ordinary UsdSkel
-asset (:func:`warpskin.io.write_usd`) whose ``primvars:skel:jointWeights``
-are the product D·A - exactly the two-layer model under linear blend
-skinning, so any UsdSkel consumer plays it as warpskin computed it - and adds
-the factors, for engines that can use them, on the skinned mesh:
+asset (authored in memory as :func:`warpskin.io.write_usd` does, then
+exported once) whose ``primvars:skel:jointWeights`` are the product D·A -
+exactly the two-layer model under linear blend skinning, so any UsdSkel
+consumer plays it as warpskin computed it - and adds the factors, for
+engines that can use them, on the skinned mesh:
 
 ``primvars:warpskin:twoLayer:virtualBoneIndices`` (int[], vertex, elementSize 2)
     the two virtual bones of each vertex (A's nonzero columns).
@@ -32,11 +33,15 @@ import os
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, Vt
+from pxr import Sdf, UsdGeom
 
-from ..errors import InputError, OutputError
+from ..errors import InputError
 from ..model import Decomposition, TwoLayer
-from .atomic import atomic_output, check_output_path
+from .atomic import check_output_path
+from .skinned import load_skinned
+from .usd_common import float_array, int_array
+from .usd_read import open_stage
+from .usd_write import author_report, author_skinned_stage, export_stage, report_figures
 
 #: Names of the two-layer attributes on the skinned mesh.
 PREFIX = "warpskin:twoLayer:"
@@ -47,9 +52,16 @@ DICT_ELEMENT_SIZE = f"{PREFIX}dictionaryElementSize"
 DICT_JOINTS = f"{PREFIX}dictionaryJointIndices"
 DICT_WEIGHTS = f"{PREFIX}dictionaryJointWeights"
 
+#: Integer report figures of a compression copied onto the SkelRoot as ``warpskin:<key>``
+#: (besides :data:`warpskin.io.usd_write.REPORT_ATTRIBUTES`).
+TWO_LAYER_REPORT_ATTRIBUTES: tuple[str, ...] = ("virtual_bones", "card_two_layer", "card_weights")
+
 
 def write_two_layer(result: Decomposition, path: str | os.PathLike) -> Path:
     """Write a compressed rig (from :func:`warpskin.compress`) as UsdSkel + two-layer factors, atomically.
+
+    The rig is authored in memory (:func:`~warpskin.io.usd_write.author_skinned_stage`),
+    the factors are added to its skinned mesh, and the stage is exported once.
 
     Args:
         result: a decomposition with ``two_layer`` set; its ``skinning`` must
@@ -63,8 +75,6 @@ def write_two_layer(result: Decomposition, path: str | os.PathLike) -> Path:
         OutputError: bad output path (checked first) or the write failed.
         ValueError: ``result.two_layer`` missing or not matching the mesh.
     """
-    from .usd import write_usd
-
     out = check_output_path(path, inputs=(result.animation.source,))
     factors = result.two_layer
     if factors is None:
@@ -75,41 +85,20 @@ def write_two_layer(result: Decomposition, path: str | os.PathLike) -> Path:
     if factors.bone_count != result.skinning.bone_count:
         raise ValueError(f"the dictionary has {factors.bone_count} rows for {result.skinning.bone_count} bones")
     joints, weights = factors.dictionary_slots()
-    with atomic_output(out) as tmp:
-        write_usd(result, tmp)
-        stage = Usd.Stage.Open(str(tmp))
-        try:
-            prim = stage.GetDefaultPrim().GetChild("mesh")
-            if not prim or not prim.IsA(UsdGeom.Mesh):
-                raise OutputError("the written stage has no skinned mesh to annotate", str(out))
-            api = UsdGeom.PrimvarsAPI(prim)
-            indices = api.CreatePrimvar(VERTEX_INDICES, Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex, 2)
-            indices.Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(factors.indices, dtype=np.int32).reshape(-1)))
-            coeffs = api.CreatePrimvar(VERTEX_WEIGHTS, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex, 2)
-            values = np.ascontiguousarray(factors.coefficients, dtype=np.float32).reshape(-1)
-            coeffs.Set(Vt.FloatArray.FromNumpy(values))
-            prim.CreateAttribute(VIRTUAL_COUNT, Sdf.ValueTypeNames.Int, custom=True).Set(factors.virtual_bone_count)
-            prim.CreateAttribute(DICT_ELEMENT_SIZE, Sdf.ValueTypeNames.Int, custom=True).Set(int(joints.shape[1]))
-            prim.CreateAttribute(DICT_JOINTS, Sdf.ValueTypeNames.IntArray, custom=True).Set(
-                Vt.IntArray.FromNumpy(np.ascontiguousarray(joints, dtype=np.int32).reshape(-1))
-            )
-            prim.CreateAttribute(DICT_WEIGHTS, Sdf.ValueTypeNames.FloatArray, custom=True).Set(
-                Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights, dtype=np.float32).reshape(-1))
-            )
-            for key in ("virtual_bones", "card_two_layer", "card_weights"):
-                value = result.report.get(key)
-                if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-                    stage.GetDefaultPrim().CreateAttribute(f"warpskin:{key}", Sdf.ValueTypeNames.Int, custom=True).Set(
-                        int(value)
-                    )
-            try:
-                ok = stage.GetRootLayer().Save()
-            except Tf.ErrorException as exc:
-                raise OutputError(f"cannot write the USD file: {exc}", str(out)) from None
-            if not ok:
-                raise OutputError("cannot write the USD file", str(out))
-        finally:
-            del stage
+    stage, prim = author_skinned_stage(result)
+    api = UsdGeom.PrimvarsAPI(prim)
+    api.CreatePrimvar(VERTEX_INDICES, Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex, 2).Set(
+        int_array(factors.indices)
+    )
+    api.CreatePrimvar(VERTEX_WEIGHTS, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex, 2).Set(
+        float_array(factors.coefficients)
+    )
+    prim.CreateAttribute(VIRTUAL_COUNT, Sdf.ValueTypeNames.Int, custom=True).Set(int(factors.virtual_bone_count))
+    prim.CreateAttribute(DICT_ELEMENT_SIZE, Sdf.ValueTypeNames.Int, custom=True).Set(int(joints.shape[1]))
+    prim.CreateAttribute(DICT_JOINTS, Sdf.ValueTypeNames.IntArray, custom=True).Set(int_array(joints))
+    prim.CreateAttribute(DICT_WEIGHTS, Sdf.ValueTypeNames.FloatArray, custom=True).Set(float_array(weights))
+    author_report(stage.GetDefaultPrim(), report_figures(result.report), TWO_LAYER_REPORT_ATTRIBUTES)
+    export_stage(stage, out)
     return out
 
 
@@ -129,11 +118,9 @@ def load_two_layer(path: str | os.PathLike, mesh: str | None = None) -> TwoLayer
     Raises:
         InputError: not a skinned asset, or no (or inconsistent) two-layer factors.
     """
-    from .skinned import load_skinned
-
     rig = load_skinned(path, mesh=mesh)
     where = f"{path}:{rig.animation.mesh_path}"
-    stage = Usd.Stage.Open(str(path))
+    stage = open_stage(path)
     prim = stage.GetPrimAtPath(rig.animation.mesh_path)
     api = UsdGeom.PrimvarsAPI(prim)
     values = {}
