@@ -30,6 +30,7 @@ virtual bones, dictionary slots). Writes JSON (``--out``) and prints markdown.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -87,7 +88,7 @@ def quality(name: str, args) -> tuple[dict, dict]:
     import warpskin
     from warpskin.metrics import e_rms
     from warpskin.model import Skinning
-    from warpskin.reduce import truncate
+    from warpskin.compression import truncate
 
     anim, rig, info = dense_rig(name, args.bones, args.influences, args.cache)
     diag = rig.animation.bbox_diagonal()
@@ -107,7 +108,8 @@ def quality(name: str, args) -> tuple[dict, dict]:
     t_idx, t_w = truncate(sk.indices, sk.weights, args.max_influences)
     truncated = Skinning(sk.rest, t_idx, t_w, sk.transforms).skin()
     start = time.perf_counter()
-    reduced = warpskin.reduce_weights(rig, args.max_influences, device=args.quality_device)
+    reduced_skinning, reduced_report = warpskin.reduce_weights(sk, args.max_influences, device=args.quality_device)
+    reduced = dataclasses.replace(rig, skinning=reduced_skinning, report=reduced_report)
     row["reduce_seconds"] = time.perf_counter() - start
     row["truncation_e_rms"] = reduced.report.truncation_e_rms
     row["truncation_e_rms_animation"] = against_animation(truncated)
@@ -118,19 +120,19 @@ def quality(name: str, args) -> tuple[dict, dict]:
     rigs = {"rig": rig, "reduced": reduced}
     for v in args.virtual_bones:
         start = time.perf_counter()
-        result = warpskin.compress(rig, v, device=args.quality_device, seed=0)
+        faces = (rig.animation.face_counts, rig.animation.face_indices)
+        factors, rep = warpskin.compress(sk, v, faces=faces, device=args.quality_device, seed=0)
         seconds = time.perf_counter() - start
-        rep = result.report
-        points = result.two_layer.skin()
+        points = factors.skin()
         row["two_layer"].append({
-            "virtual_bones": v, "e_rms": rep["e_rms"], "max_error": rep["max_error"],
-            "e_rms_animation": against_animation(points), "card_two_layer": rep["card_two_layer"],
-            "card_dictionary": rep["card_dictionary"], "dictionary_influences": rep["dictionary_influences"],
-            "usdskel_influences": rep["max_influences"], "iterations": rep["iterations"], "seconds": seconds,
+            "virtual_bones": v, "e_rms": rep.e_rms, "max_error": rep.max_error,
+            "e_rms_animation": against_animation(points), "card_two_layer": rep.card_two_layer,
+            "card_dictionary": rep.card_dictionary, "dictionary_influences": rep.dictionary_influences,
+            "usdskel_influences": rep.max_influences, "iterations": rep.iterations, "seconds": seconds,
         })
         if v == args.playback_virtual_bones:
-            rigs["two_layer"] = result.two_layer
-        print(f"  {name} V={v}: E_RMS {rep['e_rms']:.4f} ({seconds:.1f} s)", flush=True)
+            rigs["two_layer"] = factors
+        print(f"  {name} V={v}: E_RMS {rep.e_rms:.4f} ({seconds:.1f} s)", flush=True)
     assert np.allclose(reference, sk.skin(), atol=1e-5 * diag)
     return row, rigs
 
@@ -218,7 +220,9 @@ def throughput(arrays: dict, device: str, min_seconds: float) -> dict:
     """Vertices x frames per second of dense, K-sparse and two-layer LBS on ``device``."""
     import warp as wp
 
-    from warpskin.kernels import twolayer as k2
+    from warpskin.compression import kernels_reduce
+from warpskin.compression import kernels_twolayer as k2
+from warpskin.kernels import common
 
     d = wp.get_device(device)
     n = arrays["rest"].shape[0]
@@ -227,12 +231,12 @@ def throughput(arrays: dict, device: str, min_seconds: float) -> dict:
     xf = wp.array(arrays["transforms"], dtype=wp.mat44, device=d)
     out = wp.empty((t, n), dtype=wp.vec3, device=d)
     dense = wp.array(arrays["dense"], dtype=wp.float32, device=d)
-    fns = {"dense": lambda: k2.dense_lbs(rest, dense, xf, out=out)}
+    fns = {"dense": lambda: common.skin_dense(rest, dense, xf, out=out)}
     sparse_keys = []
     for k, (idx, w) in sorted(arrays["sparse"].items(), reverse=True):
         idx_wp = wp.array(idx, dtype=wp.int32, device=d)
         w_wp = wp.array(w, dtype=wp.float32, device=d)
-        fns[f"sparse_k{k}"] = lambda idx_wp=idx_wp, w_wp=w_wp: k2.sparse_lbs(rest, idx_wp, w_wp, xf, out=out)
+        fns[f"sparse_k{k}"] = lambda idx_wp=idx_wp, w_wp=w_wp: common.skin_sparse(rest, idx_wp, w_wp, xf, out=out)
         sparse_keys.append(f"sparse_k{k}")
     joints = wp.array(arrays["dictionary"][0], dtype=wp.int32, device=d)
     dweights = wp.array(arrays["dictionary"][1], dtype=wp.float32, device=d)
@@ -241,11 +245,11 @@ def throughput(arrays: dict, device: str, min_seconds: float) -> dict:
     virtual = wp.empty((t, joints.shape[0]), dtype=wp.mat44, device=d)
 
     def two_layer():
-        k2.blend_virtual_bones(joints, dweights, xf, out=virtual)
-        k2.two_layer_lbs(rest, pairs, coeffs, virtual, out=out)
+        common.blend_virtual_bones(joints, dweights, xf, out=virtual)
+        common.skin_sparse(rest, pairs, coeffs, virtual, out=out)
 
     fns["two_layer"] = two_layer
-    fns["two_layer_blend"] = lambda: k2.blend_virtual_bones(joints, dweights, xf, out=virtual)
+    fns["two_layer_blend"] = lambda: common.blend_virtual_bones(joints, dweights, xf, out=virtual)
     seconds = timed(fns, d, min_seconds)
     result = {f"{key}_seconds": value for key, value in seconds.items()}
     for key in ("dense", *sparse_keys, "two_layer"):

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dataclasses import replace
+
 import warpskin
 from warpskin.evaluate import evaluate
 from warpskin.io import load_skinned
@@ -32,17 +34,20 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
 
     dense = load_skinned(ROOT / "usd_samples" / "creature_dense.usdc")
-    reduced = warpskin.reduce_weights(dense, 4)
-    warpskin.write_usd(reduced, args.out / "creature_k4.usda")
-    two = warpskin.compress(dense, 8)
-    path = warpskin.write_two_layer(two, args.out / "creature_two_layer.usda")
+    # The solvers take and give arrays; the rig's animation and skeleton carry over to the files.
+    skinning, reduced = warpskin.reduce_weights(dense.skinning, 4)
+    warpskin.write_usd(replace(dense, skinning=skinning, report=reduced), args.out / "creature_k4.usda")
+    faces = (dense.animation.face_counts, dense.animation.face_indices)
+    factors, two = warpskin.compress(dense.skinning, 8, faces=faces)
+    compressed = replace(dense, skinning=factors.skinning(), report=two, two_layer=factors)
+    path = warpskin.write_two_layer(compressed, args.out / "creature_two_layer.usda")
 
     factors = warpskin.load_two_layer(path)
     written = load_skinned(path).skinning.dense_weights()
     assert np.allclose(written, factors.dense_weights(), atol=1e-5), "UsdSkel weights differ from D . A"
     print(f"dense rig: {dense.skinning.max_influences} influences, {dense.skinning.bone_count} bones")
-    print(f"reduce to K=4: E_RMS {reduced.report['e_rms']:.4f} against the dense rig -> {args.out / 'creature_k4.usda'}")
-    print(f"two-layer, 8 virtual bones: E_RMS {two.report['e_rms']:.4f} -> {path}")
+    print(f"reduce to K=4: E_RMS {reduced.e_rms:.4f} against the dense rig -> {args.out / 'creature_k4.usda'}")
+    print(f"two-layer, 8 virtual bones: E_RMS {two.e_rms:.4f} -> {path}")
     if args.picture:
         # Judged by OpenUSD's own skinning of the written file, against the dense rig's motion.
         judged = evaluate(dense.animation, path)

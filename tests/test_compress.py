@@ -28,9 +28,16 @@ def dense_rig():
     return load_skinned(DENSE)
 
 
+def compress_rig(rig: Decomposition, virtual_bones: int, **options) -> Decomposition:
+    """A whole rig compressed as the pipeline does it: its animation and skeleton, D·A as weights."""
+    anim = rig.animation
+    two_layer, report = compress(rig.skinning, virtual_bones, faces=(anim.face_counts, anim.face_indices), **options)
+    return Decomposition(anim, two_layer.skinning(), rig.skeleton, report, two_layer=two_layer)
+
+
 @pytest.fixture(scope="module")
 def compressed(dense_rig):
-    return compress(dense_rig, 24, iterations=40)
+    return compress_rig(dense_rig, 24, iterations=40)
 
 
 def exact_two_layer(virtual_count: int = 6, seed: int = 1):
@@ -61,7 +68,7 @@ def exact_two_layer(virtual_count: int = 6, seed: int = 1):
 @pytest.mark.parametrize("metric, iterations", [("weights", 100), ("deformation", 300)])
 def test_recovers_an_exactly_two_layer_weight_matrix(metric, iterations):
     rig, w = exact_two_layer()
-    result = compress(rig, 6, iterations=iterations, tolerance=0.0, metric=metric)
+    result = compress_rig(rig, 6, iterations=iterations, tolerance=0.0, metric=metric)
     assert result.report.e_rms < 1e-3
     if metric == "weights":
         np.testing.assert_allclose(result.two_layer.dense_weights(), w, atol=1e-4)
@@ -107,12 +114,12 @@ def test_error_against_the_rig_and_more_virtual_bones_help(dense_rig, compressed
     mine = warpskin.metrics.e_rms(rig_frames, compressed.two_layer.skin(), diag)
     assert compressed.report.e_rms == pytest.approx(mine, rel=1e-4)
     assert compressed.report.history[-1] <= compressed.report.history[0]
-    fewer = compress(dense_rig, 8, iterations=40)
+    fewer = compress_rig(dense_rig, 8, iterations=40)
     assert fewer.report.e_rms > compressed.report.e_rms
 
 
 def test_dictionary_influences_cap_and_no_extrapolation(dense_rig):
-    result = compress(dense_rig, 12, iterations=15, dictionary_influences=2, extrapolate=False)
+    result = compress_rig(dense_rig, 12, iterations=15, dictionary_influences=2, extrapolate=False)
     tl = result.two_layer
     assert (np.count_nonzero(tl.dictionary, axis=0) <= 2).all()
     assert tl.coefficients.min() >= 0.0
@@ -122,11 +129,11 @@ def test_dictionary_influences_cap_and_no_extrapolation(dense_rig):
 def test_bad_options():
     rig, _ = exact_two_layer()
     with pytest.raises(InputError, match="at least 2"):
-        compress(rig, 1)
+        compress_rig(rig, 1)
     with pytest.raises(InputError, match="only"):
-        compress(rig, rig.skinning.vertex_count + 1)
+        compress_rig(rig, rig.skinning.vertex_count + 1)
     with pytest.raises(ValueError, match="metric"):
-        compress(rig, 4, metric="colour")
+        compress_rig(rig, 4, metric="colour")
 
 
 def test_usd_round_trip(tmp_path, dense_rig, compressed):
@@ -153,11 +160,11 @@ def test_usd_round_trip(tmp_path, dense_rig, compressed):
 
 def test_public_api(dense_rig):
     # The function, from warpskin.compression (no module of the same name hides it).
-    result = warpskin.compress(dense_rig, 4, iterations=2)
-    assert result.two_layer.virtual_bone_count == 4
+    two_layer, report = warpskin.compress(dense_rig.skinning, 4, iterations=2)
+    assert two_layer.virtual_bone_count == 4 and report.virtual_bones == 4
     assert warpskin.load_two_layer is load_two_layer
     assert warpskin.write_two_layer is write_two_layer
-    assert warpskin.TwoLayer is type(result.two_layer)
+    assert warpskin.TwoLayer is type(two_layer)
 
 
 def test_cli(tmp_path, capsys):

@@ -14,12 +14,13 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from warpskin import problem
-from warpskin.kernels import clustering as kc
-from warpskin.kernels import moments as km
-from warpskin.kernels import prep
-from warpskin.kernels import skinning as ks
-from warpskin.kernels import subspace as kss
-from warpskin.kernels.segments import build_segments
+from warpskin.ssdr.subspace import build_subspace
+from warpskin.ssdr import kernels_clustering as kc
+from warpskin.ssdr import kernels_moments as km
+from warpskin.kernels import common as prep
+from warpskin.kernels import common as ks
+from warpskin.ssdr import kernels_subspace as kss
+from warpskin.kernels.common import build_segments
 from warpskin.model import Skinning
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])  # as the ``device`` fixture
@@ -390,7 +391,7 @@ def test_build_subspace_finds_the_motion_subspace(device):
         frames=wp_vec3(frames, device), rest=wp_vec3d(frames[0], device), traj_sq=None,
         adj_offsets=None, adj=None, center=np.zeros(3), scale=1.0,
     )
-    sub = problem.build_subspace(data, residual=1e-9)
+    sub = build_subspace(data, residual=1e-9)
     u = sub.basis.numpy().transpose(0, 2, 1).reshape(3 * t, -1)
     assert 6 <= sub.rank <= 8
     np.testing.assert_allclose(u.T @ u, np.eye(sub.rank), atol=1e-5)

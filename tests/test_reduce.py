@@ -14,7 +14,7 @@ from warpskin.errors import InputError
 from warpskin.io.skinned import load_skinned
 from warpskin.io.usd import validation_errors, write_usd
 from warpskin.model import Decomposition, Skinning
-from warpskin.reduce import reduce_weights, truncate
+from warpskin.compression import reduce_weights, truncate
 
 ROOT = Path(__file__).resolve().parents[1]
 DENSE = ROOT / "usd_samples" / "creature_dense.usdc"
@@ -32,6 +32,12 @@ def vertex_errors(rig: Decomposition, indices: np.ndarray, weights: np.ndarray) 
     return ((mine - sk.skin()) ** 2).sum(axis=(0, 2))
 
 
+def reduce_rig(rig: Decomposition, k: int) -> Decomposition:
+    """A whole rig reduced as the pipeline does it: the rig's animation and skeleton, new skinning."""
+    skinning, report = reduce_weights(rig.skinning, k)
+    return Decomposition(rig.animation, skinning, rig.skeleton, report)
+
+
 def creature_rig(k: int) -> Decomposition:
     """The synthetic creature's true rig (at most 2 bones per vertex, K slots)."""
     anim, truth, skeleton = synthetic.creature(seed=0, max_influences=k)
@@ -40,28 +46,27 @@ def creature_rig(k: int) -> Decomposition:
 
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
 def test_never_worse_than_truncation_on_the_sample(dense_rig, k):
-    result = reduce_weights(dense_rig, k)
+    result = reduce_rig(dense_rig, k)
     rep = result.report
     sk = result.skinning
     assert sk.max_influences == k
     assert (sk.weights >= 0.0).all()
     np.testing.assert_allclose(sk.weights.sum(axis=1), 1.0, atol=1e-12)
-    assert rep["e_rms"] <= rep["truncation_e_rms"] + 1e-9
+    assert rep.e_rms <= rep.truncation_e_rms + 1e-9
     # Vertex by vertex, not only on average.
     t_idx, t_w = truncate(dense_rig.skinning.indices, dense_rig.skinning.weights, k)
     mine = vertex_errors(dense_rig, sk.indices, sk.weights)
     base = vertex_errors(dense_rig, t_idx, t_w)
     assert (mine <= base * (1 + 1e-6) + 1e-9 * dense_rig.animation.bbox_diagonal() ** 2).all()
     if k < 4:
-        assert rep["e_rms"] < 0.95 * rep["truncation_e_rms"]
-    # Bones, transforms and skeleton are kept.
+        assert rep.e_rms < 0.95 * rep.truncation_e_rms
+    # Bones and transforms are kept.
     np.testing.assert_array_equal(sk.transforms, dense_rig.skinning.transforms)
-    assert result.skeleton is dense_rig.skeleton
-    assert rep["input_max_influences"] == 8 and rep["bones"] == 14
+    assert rep.input_max_influences == 8 and rep.bones == 14
 
 
 def test_error_is_against_the_rig_deformation(dense_rig):
-    result = reduce_weights(dense_rig, 3)
+    result = reduce_rig(dense_rig, 3)
     diag = dense_rig.animation.bbox_diagonal()
     expected = warpskin.metrics.e_rms(dense_rig.skinning.skin(), result.skinning.skin(), diag)
     assert result.report.e_rms == pytest.approx(expected, rel=1e-4)
@@ -69,17 +74,17 @@ def test_error_is_against_the_rig_deformation(dense_rig):
 
 def test_nothing_to_reduce_keeps_the_weights():
     rig = creature_rig(4)  # two bones per vertex at most
-    result = reduce_weights(rig, 2)
+    result = reduce_rig(rig, 2)
     assert result.report.e_rms < 1e-4
     np.testing.assert_allclose(result.skinning.dense_weights(), rig.skinning.dense_weights(), atol=1e-12)
-    wider = reduce_weights(rig, 6)
+    wider = reduce_rig(rig, 6)
     assert wider.skinning.max_influences == 4
     assert wider.report.e_rms < 1e-4
 
 
 def test_reduce_to_one_bone_is_the_best_single_bone():
     rig = creature_rig(2)
-    result = reduce_weights(rig, 1)
+    result = reduce_rig(rig, 1)
     sk = rig.skinning
     assert result.skinning.max_influences == 1
     np.testing.assert_array_equal(result.skinning.weights[:, 0], 1.0)
@@ -91,21 +96,20 @@ def test_reduce_to_one_bone_is_the_best_single_bone():
 
 def test_bad_rigs_and_options(dense_rig):
     with pytest.raises(InputError, match="at least 1"):
-        reduce_weights(dense_rig, 0)
+        reduce_rig(dense_rig, 0)
     sk = dense_rig.skinning
     doubled = Skinning(sk.rest, sk.indices, sk.weights * 2.0, sk.transforms)
-    bad = Decomposition(dense_rig.animation, doubled, dense_rig.skeleton)
     with pytest.raises(InputError, match="sum to"):
-        reduce_weights(bad, 2)
+        reduce_weights(doubled, 2)
     nan = sk.transforms.copy()
     nan[0, 0, 0, 0] = np.nan
     with pytest.raises(InputError, match="NaN"):
         broken = Skinning(sk.rest, sk.indices, sk.weights, nan)
-        reduce_weights(Decomposition(dense_rig.animation, broken, dense_rig.skeleton), 2)
+        reduce_weights(broken, 2)
 
 
 def test_usd_output_plays_the_reduced_rig(tmp_path, dense_rig):
-    result = reduce_weights(dense_rig, 4)
+    result = reduce_rig(dense_rig, 4)
     path = write_usd(result, tmp_path / "k4.usda")
     assert validation_errors(path) == []
     back = load_skinned(path)

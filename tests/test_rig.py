@@ -8,10 +8,10 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from warpskin import synthetic
 from warpskin.io import write_usd
-from warpskin.kernels.laplacian import rigidness_weights
+from warpskin.skeleton.kernels import rigidness_weights
 from warpskin.device import init_warp
 from warpskin.problem import upload
-from warpskin.rig import bone_length_change, extract_skeleton, joint_solve, spanning_tree, tree_order
+from warpskin.skeleton import bone_length_change, extract_skeleton, joint_solve, spanning_tree, tree_order
 
 
 def dominant(skinning) -> np.ndarray:

@@ -43,13 +43,15 @@ import warpskin.io
 import warpskin.io.atomic as atomic_io
 import warpskin.resources as resources
 import warpskin.ssdr as ssdr
+import warpskin.ssdr.solver as ssdr_solver
 from warpskin import cli, synthetic
 from warpskin.animation import MeshAnimation
 from warpskin.errors import InputError, OutputError, SolveError, WarpskinError
 from warpskin.io import load_animation, load_skinned, write_animation, write_usd
 from warpskin.io.usd import validation_errors
 from warpskin.model import Skinning
-from warpskin.resources import MemoryEstimate, check_memory, estimate_decompose_memory
+from warpskin.resources import MemoryEstimate, check_memory
+from warpskin.ssdr.memory import estimate_decompose_memory
 
 ROOT = Path(__file__).resolve().parents[1]
 TUBE = ROOT / "usd_samples" / "tube.usdc"
@@ -686,7 +688,7 @@ def test_available_memory_reads_meminfo_and_cgroup_limits(tmp_path, monkeypatch)
 
 def test_decompose_refuses_before_allocating(tmp_path, capfd, monkeypatch):
     monkeypatch.setattr(resources, "available_host_memory", lambda: 1 << 20)  # 1 MiB free
-    monkeypatch.setattr(ssdr, "upload", _never)  # the first device allocation
+    monkeypatch.setattr(ssdr_solver, "upload", _never)  # the first device allocation
     anim, _, _ = synthetic.tube(frames=4)
     with pytest.raises(SolveError, match=r"needs about .* on the host \(cpu device\), 1 MiB available"):
         ssdr.decompose(anim, bones=4)
@@ -700,7 +702,7 @@ def test_decompose_refuses_before_allocating(tmp_path, capfd, monkeypatch):
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA GPU")
 def test_decompose_refuses_when_the_gpu_is_too_small(monkeypatch):
     monkeypatch.setattr(resources, "available_device_memory", lambda device: 1 << 20)
-    monkeypatch.setattr(ssdr, "upload", _never)
+    monkeypatch.setattr(ssdr_solver, "upload", _never)
     anim, _, _ = synthetic.tube(frames=4)
     with pytest.raises(SolveError, match=r"needs about .* on cuda:0, 1 MiB free"):
         ssdr.decompose(anim, bones=4, device="cuda:0")
@@ -715,7 +717,7 @@ CUDA_PEAK = textwrap.dedent(
     import warp as wp
     from warpskin import synthetic
     from warpskin.device import init_warp
-    from warpskin.resources import estimate_decompose_memory
+    from warpskin.ssdr.memory import estimate_decompose_memory
     from warpskin.ssdr import decompose
 
     n, t, b, k = (int(v) for v in sys.argv[1:5])

@@ -20,7 +20,7 @@ from warpskin.errors import InputError
 from warpskin.io import load_animation, write_usd
 from warpskin.io.usd import validation_errors
 from warpskin.metrics import reconstruction_error
-from warpskin.clustering import cluster_bones
+from warpskin.ssdr.clustering import cluster_bones
 from warpskin.problem import upload
 from warpskin.ssdr import decompose
 

@@ -11,10 +11,10 @@ import pytest
 import warp as wp
 from scipy.spatial.transform import Rotation
 
-from warpskin.kernels import moments as km
-from warpskin.kernels import skinning as ks
-from warpskin.kernels import transforms as kt
-from warpskin.kernels.segments import build_segments
+from warpskin.ssdr import kernels_moments as km
+from warpskin.kernels import common as ks
+from warpskin.ssdr import kernels_transforms as kt
+from warpskin.kernels.common import build_segments
 from warpskin.model import Skinning
 
 

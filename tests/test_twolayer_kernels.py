@@ -13,9 +13,11 @@ import pytest
 import warp as wp
 from scipy.spatial.transform import Rotation
 
-from warpskin.kernels import moments as km
-from warpskin.kernels import twolayer as k2
-from warpskin.kernels.segments import build_segments
+from warpskin.ssdr import kernels_moments as km
+from warpskin.compression import kernels_reduce
+from warpskin.compression import kernels_twolayer as k2
+from warpskin.kernels import common
+from warpskin.kernels.common import build_segments
 from warpskin.model import Skinning, TwoLayer
 
 # --------------------------------------------------------------------- helpers
@@ -81,8 +83,8 @@ def test_dense_and_sparse_lbs_match_numpy(device):
     expected = sk.skin()
     rest_wp = wp.array(rest, dtype=wp.vec3, device=device)
     xf = wp.array(transforms.astype(np.float32), dtype=wp.mat44, device=device)
-    dense = k2.dense_lbs(rest_wp, wp.array(sk.dense_weights().astype(np.float32), device=device), xf).numpy()
-    sparse = k2.sparse_lbs(
+    dense = common.skin_dense(rest_wp, wp.array(sk.dense_weights().astype(np.float32), device=device), xf).numpy()
+    sparse = common.skin_sparse(
         rest_wp, wp.array(idx, dtype=wp.int32, device=device), wp.array(w.astype(np.float32), device=device), xf
     ).numpy()
     np.testing.assert_allclose(dense, expected, atol=2e-5)
@@ -94,11 +96,11 @@ def test_two_layer_lbs_matches_numpy(device):
     tl = random_two_layer(257, 4, 6, 5, rng)
     joints, weights = tl.dictionary_slots()
     xf = wp.array(tl.transforms.astype(np.float32), dtype=wp.mat44, device=device)
-    virtual = k2.blend_virtual_bones(
+    virtual = common.blend_virtual_bones(
         wp.array(joints, dtype=wp.int32, device=device), wp.array(weights.astype(np.float32), device=device), xf
     )
     np.testing.assert_allclose(virtual.numpy(), tl.virtual_transforms(), atol=1e-5)
-    out = k2.two_layer_lbs(
+    out = common.skin_sparse(
         wp.array(tl.rest, dtype=wp.vec3, device=device),
         wp.array(tl.indices, dtype=wp.int32, device=device),
         wp.array(tl.coefficients.astype(np.float32), device=device),
@@ -112,14 +114,14 @@ def test_two_layer_lbs_matches_numpy(device):
 def test_playback_without_vertices_or_frames(device):
     xf = wp.zeros((3, 2), dtype=wp.mat44, device=device)
     empty = wp.zeros(0, dtype=wp.vec3, device=device)
-    assert k2.dense_lbs(empty, wp.zeros((0, 2), dtype=wp.float32, device=device), xf).shape == (3, 0)
-    assert k2.two_layer_lbs(
+    assert common.skin_dense(empty, wp.zeros((0, 2), dtype=wp.float32, device=device), xf).shape == (3, 0)
+    assert common.skin_sparse(
         empty, wp.zeros((0, 2), dtype=wp.int32, device=device), wp.zeros((0, 2), dtype=wp.float32, device=device),
         wp.zeros((3, 1), dtype=wp.mat44, device=device),
     ).shape == (3, 0)
     none = wp.zeros((0, 2), dtype=wp.mat44, device=device)
     rest = wp.zeros(4, dtype=wp.vec3, device=device)
-    assert k2.sparse_lbs(
+    assert common.skin_sparse(
         rest, wp.zeros((4, 1), dtype=wp.int32, device=device), wp.ones((4, 1), dtype=wp.float32, device=device), none
     ).shape == (0, 4)
 
@@ -378,7 +380,7 @@ def test_best_subsets_is_the_exhaustive_optimum(device, budget):
     new_idx = wp.array(t_idx, dtype=wp.int32, device=device)
     new_w = wp.array(t_w, dtype=wp.float64, device=device)
     errors = wp.zeros(n, dtype=wp.float64, device=device)
-    k2.best_subsets(
+    kernels_reduce.best_subsets(
         wp.array(rest, dtype=wp.vec3d, device=device), wp.array(idx, dtype=wp.int32, device=device),
         wp.array(w, dtype=wp.float64, device=device), wp.array(q, dtype=wp.mat44d, device=device),
         new_idx, new_w, errors, budget=budget,

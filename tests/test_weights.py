@@ -18,9 +18,9 @@ import warp as wp
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from warpskin.kernels import moments as km
-from warpskin.kernels import subspace as kss
-from warpskin.kernels import weights as kw
+from warpskin.ssdr import kernels_moments as km
+from warpskin.ssdr import kernels_subspace as kss
+from warpskin.ssdr import kernels_weights as kw
 
 # --------------------------------------------------------------------- helpers
 

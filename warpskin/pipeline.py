@@ -163,7 +163,7 @@ def decompose_file(
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton:
-        from .rig import default_start_bones, extract_skeleton
+        from .skeleton import default_start_bones, extract_skeleton
 
         bones = job.bones if job.bones is not None else default_start_bones(anim.vertex_count)
         check_problem(anim, bones, job.max_influences)
@@ -187,15 +187,18 @@ def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
     _at_least("max_influences", job.max_influences, 1)
     out, report_path = _check_outputs(job.input, job.output, job.report)
 
+    from .compression import reduce_weights
     from .device import init_warp
     from .io import load_skinned, write_usd
-    from .reduce import check_rig, reduce_weights
+    from .model import Decomposition
+    from .problem import check_rig
 
     init_warp(job.device)
     with silenced_stderr(quiet):
         rig = load_skinned(job.input, mesh=job.mesh)
-    check_rig(rig)
-    result = reduce_weights(rig, job.max_influences, device=job.device)
+    check_rig(rig.skinning, job.input)
+    skinning, report = reduce_weights(rig.skinning, job.max_influences, device=job.device)
+    result = Decomposition(rig.animation, skinning, rig.skeleton, report)
     write_usd(result, out)
     return _finish(result.report, job.input, out, report_path, start)
 
@@ -219,16 +222,19 @@ def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None,
     from .device import init_warp
     from .io import load_skinned
     from .io.twolayer import write_two_layer
+    from .model import Decomposition
 
     init_warp(job.device)
     with silenced_stderr(quiet):
         rig = load_skinned(job.input, mesh=job.mesh)
-    check_compress(rig, job.virtual_bones, job.dictionary_influences)
-    result = compress(
-        rig, job.virtual_bones, iterations=job.iterations, tolerance=job.tolerance, device=job.device,
-        seed=job.seed, metric=job.metric, dictionary_influences=job.dictionary_influences,
-        extrapolate=job.extrapolate, callback=callback,
+    check_compress(rig.skinning, job.virtual_bones, job.dictionary_influences, job.input)
+    anim = rig.animation
+    two_layer, report = compress(
+        rig.skinning, job.virtual_bones, faces=(anim.face_counts, anim.face_indices), iterations=job.iterations,
+        tolerance=job.tolerance, device=job.device, seed=job.seed, metric=job.metric,
+        dictionary_influences=job.dictionary_influences, extrapolate=job.extrapolate, callback=callback,
     )  # fmt: skip
+    result = Decomposition(anim, two_layer.skinning(), rig.skeleton, report, two_layer=two_layer)
     write_two_layer(result, out)
     return _finish(result.report, job.input, out, report_path, start)
 

@@ -1,9 +1,16 @@
-"""The problem on the device: an animation in normalised units, its trajectory
-subspace, and the fit of rigid bone transforms to fixed weights.
+"""The problem every solver shares: input checks, the device upload, spaces.
 
-Shared by the solvers (SSDR, skeleton extraction); orchestration only, the
-work is in ``kernels/``. Normalised units (rest box centred, diagonal 1) keep
-float32 frames accurate at any unit scale and make E_RMS = 1000 * RMS.
+* Checks: :func:`check_problem` (an animation and the bones asked for),
+  :func:`check_rig` (an input rig's skinning: weights, transforms, points).
+* Upload: :func:`upload` puts an animation on the device, :func:`upload_rig`
+  a rig (its own skinned poses become the frames to fit, :func:`rig_error`
+  measures against them); both in normalised
+  units: rest box centred, diagonal 1, so float32 frames stay accurate at any
+  unit scale and E_RMS = 1000 * RMS.
+* Spaces: :func:`to_world` and :func:`from_world` move bone transforms out of
+  and into those units.
+
+Orchestration only; the kernels are in :mod:`warpskin.kernels.common`.
 """
 
 from __future__ import annotations
@@ -15,11 +22,11 @@ import warp as wp
 
 from .animation import MeshAnimation, vertex_adjacency
 from .errors import InputError
-from .kernels import moments as km
-from .kernels import prep
-from .kernels import subspace as kss
-from .kernels import transforms as kt
-from .kernels.segments import build_segments
+from .metrics import ErrorStats, stats_from_sums
+from .kernels import common as kc
+from .model import Skinning
+
+# ------------------------------------------------------------------- checks
 
 
 def check_problem(anim: MeshAnimation, bones: int, max_influences: int) -> None:
@@ -31,6 +38,38 @@ def check_problem(anim: MeshAnimation, bones: int, max_influences: int) -> None:
         raise InputError(f"`max_influences` must be at least 1, got {max_influences}")
     if bones > anim.vertex_count:
         raise InputError(f"{bones} bones asked for but the mesh has only {anim.vertex_count} vertices", where)
+
+
+def check_rig(skinning: Skinning, where: str | None = None) -> None:
+    """Raise :class:`InputError` for a rig that cannot be reduced or compressed.
+
+    Args:
+        skinning: the rig's weights, transforms and rest points.
+        where: the rig's file, for the message.
+    """
+    sk = skinning
+    if sk.vertex_count == 0:
+        raise InputError("the mesh has no vertices", where)
+    if sk.frame_count == 0:
+        raise InputError("the rig has no animation frames", where)
+    if sk.indices.shape != sk.weights.shape or sk.indices.shape[0] != sk.vertex_count:
+        raise InputError(f"joint indices {sk.indices.shape} and weights {sk.weights.shape} do not match", where)
+    if not (np.isfinite(sk.weights).all() and np.isfinite(sk.transforms).all() and np.isfinite(sk.rest).all()):
+        raise InputError("the rig has NaN or infinite weights, transforms or points", where)
+    if (sk.weights < 0.0).any():
+        raise InputError("the rig has negative skinning weights", where)
+    used = sk.weights > 0.0
+    if ((sk.indices < 0) | (sk.indices >= sk.bone_count))[used].any():
+        raise InputError(f"a weighted joint index is outside [0, {sk.bone_count})", where)
+    totals = sk.weights.sum(axis=1)
+    bad = np.flatnonzero(np.abs(totals - 1.0) > 1e-4)
+    if bad.size:
+        raise InputError(f"the weights of vertex {int(bad[0])} sum to {totals[bad[0]]:.6g}, not 1", where)
+    if float(np.linalg.norm(sk.rest.max(axis=0) - sk.rest.min(axis=0))) <= 0.0:
+        raise InputError("the rest pose has zero extent (all points coincide)", where)
+
+
+# ------------------------------------------------------------------- upload
 
 
 @dataclass
@@ -66,19 +105,70 @@ class DeviceAnimation:
         return self.frames.shape[0]
 
 
+@dataclass
+class DeviceRig:
+    """An input rig on the device, in normalised units.
+
+    Attributes:
+        data: ``frames`` are the rig's own skinned poses [T, N] (float32), with
+            rest, trajectory norms and mesh adjacency as for an animation.
+        transforms: the rig's skinning transforms, [T, B] mat44d, normalised.
+        indices, weights: the rig's sparse weights, [N, K] int32 / float64
+            (unused slots: index 0, weight 0).
+    """
+
+    data: DeviceAnimation
+    transforms: wp.array
+    indices: wp.array
+    weights: wp.array
+
+    @property
+    def device(self):
+        return self.data.device
+
+
+def normalisation(rest: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(center, scale)``: the rest bounding box's centre and diagonal."""
+    lo, hi = rest.min(axis=0), rest.max(axis=0)
+    return 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+
+
 def upload(anim: MeshAnimation, device) -> DeviceAnimation:
     """Copy ``anim`` to ``device`` and normalise it there."""
-    lo, hi = anim.rest.min(axis=0), anim.rest.max(axis=0)
-    center = 0.5 * (lo + hi)
-    scale = float(np.linalg.norm(hi - lo))
-    offsets, neighbours = vertex_adjacency(anim.face_counts, anim.face_indices, anim.vertex_count)
+    center, scale = normalisation(anim.rest)
     frames = wp.array(anim.frames, dtype=wp.vec3, device=device)
-    prep.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
+    kc.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
     rest = wp.array((anim.rest - center) / scale, dtype=wp.vec3d, device=device)
+    return _device_animation(frames, rest, anim.face_counts, anim.face_indices, center, scale)
+
+
+def upload_rig(skinning: Skinning, device, face_counts=None, face_indices=None) -> DeviceRig:
+    """Copy a rig to ``device``, normalise it and skin its poses there (the target of
+    reduction and compression). Without faces the mesh has no adjacency."""
+    sk = skinning
+    center, scale = normalisation(sk.rest)
+    rest = wp.array((sk.rest - center) / scale, dtype=wp.vec3d, device=device)
+    transforms = wp.array(from_world(sk.transforms, center, scale), dtype=wp.mat44d, device=device)
+    weights_np = np.ascontiguousarray(sk.weights, dtype=np.float64)
+    indices_np = np.where(weights_np > 0.0, sk.indices, 0).astype(np.int32)
+    indices = wp.array(indices_np, dtype=wp.int32, device=device)
+    weights = wp.array(weights_np, dtype=wp.float64, device=device)
+    frames = kc.skin_sparse(rest, indices, weights, transforms)
+    data = _device_animation(frames, rest, face_counts, face_indices, center, scale)
+    return DeviceRig(data, transforms, indices, weights)
+
+
+def _device_animation(frames, rest, face_counts, face_indices, center, scale) -> DeviceAnimation:
+    """Trajectory norms and mesh adjacency beside normalised frames and rest points."""
+    device, n = rest.device, rest.shape[0]
+    if face_counts is None or face_indices is None:
+        offsets, neighbours = np.zeros(n + 1, np.int32), np.zeros(0, np.int32)
+    else:
+        offsets, neighbours = vertex_adjacency(face_counts, face_indices, n)
     return DeviceAnimation(
         frames=frames,
         rest=rest,
-        traj_sq=prep.trajectory_norms(frames),
+        traj_sq=kc.trajectory_norms(frames),
         adj_offsets=wp.array(offsets, dtype=wp.int32, device=device),
         adj=wp.array(neighbours if neighbours.size else np.zeros(1, np.int32), dtype=wp.int32, device=device),
         center=center,
@@ -86,117 +176,18 @@ def upload(anim: MeshAnimation, device) -> DeviceAnimation:
     )
 
 
-@dataclass
-class Subspace:
-    """Principal directions of the vertex trajectories (see kernels/subspace.py).
-
-    Attributes:
-        basis: U, [T, r] of vec3 (float32).
-        coeffs: ``U^T f_i`` per vertex, [N, r] float32.
-    """
-
-    basis: wp.array
-    coeffs: wp.array
-
-    @property
-    def rank(self) -> int:
-        return self.basis.shape[1]
+def rig_error(rig: DeviceRig, indices: np.ndarray | wp.array, weights: np.ndarray | wp.array) -> ErrorStats:
+    """Error of sparse weights (with the rig's transforms) against the rig's own poses (E_RMS scale)."""
+    d = rig.device
+    if isinstance(indices, np.ndarray):
+        indices = wp.array(np.ascontiguousarray(indices, dtype=np.int32), dtype=wp.int32, device=d)
+        weights = wp.array(np.ascontiguousarray(weights, dtype=np.float64), dtype=wp.float64, device=d)
+    data = rig.data
+    sq_sum, sq_max = kc.skin_errors(data.frames, data.rest, indices, weights, rig.transforms)
+    return stats_from_sums(sq_sum, float(np.sqrt(sq_max.max(initial=0.0))), data.vertex_count, 1.0)
 
 
-def build_subspace(
-    data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048, keep: int | None = None
-) -> Subspace:
-    """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``).
-
-    Principal directions of the stacked trajectories of ``samples`` evenly
-    spaced vertices, by a randomised SVD (only the leading directions are
-    needed, and 3T can be in the thousands). ``keep`` returns only that many
-    leading directions (the sketch is the same, so they are too).
-    """
-    n, t = data.vertex_count, data.frame_count
-    picks = np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
-    sample = kss.gather(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
-    x = sample.astype(np.float64).transpose(1, 0, 2).reshape(picks.size, 3 * t)
-    width = min(max_rank + 10, *x.shape)
-    rng = np.random.default_rng(0)
-    y = x @ rng.standard_normal((3 * t, width))
-    for _ in range(2):
-        # Power iterations sharpen the leading directions; QR keeps them independent.
-        y, _ = np.linalg.qr(y)
-        y = x @ (x.T @ y)
-    q, _ = np.linalg.qr(y)
-    _, sigma, vt = np.linalg.svd(q.T @ x, full_matrices=False)
-    energy = max(float(np.sum(x * x)), 1e-300)
-    left = 1.0 - np.cumsum(sigma**2) / energy
-    rank = int(min(max_rank, sigma.size, 1 + np.searchsorted(-left, -residual)))
-    if keep is not None:
-        rank = max(1, min(rank, int(keep)))
-    basis_np = vt[:rank].T.reshape(t, 3, rank).transpose(0, 2, 1)
-    basis = wp.array(np.ascontiguousarray(basis_np, dtype=np.float32), dtype=wp.vec3, device=data.device)
-    return Subspace(basis=basis, coeffs=kss.project(data.frames, basis))
-
-
-class TransformFitter:
-    """Fits rigid bone transforms to fixed weights; owns the moment buffers."""
-
-    def __init__(self, data: DeviceAnimation, bone_count: int):
-        d = data.device
-        self.data = data
-        self.frame_mom = wp.empty((data.frame_count, bone_count), dtype=wp.mat44d, device=d)
-        self.pair_mom = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
-        self.counts = wp.empty(bone_count, dtype=wp.int32, device=d)
-        self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
-        self.segments = None
-
-    def moments(
-        self, indices: wp.array, weights: wp.array, bone_count: int, subspace: "Subspace | None" = None
-    ) -> None:
-        """Moment tables of the given sparse weights (``pair_mom`` is then readable).
-
-        With ``subspace``, the frame moments are those of the subspace-projected
-        frames: O(N r) instead of O(N T), close enough for the clustering.
-        """
-        data = self.data
-        self.segments = build_segments(indices, weights, bone_count, out=self.segments)
-        self._frame = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
-        self._pair = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
-        self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair)
-        self._counts, self._neighbours = km.pair_neighbours(
-            self._pair,
-            self.counts if bone_count == self.counts.shape[0] else None,
-            self.neighbours if bone_count == self.neighbours.shape[0] else None,
-        )
-        if subspace is None:
-            self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=self._frame)
-        else:
-            self._frame = kss.subspace_frame_moments(
-                subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
-            )
-
-    def update(self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None) -> None:
-        """Gauss-Seidel transform update from the last :meth:`moments` (columns [0, bone_count))."""
-        kt.update_transforms(
-            self._frame, self._pair, self._counts, self._neighbours, transforms, sweeps=sweeps, joints=joints
-        )
-
-    def fit(
-        self,
-        indices: wp.array,
-        weights: wp.array,
-        bone_count: int,
-        transforms: wp.array,
-        sweeps: int,
-        subspace: "Subspace | None" = None,
-    ) -> None:
-        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns:
-        the clustering grows into the array)."""
-        self.moments(indices, weights, bone_count, subspace)
-        self.update(transforms, sweeps)
-
-
-def identity_transforms(frame_count: int, bone_count: int, device) -> wp.array:
-    eye = np.tile(np.eye(4), (frame_count, bone_count, 1, 1))
-    return wp.array(eye, dtype=wp.mat44d, device=device)
+# ------------------------------------------------------------------- spaces
 
 
 def to_world(transforms: np.ndarray, center: np.ndarray, scale: float) -> np.ndarray:
@@ -205,4 +196,12 @@ def to_world(transforms: np.ndarray, center: np.ndarray, scale: float) -> np.nda
     r = transforms[..., :3, :3]
     out[..., :3, 3] = scale * transforms[..., :3, 3] + center - r @ center
     out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
+def from_world(transforms: np.ndarray, center: np.ndarray, scale: float) -> np.ndarray:
+    """Transforms into normalised units: ``A^-1 M A`` (the inverse of :func:`to_world`)."""
+    out = np.array(transforms, dtype=np.float64, copy=True)
+    r = out[..., :3, :3]
+    out[..., :3, 3] = (out[..., :3, 3] + r @ center - center) / scale
     return out

@@ -1,6 +1,4 @@
-"""Warp kernels and their launchers, nothing else.
-
-Kernels see arrays and scalars only; they know nothing of USD or files.
-Per-vertex data lives on the device in float32 (frames) or float64 (rest,
-weights); every sum over many vertices or frames is accumulated in float64.
-"""
+"""Warp code shared by every part: :mod:`~warpskin.kernels.common` (functions and
+kernels: top-K, chunked sums, segments, the simplex QP, LBS playback) and
+:mod:`~warpskin.kernels.launch` (CPU launches split over cores). Each part's
+own kernels live beside its solver (``ssdr/kernels_*.py``, ...)."""

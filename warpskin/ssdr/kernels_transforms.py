@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .launch import launch
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 

@@ -6,7 +6,7 @@ frame), and coefficients A with exactly two slots per vertex (two virtual
 bones, coefficients summing to one). Skinning then costs a V x B blend per
 frame plus two transforms per vertex, instead of K (or B) per vertex.
 
-Fit, by block coordinate descent (all on the device, ``kernels/twolayer.py``):
+Fit, by block coordinate descent (all on the device, ``kernels_twolayer.py``):
 
 * init: the extreme weight rows (successive projection), then k-means
   (k-means++ seeds) for the other virtual bones; each vertex on its nearest;
@@ -39,26 +39,27 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from .device import init_warp
-from .errors import InputError, SolveError
-from .kernels import moments as km
-from .kernels import twolayer as k2
-from .kernels.segments import build_segments
-from .metrics import e_rms_from_sum
-from .model import Decomposition, TwoLayer
-from .report import TwoLayerReport
-from .reduce import check_rig, rig_error, upload_rig
+from ..device import init_warp
+from ..errors import InputError, SolveError
+from ..kernels.common import build_segments
+from ..metrics import e_rms_from_sum
+from ..model import Skinning, TwoLayer
+from ..problem import check_rig, rig_error, upload_rig
+from ..report import TwoLayerReport
+from ..ssdr.kernels_moments import transform_gram
+from . import kernels_twolayer as k2
 
 ProgressCallback = Callable[[int, float], None]
 
 METRICS = ("deformation", "weights")
 
 
-def check_compress(rig: Decomposition, virtual_bones: int, dictionary_influences: int | None = None) -> None:
-    """Raise :class:`InputError` for options the rig cannot support."""
-    check_rig(rig)
-    where = rig.animation.source or rig.animation.name
-    n = rig.skinning.vertex_count
+def check_compress(
+    skinning: Skinning, virtual_bones: int, dictionary_influences: int | None = None, where: str | None = None
+) -> None:
+    """Raise :class:`InputError` for options the rig cannot support (``where``: its file)."""
+    check_rig(skinning, where)
+    n = skinning.vertex_count
     if int(virtual_bones) < 2:
         raise InputError(f"`virtual_bones` must be at least 2, got {virtual_bones}")
     if int(virtual_bones) > n:
@@ -68,9 +69,10 @@ def check_compress(rig: Decomposition, virtual_bones: int, dictionary_influences
 
 
 def compress(
-    rig: Decomposition,
+    skinning: Skinning,
     virtual_bones: int,
     *,
+    faces: tuple[np.ndarray, np.ndarray] | None = None,
     iterations: int = 100,
     tolerance: float = 1e-5,
     device: str = "cpu",
@@ -83,13 +85,16 @@ def compress(
     global_every: int = 2,
     dictionary_sweeps: int = 1,
     callback: ProgressCallback | None = None,
-) -> Decomposition:
+) -> tuple[TwoLayer, TwoLayerReport]:
     """Two-layer compression ``W ≈ D A`` of a rig's weights (see module docstring).
 
     Args:
-        rig: the dense rig (e.g. from :func:`warpskin.io.load_skinned` or
-            :func:`warpskin.decompose`); its ``skinning`` is the reference.
+        skinning: the dense rig (e.g. ``load_skinned(path).skinning`` or a
+            decomposition's); its own deformation is the reference.
         virtual_bones: V, the dictionary size (2 <= V <= vertex count).
+        faces: ``(face_counts, face_indices)`` of the mesh: a vertex's mesh
+            neighbours' virtual bones become its candidates (without: the
+            global candidates only).
         iterations: most rounds of (A, D) updates.
         tolerance: stop when a round lowers the objective by less than this fraction.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
@@ -112,21 +117,19 @@ def compress(
         callback: called as ``callback(iteration, e_rms)`` after every round.
 
     Returns:
-        A :class:`Decomposition` with the rig's animation, skeleton and bone
-        transforms, ``skinning`` = D·A as ordinary sparse weights (what a
-        UsdSkel consumer plays), ``two_layer`` = the factors, and ``report``
-        with ``e_rms``, ``max_error``, ``frame_e_rms`` (against the rig's own
-        deformation), ``history``, ``virtual_bones``, ``card_two_layer``
-        (card(D) + card(A)), ``card_dictionary``, ``card_weights`` (card(W)
-        of the rig), ``max_influences`` (of D·A), ``iterations``, ``seconds``, ``device``.
+        ``(two_layer, report)``: the factors (a :class:`~warpskin.model.TwoLayer`
+        with the rig's rest points and bone transforms; ``two_layer.skinning()``
+        is D·A as ordinary sparse weights, what a UsdSkel consumer plays) and a
+        :class:`~warpskin.report.TwoLayerReport` (E_RMS against the rig's own
+        deformation, card(D) + card(A) against card(W), ...).
     """
     start = time.perf_counter()
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
     if not 1 <= int(global_candidates) <= 8:
         raise ValueError(f"global_candidates must be in [1, 8], got {global_candidates}")
-    check_compress(rig, virtual_bones, dictionary_influences)
-    sk = rig.skinning
+    check_compress(skinning, virtual_bones, dictionary_influences)
+    sk = skinning
     n, b, v = sk.vertex_count, sk.bone_count, int(virtual_bones)
     rig_k = int((sk.weights > 0.0).sum(axis=1).max())
     cap = int(min(rig_k + 1 if dictionary_influences is None else dictionary_influences, b))
@@ -134,9 +137,10 @@ def compress(
     dict0, labels, second = _initial_dictionary(dense, v, seed, cap)
     dev = init_warp(device)
     with wp.ScopedDevice(dev):
-        r = upload_rig(rig, dev)
+        counts, corners = faces if faces is not None else (None, None)
+        r = upload_rig(sk, dev, counts, corners)
         gram_q = _metric_gram(r, metric, regularization)
-        solver = _Solver(r, gram_q, v, cap, extrapolate, global_candidates)
+        solver = TwoLayerSolver(r, gram_q, v, cap, extrapolate, global_candidates)
         solver.start(dict0, labels, second)
         history, rounds = solver.iterate(iterations, tolerance, global_every, dictionary_sweeps, callback)
         dictionary = solver.dict_t.numpy().T.copy()
@@ -146,29 +150,29 @@ def compress(
             rest=sk.rest.copy(), dictionary=dictionary, indices=indices, coefficients=coefficients,
             transforms=sk.transforms.copy(),
         )
-        skinning = two_layer.skinning()
-        stats = rig_error(r, skinning.indices, skinning.weights)
+        product = two_layer.skinning()
+        stats = rig_error(r, product.indices, product.weights)
     report = TwoLayerReport(
         e_rms=stats.e_rms, max_error=stats.max_error, frame_e_rms=[float(x) for x in stats.frame_e_rms],
         history=history, metric=metric, vertices=n, frames=sk.frame_count, bones=b, virtual_bones=v,
         dictionary_influences=int(np.count_nonzero(dictionary, axis=0).max()),
         card_dictionary=int(np.count_nonzero(dictionary)), card_two_layer=two_layer.card(),
-        card_weights=int(np.count_nonzero(sk.weights)), max_influences=skinning.max_influences,
+        card_weights=int(np.count_nonzero(sk.weights)), max_influences=product.max_influences,
         input_max_influences=rig_k, iterations=rounds, tolerance=tolerance, seed=seed, device=str(dev),
         seconds=time.perf_counter() - start,
     )  # fmt: skip
-    return Decomposition(rig.animation, skinning, rig.skeleton, report, two_layer=two_layer)
+    return two_layer, report
 
 
 def _metric_gram(r, metric: str, regularization: float) -> wp.array:
-    """The 4x4 blocks ``Q_jk`` of the metric ``G_i[j, k] = ṽ_i^T Q_jk ṽ_i`` (see kernels/twolayer.py)."""
+    """The 4x4 blocks ``Q_jk`` of the metric ``G_i[j, k] = ṽ_i^T Q_jk ṽ_i`` (see ``kernels_twolayer.py``)."""
     b = r.transforms.shape[1]
     t = r.transforms.shape[0]
     pull = np.zeros((b, b, 4, 4))
     pull[np.arange(b), np.arange(b), 3, 3] = 1.0
     if metric == "weights":
         return wp.array(pull, dtype=wp.mat44d, device=r.device)
-    q = km.transform_gram(r.transforms).numpy()
+    q = transform_gram(r.transforms).numpy()
     # The trajectories are in normalised units (rest diagonal 1): T |dw|^2 is on their scale.
     return wp.array(q + float(regularization) * t * pull, dtype=wp.mat44d, device=r.device)
 
@@ -248,8 +252,9 @@ def _cap_rows(rows: np.ndarray, cap: int) -> np.ndarray:
     return out / out.sum(axis=1, keepdims=True)
 
 
-class _Solver:
-    """The block coordinate descent on the device; owns every buffer of the loop."""
+class TwoLayerSolver:
+    """The block coordinate descent on the device; owns every buffer of the loop.
+    :func:`compress` sets it up and runs it."""
 
     def __init__(self, r, gram_q, virtual_count: int, cap: int, extrapolate: bool, global_candidates: int):
         d = r.device

@@ -10,8 +10,8 @@ needed, the loop alternates:
    for bones that share vertices, a minimum spanning tree, the tree's centre as root;
 3. joint positions (Anguelov et al. 2004):
    ``min_o sum_t |(M_tj - M_tk)[o; 1]|^2 + mu |(c_j + c_k) / 2 - o|^2``;
-4. transforms with the joint constraints (kernels/transforms.py), per frame;
-5. weights with smoothness (kernels/weights.py + kernels/laplacian.py), per vertex;
+4. transforms with the joint constraints (Part I's transform step), per frame;
+5. weights with smoothness (Part I's weight step, edge weights from ``kernels.py``), per vertex;
 
 until the tree and the error settle. Steps 2-3 are small dense algebra on
 B x B tables (numpy); everything per vertex or per frame is a Warp kernel.
@@ -25,19 +25,20 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from .animation import MeshAnimation
-from .clustering import cluster_bones
-from .device import init_warp
-from .kernels import laplacian as kl
-from .kernels import moments as km
-from .kernels import skinning as ks
-from .kernels import subspace as kss
-from .kernels import weights as kw
-from .kernels.transforms import JointConstraints
-from .metrics import e_rms_from_sum, stats_from_sums
-from .model import Decomposition, Skeleton, Skinning
-from .report import SkeletonReport
-from .problem import TransformFitter, build_subspace, check_problem, to_world, upload
+from ..animation import MeshAnimation
+from ..device import init_warp
+from ..kernels.common import skin_errors
+from ..metrics import e_rms_from_sum, stats_from_sums
+from ..model import Decomposition, Skeleton, Skinning
+from ..problem import check_problem, to_world, upload
+from ..report import SkeletonReport
+from ..ssdr.clustering import cluster_bones
+from ..ssdr.kernels_moments import transform_gram
+from ..ssdr.kernels_transforms import JointConstraints
+from ..ssdr.steps import TransformFitter, WeightStep
+from ..ssdr.subspace import build_subspace
+from .kernels import rigidness_weights
+from .topology import bone_length_change, joint_solve, spanning_tree, tree_order
 
 
 def default_start_bones(vertex_count: int) -> int:
@@ -48,12 +49,12 @@ def default_start_bones(vertex_count: int) -> int:
 def extract_skeleton(
     anim: MeshAnimation,
     bones: int | None = None,
+    *,
     max_influences: int = 4,
     iterations: int = 40,
     tolerance: float = 1e-4,
     device: str = "cpu",
     seed: int = 0,
-    *,
     smoothness: float = 0.01,
     joint_weight: float = 0.5,
     joint_prior: float = 1e-4,
@@ -86,7 +87,7 @@ def extract_skeleton(
         prune: drop a bone whose ``sum_i w_ij^2`` is below this fraction of the largest.
         merge_angle: merge a bone into its parent when its joint articulates
             less than this (RMS degrees over the animation, see
-            ``_RigState.merge_rigid``): a joint that does not move is a
+            ``SkeletonSolver.merge_rigid``): a joint that does not move is a
             redundant split (0: never merge).
         merge_tolerance: also merge a bone when following its parent rigidly
             would cost its vertices less than this fraction of the current
@@ -115,7 +116,7 @@ def extract_skeleton(
         labels, transforms = cluster_bones(
             data, b0, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace, screen_rank=screen_rank
         )
-        state = _RigState(data, subspace, fitter, labels, transforms, b0, k, screen_rank)
+        state = SkeletonSolver(data, subspace, fitter, labels, transforms, b0, k, screen_rank)
         state.set_smoothness(smoothness)
         history: list[float] = []
         clock: list[float] = []
@@ -168,49 +169,33 @@ def extract_skeleton(
     return Decomposition(anim, skinning, skeleton, report)
 
 
-def bone_length_change(skinning: Skinning, skeleton: Skeleton, diagonal: float) -> float:
-    """Largest change over the animation of a parent-child joint distance, / ``diagonal``."""
-    parents = np.asarray(skeleton.parents)
-    child = np.flatnonzero(parents >= 0)
-    if child.size == 0:
-        return 0.0
-    rest = skeleton.bind_transforms[:, :3, 3]
-    world = np.einsum("tbij,bj->tbi", skinning.transforms[:, :, :3, :], np.c_[rest, np.ones(len(rest))])
-    length = np.linalg.norm(world[:, child] - world[:, parents[child]], axis=2)
-    rest_length = np.linalg.norm(rest[child] - rest[parents[child]], axis=1)
-    return float(np.abs(length - rest_length[None]).max() / max(diagonal, 1e-30))
-
-
-class _RigState:
-    """Device buffers and the current tree of the extraction loop."""
+class SkeletonSolver:
+    """The extraction loop's state on the device: the weight step (with the
+    smoothness weights), the transforms, which bones live, and the current tree.
+    :func:`extract_skeleton` runs it."""
 
     def __init__(self, data, subspace, fitter, labels, transforms, bone_count, k, screen_rank):
         d = data.device
-        n = data.vertex_count
         self.data, self.subspace, self.fitter = data, subspace, fitter
         self.transforms = transforms
         self.bone_count = bone_count
-        self.screen_rank = screen_rank
-        idx0 = np.zeros((n, k), np.int32)
-        idx0[:, 0] = labels.numpy()
-        w0 = np.zeros((n, k))
-        w0[:, 0] = 1.0
-        self.indices = wp.array(idx0, dtype=wp.int32, device=d)
-        self.weights = wp.array(w0, dtype=wp.float64, device=d)
-        self.new_indices = wp.empty_like(self.indices)
-        self.new_weights = wp.empty_like(self.weights)
-        self.errors = wp.zeros(n, dtype=wp.float64, device=d)
-        self.total = wp.zeros(1, dtype=wp.float64, device=d)
-        self.extra = wp.full((n, 4), -1, dtype=wp.int32, device=d)
+        self.step = WeightStep(data, subspace, bone_count, k, extra_candidates=4, screen_rank=screen_rank)
+        self.step.start_from_labels(labels)
         self.gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
-        self.basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
         self.alive_host = np.ones(bone_count, np.int32)
         self.alive = wp.array(self.alive_host, dtype=wp.int32, device=d)
-        self.adj_weights = wp.zeros(max(data.adj.shape[0], 1), dtype=wp.float64, device=d)
         self.parents = np.full(bone_count, -1, np.int32)
         self.joint_pos = np.zeros((bone_count, 3))
         self.centroids = np.zeros((bone_count, 3))
         self.mass = np.ones(bone_count)
+
+    @property
+    def indices(self) -> wp.array:
+        return self.step.indices
+
+    @property
+    def weights(self) -> wp.array:
+        return self.step.weights
 
     def set_smoothness(self, smoothness: float) -> None:
         data = self.data
@@ -220,23 +205,12 @@ class _RigState:
         spread = float(np.mean(np.sum((rest - rest.mean(axis=0)) ** 2, axis=1)))
         strength = smoothness * data.frame_count * spread
         # A length change below 1e-3 of the diagonal counts as rigid.
-        kl.rigidness_weights(data.frames, data.rest, data.adj_offsets, data.adj, strength, 1e-3, out=self.adj_weights)
+        rigidness_weights(data.frames, data.rest, data.adj_offsets, data.adj, strength, 1e-3,
+                          out=self.step.neighbour_weights)  # fmt: skip
 
     def update_weights(self) -> float:
-        data, sub = self.data, self.subspace
-        b = self.bone_count
-        km.transform_gram(self.transforms, out=self.gram_q)
-        kss.bone_basis(sub.basis, self.transforms, b, out=self.basis)
-        kss.screen_bones(sub.coeffs, data.rest, self.basis, self.gram_q, b, self.extra, rank=self.screen_rank, alive=self.alive)
-        kw.solve_weights(
-            data.frames, data.rest, self.transforms, self.gram_q, sub.coeffs, self.basis, data.traj_sq,
-            data.adj_offsets, data.adj, self.extra, self.indices, self.weights, self.adj_weights,
-            self.new_indices, self.new_weights, self.errors, rank=self.screen_rank, alive=self.alive,
-        )
-        self.indices, self.new_indices = self.new_indices, self.indices
-        self.weights, self.new_weights = self.new_weights, self.weights
-        wp.utils.array_sum(self.errors, out=self.total)
-        return float(self.total.numpy()[0])
+        """The weight step over the live bones (candidates re-screened every round)."""
+        return self.step.solve(self.transforms, screen=True, alive=self.alive)
 
     def prune(self, fraction: float | None) -> None:
         """Moments of the current weights; bones with too little influence die (not with None)."""
@@ -255,7 +229,7 @@ class _RigState:
 
     def topology(self, joint_prior: float) -> np.ndarray:
         """Minimum spanning tree on the joint cost; returns the parent array."""
-        km.transform_gram(self.transforms, out=self.gram_q)
+        transform_gram(self.transforms, out=self.gram_q)
         q = self.gram_q.numpy()
         alive = np.flatnonzero(self.alive_host)
         t_count = self.data.frame_count
@@ -368,7 +342,7 @@ class _RigState:
     def finish(self, anim: MeshAnimation) -> dict:
         """Compact the live bones, order them parents first, and build the rig in world units."""
         data = self.data
-        sq_sum, sq_max = ks.skin_errors(data.frames, data.rest, self.indices, self.weights, self.transforms)
+        sq_sum, sq_max = skin_errors(data.frames, data.rest, self.indices, self.weights, self.transforms)
         order = tree_order(self.parents, self.alive_host)
         new_of = np.full(self.bone_count, -1, np.int32)
         new_of[order] = np.arange(order.size, dtype=np.int32)
@@ -387,123 +361,3 @@ class _RigState:
         names = [f"joint_{j:0{width}d}" for j in range(order.size)]
         skinning = Skinning(rest=anim.rest.copy(), indices=indices, weights=weights, transforms=transforms)
         return {"skinning": skinning, "skeleton": Skeleton(names, parents, bind), "errors": (sq_sum, sq_max)}
-
-
-def joint_solve(q: np.ndarray, prior: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
-    """Regularised joint position of every bone pair and its motion cost.
-
-    With ``G = Q_jj - Q_jk - Q_kj + Q_kk`` (so ``[o; 1]^T G [o; 1] =
-    sum_t |(M_tj - M_tk)[o; 1]|^2``), the joint solves
-    ``(G_3x3 + mu I) o = -G_3,4 + mu p_jk`` (Anguelov et al. use the bones'
-    mean centroid as ``p_jk``; it only matters where the motion leaves the
-    joint undetermined, e.g. along a hinge's axis), solved on the directions
-    the motion determines, with ``p_jk`` along the others.
-
-    Args:
-        q: transform Gram [B, B, 4, 4] (point rows only).
-        prior: where each pair's joint should be absent other evidence [B, B, 3].
-        mu: regularisation weight.
-
-    Returns:
-        (positions [B, B, 3], motion cost [B, B] = [o; 1]^T G [o; 1]).
-    """
-    diag = np.einsum("jjab->jab", q)
-    g = diag[:, None] + diag[None, :] - q - np.swapaxes(q, 0, 1)
-    # Directions the motion does not pin down (a hinge's axis, a pair that barely
-    # moves) take the prior; the others the least-squares answer. Truncating the
-    # small eigenvalues (below 1% of the largest) keeps a near-hinge joint from
-    # sliding far along its axis, which a small mu alone does not.
-    a = g[..., :3, :3]
-    values, vectors = np.linalg.eigh(a)
-    keep = values > np.maximum(1e-2 * values[..., -1:], 1e-300)
-    residual = -g[..., :3, 3] - np.einsum("jkab,jkb->jka", a, prior)
-    coords = np.einsum("jkai,jka->jki", vectors, residual)
-    step = np.where(keep, coords / np.where(keep, values + mu, 1.0), 0.0)
-    o = prior + np.einsum("jkai,jki->jka", vectors, step)
-    oh = np.concatenate([o, np.ones(o.shape[:2] + (1,))], axis=-1)
-    motion = np.einsum("jka,jkab,jkb->jk", oh, g, oh)
-    np.fill_diagonal(motion, np.inf)
-    return o, np.maximum(motion, 0.0)
-
-
-def spanning_tree(cost: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, int]:
-    """Minimum spanning tree (Prim) of a complete graph, rooted at its centre.
-
-    Args:
-        cost: symmetric [B, B] edge costs (inf: no edge).
-        mass: [B] bone influence, breaks ties between centres.
-
-    Returns:
-        (parents [B] with -1 at the root, root index).
-    """
-    b = cost.shape[0]
-    if b == 1:
-        return np.array([-1], np.int32), 0
-    in_tree = np.zeros(b, bool)
-    in_tree[0] = True
-    best = cost[0].copy()
-    link = np.zeros(b, np.int64)
-    edges = []
-    for _ in range(b - 1):
-        candidates = np.where(in_tree, np.inf, best)
-        v = int(np.argmin(candidates))
-        if not np.isfinite(candidates[v]):
-            # Disconnected (no finite cost at all): hang the rest on the heaviest bone.
-            v = int(np.flatnonzero(~in_tree)[0])
-            link[v] = int(np.argmax(np.where(in_tree, mass, -np.inf)))
-        edges.append((int(link[v]), v))
-        in_tree[v] = True
-        closer = cost[v] < best
-        best = np.where(closer, cost[v], best)
-        link = np.where(closer, v, link)
-    neighbours = [[] for _ in range(b)]
-    for a, c in edges:
-        neighbours[a].append(c)
-        neighbours[c].append(a)
-    root = _tree_centre(neighbours, mass)
-    parents = np.full(b, -1, np.int32)
-    stack, seen = [root], {root}
-    while stack:
-        u = stack.pop()
-        for w in neighbours[u]:
-            if w not in seen:
-                seen.add(w)
-                parents[w] = u
-                stack.append(w)
-    return parents, root
-
-
-def _tree_centre(neighbours: list[list[int]], mass: np.ndarray) -> int:
-    """The node of smallest eccentricity (hops); the heaviest among equals."""
-    b = len(neighbours)
-
-    def farthest(src: int) -> np.ndarray:
-        dist = np.full(b, -1)
-        dist[src] = 0
-        frontier = [src]
-        while frontier:
-            nxt = []
-            for u in frontier:
-                for w in neighbours[u]:
-                    if dist[w] < 0:
-                        dist[w] = dist[u] + 1
-                        nxt.append(w)
-            frontier = nxt
-        return dist
-
-    ecc = np.array([farthest(s).max() for s in range(b)])
-    centres = np.flatnonzero(ecc == ecc.min())
-    return int(centres[np.argmax(mass[centres])])
-
-
-def tree_order(parents: np.ndarray, alive: np.ndarray) -> np.ndarray:
-    """Live bones in breadth-first order from the roots (parents before children)."""
-    parents = np.asarray(parents)
-    live = np.flatnonzero(np.asarray(alive) > 0)
-    order = [int(j) for j in live if parents[j] < 0]
-    head = 0
-    while head < len(order):
-        u = order[head]
-        head += 1
-        order += [int(j) for j in live if parents[j] == u]
-    return np.array(order, np.int64)

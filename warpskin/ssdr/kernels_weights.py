@@ -21,8 +21,8 @@ import functools
 
 import warp as wp
 
-from .launch import launch
-from .simplex import simplex_funcs
+from ..kernels.common import simplex_funcs
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 

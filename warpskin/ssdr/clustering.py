@@ -1,7 +1,7 @@
 """Clustering initialisation: every vertex on exactly one of B bones.
 
-Orchestration only; the kernels are in ``kernels/clustering.py`` and
-``kernels/subspace.py``.
+Orchestration only; the kernels are in ``kernels_clustering.py`` and
+``kernels_subspace.py``.
 """
 
 from __future__ import annotations
@@ -9,12 +9,14 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .errors import SolveError
-from .kernels import clustering as kc
-from .kernels import moments as km
-from .kernels import subspace as kss
-from .kernels.segments import build_segments
-from .problem import DeviceAnimation, Subspace, TransformFitter, build_subspace, identity_transforms
+from ..errors import SolveError
+from ..kernels.common import build_segments
+from ..problem import DeviceAnimation
+from . import kernels_clustering as kc
+from . import kernels_moments as km
+from . import kernels_subspace as kss
+from .steps import TransformFitter, identity_transforms
+from .subspace import Subspace, build_subspace
 
 
 def cluster_bones(

@@ -15,7 +15,8 @@ from typing import Any
 
 import warp as wp
 
-from .launch import launch
+from ..kernels.common import chunk_count, sum_chunks
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 
@@ -127,22 +128,6 @@ def _pair_moments(
     out[c, j, j] = diag
 
 
-@wp.kernel
-def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
-    # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
-    x, y = wp.tid()
-    total = partial[0, x, y]
-    for c in range(1, partial.shape[0]):
-        total += partial[c, x, y]
-    out[x, y] = total
-
-
-def sum_chunks(partial, out):
-    """``out[x, y] = sum_c partial[c, x, y]`` for the chunked sums' partial tables (any dtype)."""
-    wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device)
-    return out
-
-
 #: Threads per (4 frames, bone) of the frame moments on CUDA (one warp).
 FRAME_CHUNKS = 32
 #: Most bytes of their partial tables (chunks x T x B mat44d).
@@ -241,20 +226,6 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
     launch(_frame_moments, dim=(blocks, bone_count, chunks), inputs=[*inputs, partial], device=device)
     sum_chunks(partial, out)
     return out
-
-
-#: Fewest slots a chunk should sum before more chunks pay for the longer summing pass.
-MIN_CHUNK_SLOTS = 256
-
-
-def chunk_count(groups: int, group_slots: int | None, fewest: int, threads: int, most: int) -> int:
-    """Chunks per group of a chunked CUDA sum: enough that ``groups`` x chunks reaches
-    ``threads``, within [fewest, most], and above ``fewest`` only while each chunk still
-    sums ``MIN_CHUNK_SLOTS`` of the group's ``group_slots`` (a small mesh gains nothing)."""
-    wanted = min(most, threads // max(groups, 1))
-    if group_slots is not None:
-        wanted = min(wanted, group_slots // MIN_CHUNK_SLOTS)
-    return max(fewest, wanted)
 
 
 def pair_chunks(bone_count: int, slot_count: int | None = None) -> int:

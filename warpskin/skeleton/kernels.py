@@ -9,7 +9,7 @@ normalised and scaled, so the per-vertex weight solve can add
 
 import warp as wp
 
-from .launch import launch
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 

@@ -11,31 +11,10 @@ that is kept is then computed exactly.
 
 import warp as wp
 
-from .launch import launch
-from .moments import chunk_count, sum_chunks
+from ..kernels.common import chunk_count, keep_best, sum_chunks, vec8d
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
-
-_vec8d = wp.types.vector(length=8, dtype=wp.float64)
-
-
-@wp.func
-def keep_best(out: wp.array2d(dtype=wp.int32), i: int, errs: _vec8d, b: int, e: wp.float64) -> _vec8d:
-    """Insert bone b with error e into row i's list of the out.shape[1] best (-1: free slot)."""
-    n_out = out.shape[1]
-    pos = n_out
-    for s in range(n_out):
-        if pos == n_out and (out[i, s] < 0 or e < errs[s]):
-            pos = s
-    if pos < n_out:
-        for ss in range(n_out - 1 - pos):
-            s = n_out - 1 - ss
-            out[i, s] = out[i, s - 1]
-            errs[s] = errs[s - 1]
-        out[i, pos] = b
-        errs[pos] = e
-    return errs
-
 
 @wp.kernel
 def _gather(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.vec3)):
@@ -87,7 +66,7 @@ def _screen_bones(
     n_out = out.shape[1]
     for s in range(n_out):
         out[i, s] = -1
-    errs = _vec8d()
+    errs = vec8d()
     for b in range(bone_count):
         if alive[b] == 0:
             continue

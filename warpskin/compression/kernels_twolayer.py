@@ -1,6 +1,7 @@
-"""Part III kernels: skinning playback (dense, K-sparse, two-layer) and the two-layer solver.
+"""Kernels of the two-layer solver (Le & Deng 2013), float64.
 
-Playback (float32, as an engine would run it; one thread per (frame, vertex)):
+Playback of the result (dense, K-sparse, two-layer) lives in
+:mod:`warpskin.kernels.common`:
 
 * :func:`dense_lbs` - ``v'_ti = sum_j W_ij M_tj ṽ_i`` over all B bones.
 * :func:`sparse_lbs` - the same over K (index, weight) slots per vertex.
@@ -38,9 +39,7 @@ here touches the frames:
 Sums over vertices go through the slots grouped by virtual bone (segments),
 one thread per virtual bone: deterministic, no atomics.
 
-Weight reduction: :func:`best_subsets` tries, per vertex, every K-subset of
-its own bones (an exact simplex QP each, in the metric G_i) and keeps the
-best answer against an incumbent.
+The weight reduction's subset search (same metric) is in ``kernels_reduce.py``.
 """
 
 
@@ -48,9 +47,8 @@ import functools
 
 import warp as wp
 
-from .launch import launch
-from .simplex import simplex_funcs
-from .subspace import _vec8d, keep_best
+from ..kernels.common import homogeneous, keep_best, quad, simplex_funcs, vec8d
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 
@@ -58,143 +56,7 @@ wp.set_module_options({"enable_backward": False})
 CANDIDATES = 32
 
 
-# ----------------------------------------------------------------- playback
-
-
-@wp.kernel
-def _dense_lbs(
-    offset: int,
-    rest: wp.array(dtype=wp.vec3),
-    weights: wp.array2d(dtype=wp.float32),
-    transforms: wp.array2d(dtype=wp.mat44),
-    out: wp.array2d(dtype=wp.vec3),
-):
-    t, i = wp.tid()
-    t += offset
-    v = rest[i]
-    p = wp.vec3()
-    for j in range(weights.shape[1]):
-        p += weights[i, j] * wp.transform_point(transforms[t, j], v)
-    out[t, i] = p
-
-
-@wp.kernel
-def _sparse_lbs(
-    offset: int,
-    rest: wp.array(dtype=wp.vec3),
-    indices: wp.array2d(dtype=wp.int32),
-    weights: wp.array2d(dtype=wp.float32),
-    transforms: wp.array2d(dtype=wp.mat44),
-    out: wp.array2d(dtype=wp.vec3),
-):
-    t, i = wp.tid()
-    t += offset
-    v = rest[i]
-    p = wp.vec3()
-    for s in range(indices.shape[1]):
-        p += weights[i, s] * wp.transform_point(transforms[t, indices[i, s]], v)
-    out[t, i] = p
-
-
-@wp.kernel
-def _blend_virtual(
-    offset: int,
-    joints: wp.array2d(dtype=wp.int32),
-    weights: wp.array2d(dtype=wp.float32),
-    transforms: wp.array2d(dtype=wp.mat44),
-    out: wp.array2d(dtype=wp.mat44),
-):
-    t, v = wp.tid()
-    t += offset
-    m = wp.mat44()
-    for s in range(joints.shape[1]):
-        w = weights[v, s]
-        if w != 0.0:
-            m += w * transforms[t, joints[v, s]]
-    out[t, v] = m
-
-
-@wp.kernel
-def _two_layer_lbs(
-    offset: int,
-    rest: wp.array(dtype=wp.vec3),
-    indices: wp.array2d(dtype=wp.int32),
-    coefficients: wp.array2d(dtype=wp.float32),
-    virtual_xf: wp.array2d(dtype=wp.mat44),
-    out: wp.array2d(dtype=wp.vec3),
-):
-    t, i = wp.tid()
-    t += offset
-    v = rest[i]
-    p0 = wp.transform_point(virtual_xf[t, indices[i, 0]], v)
-    p1 = wp.transform_point(virtual_xf[t, indices[i, 1]], v)
-    out[t, i] = coefficients[i, 0] * p0 + coefficients[i, 1] * p1
-
-
-def _frames_out(transforms, vertex_count: int, out):
-    if out is None:
-        out = wp.empty((transforms.shape[0], vertex_count), dtype=wp.vec3, device=transforms.device)
-    return out
-
-
-def dense_lbs(rest, weights, transforms, out=None):
-    """Dense LBS of every frame.
-
-    Args:
-        rest: rest points, [N] vec3.
-        weights: [N, B] float32 (every bone of every vertex is blended).
-        transforms: [T, B] mat44 (float32).
-        out: [T, N] vec3, allocated when not given.
-    """
-    out = _frames_out(transforms, rest.shape[0], out)
-    if rest.shape[0]:
-        launch(_dense_lbs, dim=out.shape, inputs=[rest, weights, transforms, out], device=rest.device)
-    return out
-
-
-def sparse_lbs(rest, indices, weights, transforms, out=None):
-    """K-sparse LBS of every frame: indices [N, K] int32, weights [N, K] float32; out [T, N] vec3."""
-    out = _frames_out(transforms, rest.shape[0], out)
-    if rest.shape[0]:
-        launch(_sparse_lbs, dim=out.shape, inputs=[rest, indices, weights, transforms, out], device=rest.device)
-    return out
-
-
-def blend_virtual_bones(joints, weights, transforms, out=None):
-    """Virtual bone transforms ``N_tv = sum_s weights[v, s] M_t,joints[v, s]``.
-
-    Args:
-        joints: [V, c] int32, master bone of each slot of each virtual bone.
-        weights: [V, c] float32.
-        transforms: master bones, [T, B] mat44.
-        out: [T, V] mat44, allocated when not given.
-    """
-    if out is None:
-        out = wp.empty((transforms.shape[0], joints.shape[0]), dtype=wp.mat44, device=transforms.device)
-    if joints.shape[0]:
-        launch(_blend_virtual, dim=out.shape, inputs=[joints, weights, transforms, out], device=transforms.device)
-    return out
-
-
-def two_layer_lbs(rest, indices, coefficients, virtual, out=None):
-    """Two transforms per vertex: indices [N, 2] int32, coefficients [N, 2] float32, virtual [T, V] mat44."""
-    out = _frames_out(virtual, rest.shape[0], out)
-    if rest.shape[0]:
-        launch(_two_layer_lbs, dim=out.shape, inputs=[rest, indices, coefficients, virtual, out], device=rest.device)
-    return out
-
-
 # ------------------------------------------------------- solver: set-up sums
-
-
-@wp.func
-def _quad(m: wp.mat44d, vh: wp.vec4d) -> wp.float64:
-    return wp.dot(vh, m * vh)
-
-
-@wp.func
-def _homogeneous(v: wp.vec3d) -> wp.vec4d:
-    return wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
 
 
 @wp.kernel
@@ -208,14 +70,14 @@ def _rig_products(
     rig_sq: wp.array(dtype=wp.float64),
 ):
     i = wp.tid() + offset
-    vh = _homogeneous(rest[i])
+    vh = homogeneous(rest[i])
     total = wp.float64(0.0)
     for j in range(gram_q.shape[0]):
         acc = wp.float64(0.0)
         for k in range(indices.shape[1]):
             w = weights[i, k]
             if w != wp.float64(0.0):
-                acc += w * _quad(gram_q[j, indices[i, k]], vh)
+                acc += w * quad(gram_q[j, indices[i, k]], vh)
         products[i, j] = acc
     for k in range(indices.shape[1]):
         total += weights[i, k] * products[i, indices[i, k]]
@@ -386,13 +248,13 @@ def _coefficient_kernel(cand_size: int):
                     cand[n] = b
                     n += 1
 
-        vh = _homogeneous(rest[i])
+        vh = homogeneous(rest[i])
         g = vec_c()
         q = vec_c()
         for c in range(n):
             a = cand[c]
             g[c] = _virtual_dot(dict_t, products, a, i)
-            q[c] = _quad(gram_v[a, a], vh)
+            q[c] = quad(gram_v[a, a], vh)
 
         best_e = wp.float64(0.0)
         best_a = int(-1)
@@ -405,7 +267,7 @@ def _coefficient_kernel(cand_size: int):
                 bound = wp.float64(1e300)
                 if best_a >= 0:
                     bound = best_e
-                fit = _pair_fit(q[ca], q[cb], g[ca], g[cb], _quad(gram_v[a, b], vh), dict_t, a, b, extrapolate, bound)
+                fit = _pair_fit(q[ca], q[cb], g[ca], g[cb], quad(gram_v[a, b], vh), dict_t, a, b, extrapolate, bound)
                 if best_a < 0 or fit[0] < best_e:
                     best_e = fit[0]
                     best_a = a
@@ -417,26 +279,26 @@ def _coefficient_kernel(cand_size: int):
             # round's extra candidates.
             pa = best_a
             pb = best_b
-            qa = _quad(gram_v[pa, pa], vh)
-            qb = _quad(gram_v[pb, pb], vh)
+            qa = quad(gram_v[pa, pa], vh)
+            qb = quad(gram_v[pb, pb], vh)
             ga = _virtual_dot(dict_t, products, pa, i)
             gb = _virtual_dot(dict_t, products, pb, i)
             n_out = extra.shape[1]
-            singles = _vec8d()
+            singles = vec8d()
             for s in range(n_out):
                 extra[i, s] = -1
             for c in range(v_count):
-                qc = _quad(gram_v[c, c], vh)
+                qc = quad(gram_v[c, c], vh)
                 gc = _virtual_dot(dict_t, products, c, i)
                 if c != pa:
-                    fit = _pair_fit(qa, qc, ga, gc, _quad(gram_v[pa, c], vh), dict_t, pa, c, extrapolate, best_e)
+                    fit = _pair_fit(qa, qc, ga, gc, quad(gram_v[pa, c], vh), dict_t, pa, c, extrapolate, best_e)
                     if fit[0] < best_e:
                         best_e = fit[0]
                         best_a = pa
                         best_b = c
                         best_s = fit[1]
                 if c != pb:
-                    fit = _pair_fit(qb, qc, gb, gc, _quad(gram_v[pb, c], vh), dict_t, pb, c, extrapolate, best_e)
+                    fit = _pair_fit(qb, qc, gb, gc, quad(gram_v[pb, c], vh), dict_t, pb, c, extrapolate, best_e)
                     if fit[0] < best_e:
                         best_e = fit[0]
                         best_a = pb
@@ -535,7 +397,7 @@ def _dictionary_sums(
         slot = order[e]
         i = slot // 2
         ca = coeffs[i, slot - 2 * i]
-        vh = _homogeneous(rest[i])
+        vh = homogeneous(rest[i])
         o = wp.outer(vh, vh)
         for s in range(2):
             cb = coeffs[i, s]
@@ -821,174 +683,4 @@ def revive(phi, errors, rig_indices, rig_weights, picked, dict_t, indices, coeff
         dim=1,
         inputs=[phi, errors, rig_indices, rig_weights, picked, dict_t, indices, coeffs],
         device=dict_t.device,
-    )
-
-
-# ------------------------------------------------- reduction: best K-subset
-
-
-@functools.cache
-def _subset_kernel(solve_size: int):
-    """Per vertex, the best K of its (at most ``solve_size``) bones by exhaustive search."""
-    S = solve_size
-    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
-
-    @wp.kernel
-    def best_subset(
-        offset: int,
-        rest: wp.array(dtype=wp.vec3d),
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float64),
-        gram_q: wp.array2d(dtype=wp.mat44d),
-        budget: int,
-        ridge_rel: wp.float64,
-        new_indices: wp.array2d(dtype=wp.int32),
-        new_weights: wp.array2d(dtype=wp.float64),
-        errors: wp.array(dtype=wp.float64),
-    ):
-        # Target: the rig's own motion of the vertex, sum_s w_s M_js ṽ; the error of
-        # weights x on bones J is (x - w)^T G (x - w) with G_ab = ṽ^T Q_ab ṽ.
-        i = wp.tid() + offset
-        kd = indices.shape[1]
-        k_out = new_indices.shape[1]
-        vh = _homogeneous(rest[i])
-        # The vertex's bones by contribution w_s^2 G_ss, largest first, at most S.
-        sel = ivec_s()
-        n_sel = int(0)
-        last_val = wp.float64(1e300)
-        last_slot = int(-1)
-        for r in range(S):
-            best = int(-1)
-            best_val = wp.float64(0.0)
-            for s in range(kd):
-                w = weights[i, s]
-                if w > wp.float64(0.0):
-                    j = indices[i, s]
-                    val = w * w * _quad(gram_q[j, j], vh)
-                    later = val < last_val or (val == last_val and s > last_slot)
-                    if later and (best < 0 or val > best_val):
-                        best = s
-                        best_val = val
-            if best >= 0:
-                sel[n_sel] = best
-                n_sel += 1
-                last_val = best_val
-                last_slot = best
-        k = wp.min(k_out, n_sel)
-        # Fewer bones when there are too many subsets to try: C(m, k) <= budget.
-        m = n_sel
-        searching = int(1)
-        while searching != 0 and m > k:
-            c = wp.float64(1.0)
-            for r in range(k):
-                c = c * wp.float64(m - r) / wp.float64(r + 1)
-            if c > wp.float64(budget):
-                m -= 1
-            else:
-                searching = 0
-        gram = mat_s()
-        rhs = vec_s()
-        scale = wp.float64(0.0)
-        for a in range(m):
-            ja = indices[i, sel[a]]
-            for b in range(m):
-                gram[a, b] = _quad(gram_q[ja, indices[i, sel[b]]], vh)
-            acc = wp.float64(0.0)
-            for s in range(kd):
-                w = weights[i, s]
-                if w > wp.float64(0.0):
-                    acc += w * _quad(gram_q[ja, indices[i, s]], vh)
-            rhs[a] = acc
-            scale += gram[a, a]
-        const = wp.float64(0.0)
-        for s in range(kd):
-            for t in range(kd):
-                ws = weights[i, s]
-                wt = weights[i, t]
-                if ws > wp.float64(0.0) and wt > wp.float64(0.0):
-                    const += ws * wt * _quad(gram_q[indices[i, s], indices[i, t]], vh)
-        scale = scale / wp.float64(wp.max(m, 1))
-        ridge = ridge_rel * scale + wp.float64(1e-300)
-        tol = wp.float64(1e-12) * scale
-        best_obj = wp.float64(0.0)
-        best_x = vec_s()
-        found = int(0)
-        # Every k-bit mask of m bits, in order (Gosper's hack).
-        mask = (1 << k) - 1
-        while k > 0 and mask < (1 << m):
-            allowed = ivec_s()
-            for a in range(m):
-                if (mask >> a) & 1 != 0:
-                    allowed[a] = 1
-            x = simplex_qp(gram, rhs, allowed, ridge, tol)
-            obj = objective(gram, rhs, x)
-            if found == 0 or obj < best_obj:
-                best_obj = obj
-                best_x = x
-                found = 1
-            low = mask & (-mask)
-            ripple = mask + low
-            mask = (((ripple ^ mask) >> 2) // low) | ripple
-        # The incumbent (the SSDR weight solve's answer, already in new_*): keep it if better.
-        inc = wp.float64(0.0)
-        for s in range(k_out):
-            xs = new_weights[i, s]
-            if xs != wp.float64(0.0):
-                js = new_indices[i, s]
-                g = wp.float64(0.0)
-                for t in range(kd):
-                    if weights[i, t] > wp.float64(0.0):
-                        g += weights[i, t] * _quad(gram_q[js, indices[i, t]], vh)
-                inc -= wp.float64(2.0) * xs * g
-                for u in range(k_out):
-                    xu = new_weights[i, u]
-                    if xu != wp.float64(0.0):
-                        inc += xs * xu * _quad(gram_q[js, new_indices[i, u]], vh)
-        if found != 0 and best_obj < inc:
-            total = wp.float64(0.0)
-            for a in range(m):
-                total += best_x[a]
-            used = ivec_s()
-            for s in range(k_out):
-                pick = int(-1)
-                for a in range(m):
-                    if used[a] == 0 and best_x[a] > wp.float64(0.0):
-                        if pick < 0 or best_x[a] > best_x[pick]:
-                            pick = a
-                if pick >= 0:
-                    used[pick] = 1
-                    new_indices[i, s] = indices[i, sel[pick]]
-                    new_weights[i, s] = best_x[pick] / total
-                else:
-                    new_indices[i, s] = indices[i, sel[0]]
-                    new_weights[i, s] = wp.float64(0.0)
-            inc = best_obj
-        errors[i] = wp.max(inc + const, wp.float64(0.0))
-
-    return best_subset
-
-
-#: Most bones of a vertex the exhaustive K-subset search looks at.
-SUBSET_BONES = 16
-
-
-def best_subsets(rest, indices, weights, gram_q, new_indices, new_weights, errors, budget: int = 256,
-                 ridge_rel: float = 1e-10) -> None:
-    """Improve K-sparse weights by an exhaustive search over K-subsets of each vertex's own bones.
-
-    ``indices``/``weights`` [N, K_in] are the rig (distinct bones per vertex);
-    ``new_indices``/``new_weights`` [N, K] hold an incumbent answer (e.g. the
-    SSDR weight solve's) and are overwritten where a subset does better: of the
-    vertex's bones (at most :data:`SUBSET_BONES`, largest contribution
-    ``w^2 G_jj`` first, fewer while more than ``budget`` subsets would be
-    tried), every K-subset is solved exactly (non-negative, affine) in the
-    vertex's deformation metric. ``errors`` [N]: the result's squared error
-    against the rig's own motion of the vertex.
-    """
-    size = 8 if min(indices.shape[1], SUBSET_BONES) <= 8 else SUBSET_BONES
-    launch(
-        _subset_kernel(size),
-        dim=rest.shape[0],
-        inputs=[rest, indices, weights, gram_q, int(budget), float(ridge_rel), new_indices, new_weights, errors],
-        device=rest.device,
     )

@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from .launch import launch
-from .moments import sum_chunks
-from .subspace import _vec8d, keep_best
+from ..kernels.common import keep_best, sum_chunks, vec8d
+from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 
@@ -42,7 +41,7 @@ def _best_bones(
     n_out = out.shape[1]
     for s in range(n_out):
         out[i, s] = -1
-    errs = _vec8d()
+    errs = vec8d()
     for b in range(bone_count):
         e = trajectory_error(frames, transforms, i, b, v)
         errs = keep_best(out, i, errs, b, e)

@@ -1,0 +1,529 @@
+"""Warp functions and kernels shared by every part of warpskin.
+
+* 8-vectors and top-K selection (:data:`vec8d`, :func:`keep_best`): the best
+  few bones of a vertex, kept in a thread's registers.
+* Chunked sums (:func:`sum_chunks`, :func:`chunk_count`): partial tables summed
+  in a fixed order, so per-bone sums are deterministic without atomics.
+* Segments (:func:`build_segments`): influence slots grouped by bone (CSR).
+* The simplex QP (:func:`simplex_funcs`): an exact non-negative, affine
+  least-squares solve per thread (the weight solve, the two-layer dictionary).
+* Normalisation (:func:`normalise_in_place`, :func:`trajectory_norms`).
+* LBS playback, one family for float32 and float64 data
+  (:func:`skin_point`, :func:`skin_sparse`, :func:`skin_dense`,
+  :func:`blend_virtual_bones`) and the error of a skinning against reference
+  poses (:func:`skin_errors`).
+
+Kernels here know nothing of USD; the heavy ones take a leading ``offset``
+so that :func:`warpskin.kernels.launch.launch` can split them over CPU cores.
+"""
+
+
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from .launch import launch
+
+wp.set_module_options({"enable_backward": False})
+
+
+# ------------------------------------------------------------ top-K selection
+
+vec8d = wp.types.vector(length=8, dtype=wp.float64)
+
+
+@wp.func
+def keep_best(out: wp.array2d(dtype=wp.int32), i: int, errs: vec8d, b: int, e: wp.float64) -> vec8d:
+    """Insert bone b with error e into row i's list of the out.shape[1] best (-1: free slot)."""
+    n_out = out.shape[1]
+    pos = n_out
+    for s in range(n_out):
+        if pos == n_out and (out[i, s] < 0 or e < errs[s]):
+            pos = s
+    if pos < n_out:
+        for ss in range(n_out - 1 - pos):
+            s = n_out - 1 - ss
+            out[i, s] = out[i, s - 1]
+            errs[s] = errs[s - 1]
+        out[i, pos] = b
+        errs[pos] = e
+    return errs
+
+
+@wp.func
+def quad(m: wp.mat44d, vh: wp.vec4d) -> wp.float64:
+    """``vh^T m vh``."""
+    return wp.dot(vh, m * vh)
+
+
+@wp.func
+def homogeneous(v: wp.vec3d) -> wp.vec4d:
+    """``[v; 1]``."""
+    return wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+
+
+# --------------------------------------------------------------- chunked sums
+
+
+@wp.kernel
+def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
+    # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
+    x, y = wp.tid()
+    total = partial[0, x, y]
+    for c in range(1, partial.shape[0]):
+        total += partial[c, x, y]
+    out[x, y] = total
+
+
+def sum_chunks(partial, out):
+    """``out[x, y] = sum_c partial[c, x, y]`` for the chunked sums' partial tables (any dtype)."""
+    wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device)
+    return out
+
+
+#: Fewest slots a chunk should sum before more chunks pay for the longer summing pass.
+MIN_CHUNK_SLOTS = 256
+
+
+def chunk_count(groups: int, group_slots: int | None, fewest: int, threads: int, most: int) -> int:
+    """Chunks per group of a chunked CUDA sum: enough that ``groups`` x chunks reaches
+    ``threads``, within [fewest, most], and above ``fewest`` only while each chunk still
+    sums ``MIN_CHUNK_SLOTS`` of the group's ``group_slots`` (a small mesh gains nothing)."""
+    wanted = min(most, threads // max(groups, 1))
+    if group_slots is not None:
+        wanted = min(wanted, group_slots // MIN_CHUNK_SLOTS)
+    return max(fewest, wanted)
+
+
+# ------------------------------------------------------------------- segments
+
+
+@wp.kernel
+def _slot_keys(
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    bone_count: int,
+    keys: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.int32),
+):
+    i, s = wp.tid()
+    slot = i * indices.shape[1] + s
+    # Empty slots sort after every bone and are never visited.
+    key = bone_count
+    if weights[i, s] > wp.float64(0.0):
+        key = indices[i, s]
+    keys[slot] = key
+    values[slot] = slot
+
+
+@wp.kernel
+def _lower_bounds(sorted_keys: wp.array(dtype=wp.int32), count: int, offsets: wp.array(dtype=wp.int32)):
+    j = wp.tid()
+    lo = int(0)
+    hi = count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if sorted_keys[mid] < j:
+            lo = mid + 1
+        else:
+            hi = mid
+    offsets[j] = lo
+
+
+@wp.kernel
+def _gather_entries(
+    order: wp.array(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    vertex: wp.array(dtype=wp.int32),
+    weight: wp.array(dtype=wp.float64),
+):
+    e = wp.tid()
+    slot = order[e]
+    k = weights.shape[1]
+    i = slot // k
+    vertex[e] = i
+    weight[e] = weights[i, slot - i * k]
+
+
+@dataclass
+class Segments:
+    """Slots of each bone: bone j owns ``order[offsets[j]:offsets[j + 1]]``.
+
+    Attributes:
+        order: slot ids (vertex * K + k) sorted by bone, shape [2 * N * K] (radix
+            sort scratch doubles it; only the first N * K entries matter).
+        offsets: segment starts, shape [bone_count + 1].
+        vertex, weight: the vertex and weight of each sorted slot, shape [N * K]
+            (so that per-bone loops read them in order).
+    """
+
+    order: wp.array
+    offsets: wp.array
+    keys: wp.array
+    vertex: wp.array
+    weight: wp.array
+
+
+def build_segments(indices: wp.array, weights: wp.array, bone_count: int, out: Segments | None = None) -> Segments:
+    """Group the non-empty slots of ``indices``/``weights`` [N, K] by bone."""
+    n, k = indices.shape
+    count = n * k
+    device = indices.device
+    if out is None or out.keys.shape[0] != 2 * count or out.offsets.shape[0] != bone_count + 1:
+        out = Segments(
+            order=wp.empty(2 * count, dtype=wp.int32, device=device),
+            offsets=wp.empty(bone_count + 1, dtype=wp.int32, device=device),
+            keys=wp.empty(2 * count, dtype=wp.int32, device=device),
+            vertex=wp.empty(count, dtype=wp.int32, device=device),
+            weight=wp.empty(count, dtype=wp.float64, device=device),
+        )
+    wp.launch(_slot_keys, dim=(n, k), inputs=[indices, weights, bone_count, out.keys, out.order], device=device)
+    wp.utils.radix_sort_pairs(out.keys, out.order, count)
+    wp.launch(_lower_bounds, dim=bone_count + 1, inputs=[out.keys, count, out.offsets], device=device)
+    if count:
+        wp.launch(_gather_entries, dim=count, inputs=[out.order, weights, out.vertex, out.weight], device=device)
+    return out
+
+
+# ----------------------------------------------------------------- simplex QP
+
+
+@functools.cache
+def simplex_funcs(solve_size: int):
+    """The solver for at most ``solve_size`` unknowns: ``(simplex_qp, objective, vec, ivec, mat)``.
+
+    ``simplex_qp(gram, rhs, allowed, ridge, tol)`` minimises ``x^T gram x - 2 rhs^T x``
+    over ``x >= 0``, ``sum x = 1``, ``x = 0`` where ``allowed`` is 0: Lawson-Hanson
+    active set with the affinity constraint carried by a Lagrange multiplier, so the
+    KKT conditions hold to round-off.
+    """
+    S = solve_size
+    vec_s = wp.types.vector(length=S, dtype=wp.float64)
+    ivec_s = wp.types.vector(length=S, dtype=wp.int32)
+    mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
+
+    @wp.func
+    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64) -> vec_s:
+        # min x^T H x - 2 h^T x  s.t. sum(x) = 1 on the passive set: x = H^-1 (h - lam 1),
+        # by a Cholesky factorisation of the passive block.
+        idx = ivec_s()
+        m = int(0)
+        for r in range(S):
+            if passive[r] != 0:
+                idx[m] = r
+                m += 1
+        low = mat_s()
+        for c in range(m):
+            d = gram[idx[c], idx[c]] + ridge
+            for k in range(c):
+                d -= low[c, k] * low[c, k]
+            d = wp.sqrt(wp.max(d, ridge))
+            low[c, c] = d
+            for r in range(c + 1, m):
+                x = gram[idx[r], idx[c]]
+                for k in range(c):
+                    x -= low[r, k] * low[c, k]
+                low[r, c] = x / d
+        y1 = vec_s()
+        y2 = vec_s()
+        for r in range(m):
+            x1 = rhs[idx[r]]
+            x2 = wp.float64(1.0)
+            for k in range(r):
+                x1 -= low[r, k] * y1[k]
+                x2 -= low[r, k] * y2[k]
+            y1[r] = x1 / low[r, r]
+            y2[r] = x2 / low[r, r]
+        s1 = wp.float64(0.0)
+        s2 = wp.float64(0.0)
+        for rr in range(m):
+            r = m - 1 - rr
+            x1 = y1[r]
+            x2 = y2[r]
+            for k in range(r + 1, m):
+                x1 -= low[k, r] * y1[k]
+                x2 -= low[k, r] * y2[k]
+            y1[r] = x1 / low[r, r]
+            y2[r] = x2 / low[r, r]
+            s1 += y1[r]
+            s2 += y2[r]
+        lam = (s1 - wp.float64(1.0)) / s2
+        out = vec_s()
+        for r in range(m):
+            out[idx[r]] = y1[r] - lam * y2[r]
+        return out
+
+    @wp.func
+    def simplex_qp(gram: mat_s, rhs: vec_s, allowed: ivec_s, ridge: wp.float64, tol: wp.float64) -> vec_s:
+        # Lawson-Hanson active set on {x >= 0, sum x = 1}, from the best single entry.
+        best = int(-1)
+        best_val = wp.float64(0.0)
+        for c in range(S):
+            if allowed[c] != 0:
+                val = gram[c, c] - wp.float64(2.0) * rhs[c]
+                if best < 0 or val < best_val:
+                    best = c
+                    best_val = val
+        x = vec_s()
+        passive = ivec_s()
+        if best < 0:
+            return x
+        x[best] = wp.float64(1.0)
+        passive[best] = 1
+        for outer in range(2 * S + 2):
+            grad = gram * x - rhs
+            lam = wp.float64(0.0)
+            n_passive = wp.float64(0.0)
+            for c in range(S):
+                if passive[c] != 0:
+                    lam -= grad[c]
+                    n_passive += wp.float64(1.0)
+            lam = lam / n_passive
+            enter = int(-1)
+            worst = -tol
+            for c in range(S):
+                if allowed[c] != 0 and passive[c] == 0:
+                    mu = grad[c] + lam
+                    if mu < worst:
+                        worst = mu
+                        enter = c
+            if enter < 0:
+                break
+            passive[enter] = 1
+            for inner in range(S + 1):
+                z = equality_solve(gram, rhs, passive, ridge)
+                feasible = int(1)
+                alpha = wp.float64(1.0)
+                for c in range(S):
+                    if passive[c] != 0 and z[c] <= wp.float64(0.0):
+                        feasible = 0
+                        alpha = wp.min(alpha, x[c] / (x[c] - z[c]))
+                if feasible != 0:
+                    x = z
+                    break
+                for c in range(S):
+                    if passive[c] != 0:
+                        x[c] = x[c] + alpha * (z[c] - x[c])
+                        if x[c] <= wp.float64(1e-14):
+                            x[c] = wp.float64(0.0)
+                            passive[c] = 0
+        return x
+
+    @wp.func
+    def objective(gram: mat_s, rhs: vec_s, x: vec_s) -> wp.float64:
+        return wp.dot(x, gram * x) - wp.float64(2.0) * wp.dot(rhs, x)
+
+    return simplex_qp, objective, vec_s, ivec_s, mat_s
+
+
+# -------------------------------------------------------------- normalisation
+
+
+@wp.kernel
+def _normalise(points: wp.array2d(dtype=wp.vec3), center: wp.vec3, inv_scale: float):
+    t, i = wp.tid()
+    points[t, i] = (points[t, i] - center) * inv_scale
+
+
+@wp.kernel
+def _trajectory_norms(offset: int, frames: wp.array2d(dtype=wp.vec3), out: wp.array(dtype=wp.float64)):
+    i = wp.tid() + offset
+    acc = wp.float64(0.0)
+    for t in range(frames.shape[0]):
+        p = wp.vec3d(frames[t, i])
+        acc += wp.dot(p, p)
+    out[i] = acc
+
+
+def normalise_in_place(points, center, inv_scale: float):
+    """``points <- (points - center) * inv_scale`` for a [T, N] vec3 array."""
+    wp.launch(_normalise, dim=points.shape, inputs=[points, wp.vec3(*center), float(inv_scale)], device=points.device)
+
+
+def trajectory_norms(frames, out=None):
+    """``sum_t |v'_ti|^2`` per vertex, float64 [N]."""
+    if out is None:
+        out = wp.empty(frames.shape[1], dtype=wp.float64, device=frames.device)
+    launch(_trajectory_norms, dim=frames.shape[1], inputs=[frames, out], device=frames.device)
+    return out
+
+
+# -------------------------------------------------------------- LBS playback
+#
+# One family for both precisions: generic in the point, weight and transform
+# types (vec3 / float32 / mat44 as an engine plays it, vec3d / float64 /
+# mat44d where the solvers measure), with both overloads declared so that a
+# module load compiles them before any multi-threaded launch.
+
+
+@wp.func
+def skin_point(
+    rest: wp.array(dtype=Any),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=Any),
+    transforms: wp.array2d(dtype=Any),
+    t: int,
+    i: int,
+):
+    """``sum_s w_is M_t,idx_is [v_i; 1]`` over vertex i's K slots (zero weights skipped)."""
+    v = rest[i]
+    p = type(v)()
+    for s in range(indices.shape[1]):
+        w = weights[i, s]
+        if w != type(w)(0.0):
+            p += w * wp.transform_point(transforms[t, indices[i, s]], v)
+    return p
+
+
+@wp.kernel
+def _skin_sparse(
+    offset: int,
+    rest: wp.array(dtype=Any),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=Any),
+    transforms: wp.array2d(dtype=Any),
+    out: wp.array2d(dtype=wp.vec3),
+):
+    t, i = wp.tid()
+    t += offset
+    out[t, i] = wp.vec3(skin_point(rest, indices, weights, transforms, t, i))
+
+
+@wp.kernel
+def _skin_dense(
+    offset: int,
+    rest: wp.array(dtype=Any),
+    weights: wp.array2d(dtype=Any),
+    transforms: wp.array2d(dtype=Any),
+    out: wp.array2d(dtype=wp.vec3),
+):
+    t, i = wp.tid()
+    t += offset
+    v = rest[i]
+    p = type(v)()
+    for j in range(weights.shape[1]):
+        p += weights[i, j] * wp.transform_point(transforms[t, j], v)
+    out[t, i] = wp.vec3(p)
+
+
+@wp.kernel
+def _blend_virtual(
+    offset: int,
+    joints: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=Any),
+    transforms: wp.array2d(dtype=Any),
+    out: wp.array2d(dtype=Any),
+):
+    t, v = wp.tid()
+    t += offset
+    m = type(transforms[t, 0])()
+    for s in range(joints.shape[1]):
+        w = weights[v, s]
+        if w != type(w)(0.0):
+            m += w * transforms[t, joints[v, s]]
+    out[t, v] = m
+
+
+_PRECISIONS = ((wp.vec3, wp.float32, wp.mat44), (wp.vec3d, wp.float64, wp.mat44d))
+for _point, _scalar, _matrix in _PRECISIONS:
+    wp.overload(_skin_sparse, [int, wp.array(dtype=_point), wp.array2d(dtype=wp.int32), wp.array2d(dtype=_scalar),
+                               wp.array2d(dtype=_matrix), wp.array2d(dtype=wp.vec3)])  # fmt: skip
+    wp.overload(_skin_dense, [int, wp.array(dtype=_point), wp.array2d(dtype=_scalar), wp.array2d(dtype=_matrix),
+                              wp.array2d(dtype=wp.vec3)])  # fmt: skip
+    wp.overload(_blend_virtual, [int, wp.array2d(dtype=wp.int32), wp.array2d(dtype=_scalar),
+                                 wp.array2d(dtype=_matrix), wp.array2d(dtype=_matrix)])  # fmt: skip
+
+
+def _frames_out(transforms, vertex_count: int, out):
+    if out is None:
+        out = wp.empty((transforms.shape[0], vertex_count), dtype=wp.vec3, device=transforms.device)
+    return out
+
+
+def skin_sparse(rest, indices, weights, transforms, out=None):
+    """K-sparse LBS of every frame, in the precision of the inputs.
+
+    Args:
+        rest: rest points, [N] vec3 or vec3d.
+        indices: [N, K] int32 (a slot with weight 0 may hold any bone).
+        weights: [N, K] float32 or float64.
+        transforms: [T, B] mat44 or mat44d. Two-layer playback is this call
+            with the virtual bones' transforms and the two coefficients per vertex.
+        out: [T, N] vec3 (float32), allocated when not given.
+    """
+    out = _frames_out(transforms, rest.shape[0], out)
+    if rest.shape[0]:
+        launch(_skin_sparse, dim=out.shape, inputs=[rest, indices, weights, transforms, out], device=rest.device)
+    return out
+
+
+def skin_dense(rest, weights, transforms, out=None):
+    """Dense LBS of every frame over all B bones: weights [N, B]; out [T, N] vec3."""
+    out = _frames_out(transforms, rest.shape[0], out)
+    if rest.shape[0]:
+        launch(_skin_dense, dim=out.shape, inputs=[rest, weights, transforms, out], device=rest.device)
+    return out
+
+
+def blend_virtual_bones(joints, weights, transforms, out=None):
+    """Virtual bone transforms ``N_tv = sum_s weights[v, s] M_t,joints[v, s]`` (two-layer playback).
+
+    Args:
+        joints: [V, c] int32, master bone of each slot of each virtual bone.
+        weights: [V, c] float32 or float64.
+        transforms: master bones, [T, B] mat44 or mat44d.
+        out: [T, V], the transforms' dtype, allocated when not given.
+    """
+    if out is None:
+        out = wp.empty((transforms.shape[0], joints.shape[0]), dtype=transforms.dtype, device=transforms.device)
+    if joints.shape[0]:
+        launch(_blend_virtual, dim=out.shape, inputs=[joints, weights, transforms, out], device=transforms.device)
+    return out
+
+
+@wp.kernel
+def _skin_error_blocks(
+    offset: int,
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    block: int,
+    sq_sum: wp.array2d(dtype=wp.float64),
+    sq_max: wp.array2d(dtype=wp.float64),
+):
+    # Partial sums over fixed vertex blocks: deterministic, no atomics.
+    t, blk = wp.tid()
+    t += offset
+    n = rest.shape[0]
+    acc = wp.float64(0.0)
+    mx = wp.float64(0.0)
+    for i in range(blk * block, wp.min(n, (blk + 1) * block)):
+        d = wp.vec3d(frames[t, i]) - skin_point(rest, indices, weights, transforms, t, i)
+        e = wp.dot(d, d)
+        acc += e
+        mx = wp.max(mx, e)
+    sq_sum[t, blk] = acc
+    sq_max[t, blk] = mx
+
+
+def skin_errors(frames, rest, indices, weights, transforms, block: int = 4096):
+    """Per-frame sum and max of squared vertex errors of a float64 skinning, as numpy arrays [T]."""
+    t_count = frames.shape[0]
+    n = rest.shape[0]
+    if n == 0:
+        return np.zeros(t_count), np.zeros(t_count)
+    blocks = (n + block - 1) // block
+    sq_sum = wp.empty((t_count, blocks), dtype=wp.float64, device=rest.device)
+    sq_max = wp.empty((t_count, blocks), dtype=wp.float64, device=rest.device)
+    launch(
+        _skin_error_blocks,
+        dim=(t_count, blocks),
+        inputs=[frames, rest, indices, weights, transforms, block, sq_sum, sq_max],
+        device=rest.device,
+    )
+    return sq_sum.numpy().sum(axis=1), sq_max.numpy().max(axis=1)

@@ -1,0 +1,241 @@
+"""Part I: smooth skinning decomposition with rigid bones (Le & Deng 2012).
+
+Orchestration only; the work is in the ``kernels_*.py`` files beside it.
+Data flows one way: MeshAnimation -> device problem (:mod:`warpskin.problem`)
+-> clustering (``clustering.py``) -> alternating transform / weight steps
+(``steps.py``) -> :class:`~warpskin.model.Decomposition` (numpy).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from ..animation import MeshAnimation
+from ..device import init_warp
+from ..errors import SolveError
+from ..kernels.common import skin_errors
+from ..metrics import e_rms_from_sum, stats_from_sums
+from ..model import Decomposition, Skeleton, Skinning
+from ..problem import check_problem, to_world, upload
+from ..report import Report
+from .clustering import cluster_bones
+from .memory import check_decompose_memory
+from .steps import TransformFitter, WeightStep
+from .subspace import build_subspace
+
+#: ``callback(iteration, e_rms)`` after every round.
+ProgressCallback = Callable[[int, float], None]
+
+
+class SSDRSolver:
+    """SSDR on one device: owns the problem on the device and both steps' buffers.
+
+    ``SSDRSolver(anim, bones, ...).solve(...)`` is :func:`decompose`; the
+    class is there to run the phases one by one (:meth:`initialize`,
+    :meth:`iterate`, :meth:`result`) or to time them.
+
+    Args:
+        anim: the animation (see :func:`warpskin.load_animation`).
+        bones: number of bones B (1 <= B <= vertex count).
+        max_influences: K, the most bones per vertex.
+        device: Warp device, ``"cpu"`` or ``"cuda:0"``.
+        transform_sweeps, global_candidates, global_every, fast_init,
+            screen_rank: as in :func:`decompose`.
+    """
+
+    def __init__(
+        self,
+        anim: MeshAnimation,
+        bones: int,
+        *,
+        max_influences: int = 4,
+        device: str = "cpu",
+        transform_sweeps: int = 2,
+        global_candidates: int = 4,
+        global_every: int = 2,
+        fast_init: bool | None = None,
+        screen_rank: int = 12,
+    ):
+        anim.validate()
+        check_problem(anim, bones, max_influences)
+        if not 0 <= int(global_candidates) <= 8:
+            raise ValueError(f"global_candidates must be in [0, 8], got {global_candidates}")
+        self.anim = anim
+        self.bones = int(bones)
+        self.max_influences = int(min(max_influences, bones))
+        self.transform_sweeps = int(transform_sweeps)
+        self.global_candidates = int(global_candidates)
+        self.global_every = max(int(global_every), 1)
+        self.screen_rank = int(screen_rank)
+        self.device = init_warp(device)
+        check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
+        self.phases: dict[str, float] = {}
+        mark = time.perf_counter()
+        with wp.ScopedDevice(self.device):
+            self.data = upload(anim, self.device)
+            self.fitter = TransformFitter(self.data, self.bones)
+            self.subspace_fits = fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7
+            # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
+            self.subspace = build_subspace(self.data, keep=None if self.subspace_fits else self.screen_rank)
+            self.weights = WeightStep(self.data, self.subspace, self.bones, self.max_influences,
+                                      extra_candidates=self.global_candidates, screen_rank=self.screen_rank)  # fmt: skip
+            wp.synchronize_device(self.device)
+        self.phases["upload_seconds"] = time.perf_counter() - mark
+        self.transforms: wp.array | None = None
+        self.history: list[float] = []
+        self.history_seconds: list[float] = []
+
+    def initialize(self, *, seed: int = 0, rounds: int = 10) -> None:
+        """Clustering: every vertex on one of exactly B bones, their motions fitted."""
+        mark = time.perf_counter()
+        with wp.ScopedDevice(self.device):
+            labels, self.transforms = cluster_bones(
+                self.data, self.bones, seed=seed, rounds=rounds, fitter=self.fitter, subspace=self.subspace,
+                screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
+            )  # fmt: skip
+            self.weights.start_from_labels(labels)
+            wp.synchronize_device(self.device)
+        self.phases["init_seconds"] = time.perf_counter() - mark
+
+    def iterate(self, *, iterations: int = 30, tolerance: float = 1e-3, callback: ProgressCallback | None = None) -> int:
+        """Alternate the transform and weight steps; returns the rounds run.
+
+        Stops after ``iterations`` rounds, when a round lowers the squared
+        error by less than ``tolerance`` of it, or when nothing is left to fit.
+        """
+        if self.transforms is None:
+            raise RuntimeError("initialize() first")
+        data, step = self.data, self.weights
+        start = time.perf_counter()
+        previous = None
+        rounds = 0
+        with wp.ScopedDevice(self.device):
+            for it in range(max(int(iterations), 1)):
+                if it > 0:
+                    self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
+                screen = self.global_candidates > 0 and it % self.global_every == 0
+                sq = step.solve(self.transforms, screen=screen)
+                e_rms = e_rms_from_sum(sq, data.vertex_count, data.frame_count)
+                if not np.isfinite(e_rms):
+                    raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
+                self.history.append(e_rms)
+                self.history_seconds.append(time.perf_counter() - start)
+                rounds = it + 1
+                if callback is not None:
+                    callback(rounds, e_rms)
+                # Relative progress, or nothing left to fit (an exact rig: E_RMS ~ 1e-4 is float32 round-off).
+                if (previous is not None and previous - sq <= tolerance * previous) or e_rms < 1e-4:
+                    break
+                previous = sq
+            wp.synchronize_device(self.device)
+        self.phases["iterate_seconds"] = time.perf_counter() - start
+        return rounds
+
+    def result(self, *, rounds: int, tolerance: float, seed: int, seconds: float) -> Decomposition:
+        """The current model in world units, with its report."""
+        data, step = self.data, self.weights
+        with wp.ScopedDevice(self.device):
+            sq_sum, sq_max = skin_errors(data.frames, data.rest, step.indices, step.weights, self.transforms)
+            skinning = Skinning(
+                rest=self.anim.rest.copy(),
+                indices=step.indices.numpy(),
+                weights=step.weights.numpy(),
+                transforms=to_world(self.transforms.numpy(), data.center, data.scale),
+            )
+        stats = stats_from_sums(sq_sum, float(np.sqrt(sq_max.max())), self.anim.vertex_count, 1.0)
+        report = Report(
+            e_rms=stats.e_rms, max_error=stats.max_error, frame_e_rms=[float(x) for x in stats.frame_e_rms],
+            history=list(self.history), history_seconds=list(self.history_seconds),
+            vertices=self.anim.vertex_count, frames=self.anim.frame_count, bones=self.bones,
+            max_influences=self.max_influences, iterations=rounds, tolerance=tolerance, seed=seed,
+            device=str(self.device), seconds=seconds, **self.phases,
+        )  # fmt: skip
+        return Decomposition(self.anim, skinning, Skeleton.free_bones(bone_centers(skinning)), report)
+
+    def solve(
+        self, *, iterations: int = 30, tolerance: float = 1e-3, seed: int = 0, init_rounds: int = 10,
+        callback: ProgressCallback | None = None, started: float | None = None,
+    ) -> Decomposition:  # fmt: skip
+        """Initialize, iterate, and return the result (``started``: when the timing began)."""
+        started = time.perf_counter() if started is None else started
+        self.initialize(seed=seed, rounds=init_rounds)
+        rounds = self.iterate(iterations=iterations, tolerance=tolerance, callback=callback)
+        return self.result(rounds=rounds, tolerance=tolerance, seed=seed, seconds=time.perf_counter() - started)
+
+
+def decompose(
+    anim: MeshAnimation,
+    bones: int,
+    *,
+    max_influences: int = 4,
+    iterations: int = 30,
+    tolerance: float = 1e-3,
+    device: str = "cpu",
+    seed: int = 0,
+    transform_sweeps: int = 2,
+    init_rounds: int = 10,
+    global_candidates: int = 4,
+    global_every: int = 2,
+    fast_init: bool | None = None,
+    screen_rank: int = 12,
+    callback: ProgressCallback | None = None,
+) -> Decomposition:
+    """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
+
+    Alternates per-frame rigid transform updates (Gauss-Seidel over bones,
+    weighted absolute orientation from per-bone moments) with per-vertex
+    weight solves (non-negative, affine, at most ``max_influences``
+    nonzeros, exact), after a clustering initialisation that gives exactly
+    ``bones`` bones.
+
+    Args:
+        anim: the animation (see :func:`warpskin.load_animation`).
+        bones: number of bones B (1 <= B <= vertex count).
+        max_influences: K, the most bones per vertex.
+        iterations: most rounds of (transforms, weights).
+        tolerance: stop when a round improves the squared error by less than this fraction.
+        device: Warp device, ``"cpu"`` or ``"cuda:0"``.
+        seed: seeds the clustering; the same seed on the same device gives the same result.
+        transform_sweeps: Gauss-Seidel sweeps over the bones per transform update.
+        init_rounds: k-means rounds after each split of the clustering.
+        global_candidates: per vertex, this many best single-bone fits over all
+            bones join its weight candidates (0: mesh neighbours' bones only).
+        global_every: refresh those global candidates every this many rounds.
+        fast_init: fit the clustering's motions in the trajectory subspace
+            (much cheaper for long sequences; a slightly different start);
+            default: when vertices x frames exceeds 2e7.
+        screen_rank: leading trajectory-subspace directions used to rank bones
+            for a vertex (rankings only: every kept fit is exact).
+        callback: called as ``callback(iteration, e_rms)`` after every round.
+
+    Returns:
+        A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
+        its :class:`~warpskin.report.Report` holds E_RMS, max error, the
+        per-frame curve, the history, the phases' seconds and the settings.
+    """
+    started = time.perf_counter()
+    solver = SSDRSolver(
+        anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
+        global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
+    )  # fmt: skip
+    return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
+                        callback=callback, started=started)  # fmt: skip
+
+
+def bone_centers(skinning: Skinning) -> np.ndarray:
+    """Weighted rest centroid of each bone's vertices (where its joint is drawn), [B, 3]."""
+    b = skinning.bone_count
+    flat_idx = skinning.indices.reshape(-1)
+    flat_w = skinning.weights.reshape(-1)
+    pts = np.repeat(skinning.rest, skinning.max_influences, axis=0)
+    mass = np.bincount(flat_idx, weights=flat_w, minlength=b)
+    centers = np.stack([np.bincount(flat_idx, weights=flat_w * pts[:, c], minlength=b) for c in range(3)], axis=1)
+    fallback = skinning.rest.mean(axis=0)
+    safe = mass > 0
+    centers[safe] /= mass[safe, None]
+    centers[~safe] = fallback
+    return centers

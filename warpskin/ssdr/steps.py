@@ -1,0 +1,163 @@
+"""The two steps of the SSDR alternation, each owning its device buffers.
+
+* :class:`TransformFitter` - rigid bone transforms for fixed weights: per-bone
+  and per-bone-pair moments of the weights (one O(N K T) pass), then a
+  Gauss-Seidel weighted absolute orientation per frame, independent of N.
+* :class:`WeightStep` - K-sparse weights for fixed transforms: one exact
+  non-negative, affine solve per vertex over its candidate bones.
+
+Shared by SSDR (:mod:`warpskin.ssdr.solver`), its clustering, skeleton
+extraction and weight reduction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..kernels.common import build_segments
+from ..problem import DeviceAnimation
+from . import kernels_moments as km
+from . import kernels_subspace as kss
+from . import kernels_transforms as kt
+from . import kernels_weights as kw
+from .subspace import Subspace
+
+
+class TransformFitter:
+    """Fits rigid bone transforms to fixed weights; owns the moment buffers."""
+
+    def __init__(self, data: DeviceAnimation, bone_count: int):
+        d = data.device
+        self.data = data
+        self.frame_mom = wp.empty((data.frame_count, bone_count), dtype=wp.mat44d, device=d)
+        self.pair_mom = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
+        self.counts = wp.empty(bone_count, dtype=wp.int32, device=d)
+        self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
+        self.segments = None
+
+    def moments(
+        self, indices: wp.array, weights: wp.array, bone_count: int, subspace: "Subspace | None" = None
+    ) -> None:
+        """Moment tables of the given sparse weights (``pair_mom`` is then readable).
+
+        With ``subspace``, the frame moments are those of the subspace-projected
+        frames: O(N r) instead of O(N T), close enough for the clustering.
+        """
+        data = self.data
+        self.segments = build_segments(indices, weights, bone_count, out=self.segments)
+        self._frame = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
+        self._pair = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
+        self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair)
+        self._counts, self._neighbours = km.pair_neighbours(
+            self._pair,
+            self.counts if bone_count == self.counts.shape[0] else None,
+            self.neighbours if bone_count == self.neighbours.shape[0] else None,
+        )
+        if subspace is None:
+            self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=self._frame)
+        else:
+            self._frame = kss.subspace_frame_moments(
+                subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
+            )
+
+    def update(self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None) -> None:
+        """Gauss-Seidel transform update from the last :meth:`moments` (columns [0, bone_count))."""
+        kt.update_transforms(
+            self._frame, self._pair, self._counts, self._neighbours, transforms, sweeps=sweeps, joints=joints
+        )
+
+    def fit(
+        self,
+        indices: wp.array,
+        weights: wp.array,
+        bone_count: int,
+        transforms: wp.array,
+        sweeps: int,
+        subspace: "Subspace | None" = None,
+    ) -> None:
+        """Update ``transforms[:, :bone_count]`` in place (transforms may have more columns:
+        the clustering grows into the array)."""
+        self.moments(indices, weights, bone_count, subspace)
+        self.update(transforms, sweeps)
+
+
+def identity_transforms(frame_count: int, bone_count: int, device) -> wp.array:
+    eye = np.tile(np.eye(4), (frame_count, bone_count, 1, 1))
+    return wp.array(eye, dtype=wp.mat44d, device=device)
+
+
+
+
+class WeightStep:
+    """The per-vertex weight solve, with its buffers: current and next weights,
+    candidate bones, per-vertex errors.
+
+    Candidates of a vertex: the bones it and its mesh neighbours use, plus
+    ``extra`` bones (the best single-bone fits, refreshed by :meth:`solve`
+    with ``screen=True``, or fixed by the caller). ``neighbour_weights``
+    holds the smoothness weights of the mesh edges (zero: no smoothing).
+
+    Attributes:
+        indices, weights: the current K-sparse weights, [N, K] int32 / float64.
+        errors: each vertex's fit error after the last solve, [N] float64.
+        extra: [N, C] extra candidates (-1: none).
+        neighbour_weights: smoothness weight per adjacency entry, float64.
+    """
+
+    def __init__(self, data: DeviceAnimation, subspace: Subspace, bone_count: int, max_influences: int,
+                 *, extra_candidates: int = 4, screen_rank: int = 12):  # fmt: skip
+        d = data.device
+        n, k = data.vertex_count, int(max_influences)
+        self.data, self.subspace = data, subspace
+        self.bone_count = int(bone_count)
+        self.screen_rank = int(screen_rank)
+        self.indices = wp.zeros((n, k), dtype=wp.int32, device=d)
+        self.weights = wp.zeros((n, k), dtype=wp.float64, device=d)
+        self._next_indices = wp.empty_like(self.indices)
+        self._next_weights = wp.empty_like(self.weights)
+        self.errors = wp.zeros(n, dtype=wp.float64, device=d)
+        self._total = wp.zeros(1, dtype=wp.float64, device=d)
+        self.extra = wp.full((n, max(int(extra_candidates), 1)), -1, dtype=wp.int32, device=d)
+        self.neighbour_weights = wp.zeros(max(data.adj.shape[0], 1), dtype=wp.float64, device=d)
+        self.gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
+        self._basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
+
+    def start_from_labels(self, labels: wp.array) -> None:
+        """Every vertex wholly on its cluster's bone (the clustering's answer)."""
+        n, k = self.indices.shape
+        idx = np.zeros((n, k), np.int32)
+        idx[:, 0] = labels.numpy()
+        w = np.zeros((n, k))
+        w[:, 0] = 1.0
+        self.indices.assign(idx)
+        self.weights.assign(w)
+
+    def start_from(self, indices: np.ndarray, weights: np.ndarray) -> None:
+        """Given sparse weights [N, K] as the starting point."""
+        self.indices.assign(np.ascontiguousarray(indices, dtype=np.int32))
+        self.weights.assign(np.ascontiguousarray(weights, dtype=np.float64))
+
+    def solve(self, transforms: wp.array, *, screen: bool, alive: wp.array | None = None) -> float:
+        """New weights for ``transforms`` [T, B]; returns the total squared fit error.
+
+        Args:
+            transforms: the bones' skinning transforms (normalised units).
+            screen: refresh ``extra`` with the best single-bone fits over all bones first.
+            alive: [B] int32, 0 for bones no vertex may use (pruned ones).
+        """
+        data, sub, b = self.data, self.subspace, self.bone_count
+        km.transform_gram(transforms, out=self.gram_q)
+        kss.bone_basis(sub.basis, transforms, b, out=self._basis)
+        if screen:
+            kss.screen_bones(sub.coeffs, data.rest, self._basis, self.gram_q, b, self.extra, rank=self.screen_rank,
+                             alive=alive)  # fmt: skip
+        kw.solve_weights(
+            data.frames, data.rest, transforms, self.gram_q, sub.coeffs, self._basis, data.traj_sq,
+            data.adj_offsets, data.adj, self.extra, self.indices, self.weights, self.neighbour_weights,
+            self._next_indices, self._next_weights, self.errors, rank=self.screen_rank, alive=alive,
+        )  # fmt: skip
+        self.indices, self._next_indices = self._next_indices, self.indices
+        self.weights, self._next_weights = self._next_weights, self.weights
+        wp.utils.array_sum(self.errors, out=self._total)
+        return float(self._total.numpy()[0])
