@@ -12,7 +12,7 @@ import warpskin
 from warpskin import cli, synthetic
 from warpskin.errors import InputError
 from warpskin.io.skinned import load_skinned
-from warpskin.io.usd import validation_errors, write_usd
+from warpskin.io import validation_errors, write_usd
 from warpskin.model import Decomposition, Skinning
 from warpskin.compression import reduce_weights, truncate
 

@@ -48,7 +48,7 @@ from warpskin import cli, synthetic
 from warpskin.animation import MeshAnimation
 from warpskin.errors import InputError, OutputError, SolveError, WarpskinError
 from warpskin.io import load_animation, load_skinned, write_animation, write_usd
-from warpskin.io.usd import validation_errors
+from warpskin.io import validation_errors
 from warpskin.model import Skinning
 from warpskin.resources import MemoryEstimate, check_memory
 from warpskin.ssdr.memory import estimate_decompose_memory

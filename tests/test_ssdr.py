@@ -18,7 +18,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from warpskin import synthetic
 from warpskin.errors import InputError
 from warpskin.io import load_animation, write_usd
-from warpskin.io.usd import validation_errors
+from warpskin.io import validation_errors
 from warpskin.metrics import reconstruction_error
 from warpskin.ssdr.clustering import cluster_bones
 from warpskin.problem import upload

@@ -1,6 +1,6 @@
 """What the solvers produce: skinning weights, bone transforms, a skeleton.
 
-Plain numpy data holders; :mod:`warpskin.io.usd` writes them as UsdSkel.
+Plain numpy data holders; :mod:`warpskin.io.usd_write` writes them as UsdSkel.
 
 Conventions (used everywhere in warpskin):
     * Matrices act on column vectors: ``p' = M @ [p; 1]``.

@@ -221,8 +221,7 @@ def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None,
 
     from .compression import check_compress, compress
     from .device import init_warp
-    from .io import load_skinned
-    from .io.twolayer import write_two_layer
+    from .io import load_skinned, write_two_layer
     from .model import Decomposition
 
     init_warp(job.device)
