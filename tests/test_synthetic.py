@@ -186,7 +186,7 @@ def test_articulated_exact_vertex_counts(vertex_count):
 def test_skinning_blocks_do_not_change_the_result(monkeypatch):
     """Cutting the work into small blocks (as for N = 1e6, T = 1000) gives the same frames."""
     anim, skin, _ = synthetic.articulated(1500, 7, 9, seed=2)
-    monkeypatch.setattr(synthetic, "_BLOCK", 1)  # the smallest blocks: 16 vertices
+    monkeypatch.setattr(synthetic.kinematics, "BLOCK", 1)  # the smallest blocks: 16 vertices
     again, _, _ = synthetic.articulated(1500, 7, 9, seed=2)
     np.testing.assert_allclose(again.frames, anim.frames, atol=SKIN_RTOL * anim.bbox_diagonal())
 
@@ -201,7 +201,7 @@ def test_skinning_helper_merges_repeated_bones():
     weights = rng.uniform(0.1, 1.0, size=(50, 3))
     weights /= weights.sum(axis=1, keepdims=True)
     expected = Skinning(rest, indices, weights, transforms).skin()
-    got = synthetic._skin_float32(rest, indices, weights, transforms)
+    got = synthetic.kinematics.skin_float32(rest, indices, weights, transforms)
     np.testing.assert_allclose(got, expected, atol=1e-5)
 
 

@@ -11,7 +11,6 @@ and the weight update needs ``Q[j, k] = sum_t M_tj^T M_tk``. All are float64.
 
 from __future__ import annotations
 
-from typing import Any
 
 import warp as wp
 
