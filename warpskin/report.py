@@ -98,7 +98,7 @@ class ReductionReport(Report):
 
 @dataclass(kw_only=True)
 class TwoLayerReport(Report):
-    """A two-layer compression's figures (:func:`warpskin.compress`); E_RMS is
+    """The two-layer model's figures (:func:`warpskin.compress`); E_RMS is
     against the input rig's own deformation.
 
     Attributes:

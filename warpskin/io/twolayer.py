@@ -52,7 +52,7 @@ DICT_ELEMENT_SIZE = f"{PREFIX}dictionaryElementSize"
 DICT_JOINTS = f"{PREFIX}dictionaryJointIndices"
 DICT_WEIGHTS = f"{PREFIX}dictionaryJointWeights"
 
-#: Integer report figures of a compression copied onto the SkelRoot as ``warpskin:<key>``
+#: Integer report figures of a two-layer fit copied onto the SkelRoot as ``warpskin:<key>``
 #: (besides :data:`warpskin.io.usd_write.REPORT_ATTRIBUTES`).
 TWO_LAYER_REPORT_ATTRIBUTES: tuple[str, ...] = ("virtual_bones", "card_two_layer", "card_weights")
 

@@ -340,7 +340,7 @@ class SkeletonSolver:
         self.fitter.update(self.transforms, sweeps, joints)
 
     def finish(self, anim: MeshAnimation) -> dict:
-        """Compact the live bones, order them parents first, and build the rig in world units."""
+        """Compact the live bones, order them parents first, and build the skeleton and skinning in world units."""
         data = self.data
         sq_sum, sq_max = skin_errors(data.frames, data.rest, self.indices, self.weights, self.transforms)
         order = tree_order(self.parents, self.alive_host)

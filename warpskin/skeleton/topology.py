@@ -4,7 +4,7 @@
   motion cost (Anguelov et al. 2004);
 * :func:`spanning_tree` - the minimum spanning tree of the joint costs, rooted
   at its centre; :func:`tree_order` - parents before children;
-* :func:`bone_length_change` - how far a rig's bones stretch over the animation.
+* :func:`bone_length_change` - how far a skeleton's bones stretch over the animation.
 """
 
 from __future__ import annotations
