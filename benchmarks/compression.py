@@ -220,9 +220,7 @@ def throughput(arrays: dict, device: str, min_seconds: float) -> dict:
     """Vertices x frames per second of dense, K-sparse and two-layer LBS on ``device``."""
     import warp as wp
 
-    from warpskin.compression import kernels_reduce
-from warpskin.compression import kernels_twolayer as k2
-from warpskin.kernels import common
+    from warpskin.kernels import common
 
     d = wp.get_device(device)
     n = arrays["rest"].shape[0]

@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
 
     anim = warpskin.load_animation(args.input)  # MeshAnimation: rest [N, 3], frames [T, N, 3]
     result = warpskin.decompose(anim, bones=args.bones, max_influences=4)
-    print(f"decompose: E_RMS {result.report['e_rms']:.4f} in {result.report['seconds']:.2f} s")
+    print(f"decompose: E_RMS {result.report.e_rms:.4f} in {result.report.seconds:.2f} s")
     path = warpskin.write_usd(result, args.out)
 
     print(format_info(stage_info(path)))  # what was written
