@@ -119,3 +119,26 @@ class TwoLayerReport(Report):
     card_weights: int
     input_max_influences: int
     reference: str = "the input rig's own deformation"
+
+
+@dataclass(kw_only=True)
+class RigReport(Report):
+    """Figures of a solve on a given rig (:mod:`warpskin.ssdr.given`, ``decompose
+    --skeleton-from`` / ``--weights-from``).
+
+    Attributes:
+        mode: ``"weights"`` (weights for given transforms), ``"transforms"``
+            (motion for given weights) or ``"rig"`` (some bones free or helpers added).
+        locked_bones: bones whose transforms were kept exactly.
+        helper_bones: free helper bones added to the given ones.
+        smoothness: omega of the weight smoothing (0 when the weights were given).
+        rig: the rig file the bones came from (set by :mod:`warpskin.rigs`).
+        joints_unchanged: the given joints' animation was copied, not re-solved.
+    """
+
+    mode: str
+    locked_bones: int
+    helper_bones: int
+    smoothness: float
+    rig: str | None = None
+    joints_unchanged: bool | None = None

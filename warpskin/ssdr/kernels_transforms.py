@@ -182,3 +182,21 @@ class JointConstraints:
             other=wp.array(other[order].astype(np.int32), dtype=wp.int32, device=device),
             weight=wp.array(lam[order].astype(np.float64), dtype=wp.float64, device=device),
         )
+
+
+@wp.kernel
+def _lock_bones(locked: wp.array(dtype=wp.int32), pair_mom: wp.array2d(dtype=wp.mat44d)):
+    j = wp.tid()
+    if locked[j] != 0:
+        pair_mom[j, j] = wp.mat44d()
+
+
+def lock_bones(pair_mom: wp.array, locked: wp.array) -> wp.array:
+    """Zero the self moment ``P[j, j]`` of every bone with ``locked[j] != 0``, in place.
+
+    :func:`update_transforms` then leaves those bones' transforms as they are
+    (their mass reads as zero) while the others still see them through the
+    cross moments ``P[k, j]``: a locked bone is an exact, fixed part of the fit.
+    """
+    wp.launch(_lock_bones, dim=locked.shape[0], inputs=[locked, pair_mom], device=pair_mom.device)
+    return pair_mom

@@ -61,8 +61,17 @@ class TransformFitter:
                 subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
             )
 
-    def update(self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None) -> None:
-        """Gauss-Seidel transform update from the last :meth:`moments` (columns [0, bone_count))."""
+    def update(
+        self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None,
+        locked: wp.array | None = None,
+    ) -> None:  # fmt: skip
+        """Gauss-Seidel transform update from the last :meth:`moments` (columns [0, bone_count)).
+
+        ``locked`` ([bone_count] int32, nonzero: locked) bones keep their transforms
+        exactly; the others are fitted around them.
+        """
+        if locked is not None:
+            kt.lock_bones(self._pair, locked)
         kt.update_transforms(
             self._frame, self._pair, self._counts, self._neighbours, transforms, sweeps=sweeps, joints=joints
         )
