@@ -54,6 +54,13 @@ class DecomposeJob:
         rest_frame: frame (0-based) used as the rest pose.
         fps: frame rate of a mesh sequence.
         device: ``"cpu"`` or ``"cuda:N"``.
+        skeleton_from: a UsdSkel RIG whose joints and motion are kept exactly; only
+            the weights are solved (see :mod:`warpskin.rigs`).
+        weights_from: a UsdSkel RIG whose skinned mesh (same vertices as the
+            input) and weights are kept; the joints' motion is solved.
+        add_bones: with ``skeleton_from``, this many free helper bones.
+        lock_joints: with ``skeleton_from``, fnmatch patterns of the only joints kept
+            fixed (the others are solved).
     """
 
     input: str
@@ -69,15 +76,22 @@ class DecomposeJob:
     rest_frame: int | None = None
     fps: float = 24.0
     device: str = "cpu"
+    skeleton_from: str | None = None
+    weights_from: str | None = None
+    add_bones: int = 0
+    lock_joints: tuple[str, ...] = ()
 
     def resolved(self) -> "DecomposeJob":
         """The job with the defaults that depend on other options filled in (iterations
         30, or 40 with a skeleton; 20 bones without one), checked."""
+        given = self.skeleton_from or self.weights_from
         job = replace(
             self,
             iterations=self.iterations if self.iterations is not None else (40 if self.skeleton else 30),
-            bones=self.bones if self.bones is not None or self.skeleton else 20,
+            bones=self.bones if self.bones is not None or self.skeleton or given else 20,
+            lock_joints=tuple(self.lock_joints or ()),
         )
+        _check_rig_options(job)
         if job.bones is not None:  # with a skeleton, None: chosen from the mesh once it is loaded
             _at_least("bones", job.bones, 1)
         _at_least("max_influences", job.max_influences, 1)
@@ -149,6 +163,11 @@ def decompose_file(
     start = time.perf_counter()
     job = job.resolved()
     out, report_path = _check_outputs(job.input, job.output, job.report)
+    rig = job.skeleton_from or job.weights_from
+    if rig:
+        from .io.atomic import check_output_path
+
+        check_output_path(job.output, inputs=(job.input, rig))  # OUT may not overwrite the RIG either
 
     from .device import init_warp
     from .io import load_animation, write_usd
@@ -163,6 +182,11 @@ def decompose_file(
         anim = load_animation(job.input, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps)
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
+    if job.skeleton_from or job.weights_from:
+        from .rigs import decompose_with_rig
+
+        report = decompose_with_rig(job, anim, out, callback=callback)
+        return _finish(report, job.input, out, report_path, start)
     if job.skeleton:
         from .skeleton import default_start_bones, extract_skeleton
 
@@ -245,6 +269,24 @@ def write_json(data: dict, path: str | Path) -> None:
 
     with atomic_output(path) as tmp:
         Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _check_rig_options(job: DecomposeJob) -> None:
+    """The RIG options' combinations (``decompose --skeleton-from`` / ``--weights-from``)."""
+    if job.skeleton_from and job.weights_from:
+        raise InputError("`skeleton_from` and `weights_from` cannot be used together")
+    given = "skeleton_from" if job.skeleton_from else "weights_from" if job.weights_from else None
+    if given and job.skeleton:
+        raise InputError(f"`skeleton` cannot be used with `{given}` (the rig gives the joints)")
+    if given and job.bones is not None:
+        raise InputError(f"`bones` cannot be used with `{given}` (the rig gives the joints; helpers: `add_bones`)")
+    if job.add_bones < 0:
+        raise InputError(f"`add_bones` must be 0 or more, got {job.add_bones}")
+    if (job.add_bones or job.lock_joints) and not job.skeleton_from:
+        raise InputError(f"`{'add_bones' if job.add_bones else 'lock_joints'}` needs `skeleton_from`")
+    for path in (job.skeleton_from, job.weights_from):
+        if path and not Path(path).is_file():
+            raise InputError(f"`{given}` is not a file", path)
 
 
 def _at_least(name: str, value: int, least: int) -> None:

@@ -35,6 +35,35 @@ def register(sub) -> None:
         help="extract a real joint hierarchy (Le & Deng 2014): joints with parents, rest positions, "
         "per-frame local rotations and translations, smooth weights; the joint count is found",
     )
+    rig = d.add_argument_group("existing rigs (UsdSkel RIG: a Skeleton with a SkelAnimation, flat or hierarchical)")
+    rig.add_argument(
+        "--skeleton-from",
+        metavar="RIG",
+        help="keep RIG's joints, hierarchy, bind/rest transforms and animation exactly (its animation must "
+        "cover the input's time codes); solve only the weights",
+    )
+    rig.add_argument(
+        "--weights-from",
+        metavar="RIG",
+        help="keep RIG's skinned mesh and weights exactly (same vertex count and order as the input); solve "
+        "the joints' motion for every frame (joint-local in RIG's hierarchy)",
+    )
+    rig.add_argument(
+        "--add-bones",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --skeleton-from: add N free helper bones (joints helper_00... under the RIG joint each "
+        "moves with most), solved with all the weights",
+    )
+    rig.add_argument(
+        "--lock-joints",
+        nargs="+",
+        default=(),
+        metavar="PATTERN",
+        help="with --skeleton-from: keep only the RIG joints whose name or path matches a pattern "
+        "(fnmatch: 'spine*', '*/hand_?') fixed; solve the others",
+    )
     d.add_argument("--max-influences", type=int, default=4, help="most bones per vertex K (default 4)")
     d.add_argument("--iterations", type=int, default=None, help="most solver rounds (default 30; 40 with --skeleton)")
     d.add_argument(
@@ -59,8 +88,10 @@ def run(args) -> int:
         input=args.input, output=args.output, report=args.report, bones=args.bones, skeleton=args.skeleton,
         max_influences=args.max_influences, iterations=args.iterations, tolerance=args.tolerance, seed=args.seed,
         mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device,
+        skeleton_from=args.skeleton_from, weights_from=args.weights_from, add_bones=args.add_bones,
+        lock_joints=tuple(args.lock_joints or ()),
     ).resolved()  # fmt: skip
-    progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "decompose")
+    progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "rig" if (job.skeleton_from or job.weights_from) else "decompose")
     try:
         report = decompose_file(job, callback=progress.update, quiet=not args.debug)
     finally:

@@ -35,7 +35,7 @@ def bake_points(path: str | os.PathLike, times=None, mesh: str | None = None) ->
     copy = Sdf.Layer.CreateAnonymous(".usda")
     copy.TransferContent(layer)
     stage = Usd.Stage.Open(copy)
-    prim = _skinned_mesh(stage, mesh, where)
+    prim = skinned_mesh(stage, mesh, where)
     if not UsdSkel.BakeSkinning(stage.Traverse()):
         raise InputError("UsdSkel could not skin the stage", where)
     points = UsdGeom.Mesh(prim).GetPointsAttr()
@@ -54,7 +54,7 @@ def bake_points(path: str | os.PathLike, times=None, mesh: str | None = None) ->
     return codes, np.stack(out)
 
 
-def _skinned_mesh(stage: Usd.Stage, mesh: str | None, where: str) -> Usd.Prim:
+def skinned_mesh(stage: Usd.Stage, mesh: str | None, where: str) -> Usd.Prim:
     if mesh is not None:
         prim = stage.GetPrimAtPath(mesh)
         if not prim or not prim.IsA(UsdGeom.Mesh):
@@ -105,7 +105,7 @@ def load_skinned(path: str | os.PathLike, mesh: str | None = None):
         stage = None
     if stage is None:
         raise InputError("cannot open the stage", where)
-    prim = _skinned_mesh(stage, mesh, where)
+    prim = skinned_mesh(stage, mesh, where)
     cache = UsdSkel.Cache()
     root = UsdSkel.Root.Find(prim)
     cache.Populate(root, Usd.PrimDefaultPredicate)
@@ -127,19 +127,7 @@ def load_skinned(path: str | os.PathLike, mesh: str | None = None):
     points = np.asarray(geom.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
     bind = np.array(skinning_query.GetGeomBindTransform(), dtype=np.float64)  # row convention
     rest = points @ bind[:3, :3] + bind[3, :3]
-    k = skinning_query.GetNumInfluencesPerComponent()
-    indices, weights = skinning_query.ComputeJointInfluences()
-    indices = np.asarray(indices, dtype=np.int32).reshape(-1, k)
-    weights = np.asarray(weights, dtype=np.float64).reshape(-1, k)
-    if indices.shape[0] == 1 and rest.shape[0] != 1:
-        # Constant interpolation: one set of influences for the whole mesh.
-        indices = np.repeat(indices, rest.shape[0], axis=0)
-        weights = np.repeat(weights, rest.shape[0], axis=0)
-    mapper = skinning_query.GetJointMapper()
-    if mapper and not mapper.IsIdentity():
-        indices = _remap(indices, mapper, len(skel_query.GetJointOrder()))
-    totals = weights.sum(axis=1, keepdims=True)
-    weights = np.where(totals > 0, weights / np.where(totals > 0, totals, 1.0), weights)
+    indices, weights = mesh_influences(skinning_query, skel_query, rest.shape[0])
 
     skel_prim = skel_query.GetSkeleton().GetPrim()
     xforms = UsdGeom.XformCache()
@@ -175,6 +163,27 @@ def load_skinned(path: str | os.PathLike, mesh: str | None = None):
         mesh_path=str(prim.GetPath()),
     )
     return Decomposition(anim, skinning, Skeleton(names, parents, bind_world), None)
+
+
+def mesh_influences(skinning_query, skel_query, vertex_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """A skinned mesh's influences as ``(indices, weights)`` [N, K] in the Skeleton's joint
+    order (the mesh's own ``skel:joints`` remapped), each row's weights scaled to sum to one;
+    a constant (one for the whole mesh) set of influences is repeated per vertex."""
+    k = skinning_query.GetNumInfluencesPerComponent()
+    indices, weights = skinning_query.ComputeJointInfluences()
+    indices = np.asarray(indices, dtype=np.int32).reshape(-1, k)
+    weights = np.asarray(weights, dtype=np.float64).reshape(-1, k)
+    if indices.shape[0] == 1 and vertex_count != 1:
+        # Constant interpolation: one set of influences for the whole mesh.
+        indices = np.repeat(indices, vertex_count, axis=0)
+        weights = np.repeat(weights, vertex_count, axis=0)
+    mapper = skinning_query.GetJointMapper()
+    if mapper and not mapper.IsIdentity():
+        indices = _remap(indices, mapper, len(skel_query.GetJointOrder()))
+    totals = weights.sum(axis=1, keepdims=True)
+    weights = np.where(totals > 0, weights / np.where(totals > 0, totals, 1.0), weights)
+
+    return indices, weights
 
 
 def _remap(indices: np.ndarray, mapper, joint_count: int) -> np.ndarray:
