@@ -105,7 +105,12 @@ class DecomposeJob:
     def solver_options(self) -> dict:
         """The options that decide the result (what a batch fingerprint records)."""
         skip = {"input", "output", "report", "device"}
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
+        options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
+        # The rig options only when used: fingerprints of jobs without a rig stay as they were.
+        for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ())):
+            if options[name] == unset:
+                del options[name]
+        return options
 
 
 @dataclass(frozen=True)
