@@ -6,6 +6,8 @@ Public API (imported lazily so that ``import warpskin`` stays light):
 * :func:`decompose` - SSDR: bones, transforms and K-sparse weights.
 * :func:`extract_skeleton` - a joint hierarchy with smooth weights (Le & Deng 2014).
 * :func:`write_usd` - a :class:`Decomposition` to a UsdSkel stage.
+* :func:`fit_weights`, :func:`fit_transforms`, :func:`fit_rig` - given rigs: weights for
+  given transforms, transforms for given weights (locked bones), locked bones plus helpers.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ _LAZY = {
     "load_two_layer": "warpskin.io.twolayer",
     "write_two_layer": "warpskin.io.twolayer",
     "batch": "warpskin.batching",
+    "fit_weights": "warpskin.ssdr.given",
+    "fit_transforms": "warpskin.ssdr.given",
+    "fit_rig": "warpskin.ssdr.given",
 }
 
 __all__ = ["InputError", "OutputError", "SolveError", "WarpskinError", *_LAZY]

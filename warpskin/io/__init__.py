@@ -11,6 +11,7 @@ The public face:
 * :func:`write_two_layer` / :func:`load_two_layer` - a compressed rig: UsdSkel plus its two-layer factors.
 * :func:`bake_points` - a UsdSkel asset's skinned points, by UsdSkel's own skinning.
 * :func:`load_skinned` - any UsdSkel-skinned asset as a Decomposition (weights, transforms, joints).
+* :func:`load_rig` / :func:`write_rig` - a given RIG read for an animation, and a result written on its joints.
 * :func:`has_animated_mesh` - whether a stage holds a mesh :func:`load_animation` can read.
 * :func:`validation_errors` - OpenUSD's own validators, run on a stage.
 * :func:`atomic_output` / :func:`check_output_path` - safe output files.
@@ -26,6 +27,7 @@ What lives where:
 * ``usd_common.py`` - Gf/numpy matrix conversion, Vt array builders, ``tf_message``.
 * ``usd_info.py`` - ``usd_stage_info``: a stage's figures for :mod:`warpskin.info`.
 * ``skinned.py`` - :func:`bake_points`, :func:`load_skinned`.
+* ``rigs.py`` - :func:`load_rig`, :func:`write_rig` (``decompose --skeleton-from`` / ``--weights-from``).
 * ``twolayer.py`` - :func:`write_two_layer`, :func:`load_two_layer`.
 * ``meshseq.py`` - :func:`load_mesh_sequence` (trimesh).
 * ``atomic.py`` - :func:`atomic_output`, :func:`check_output_path`.
@@ -49,6 +51,8 @@ _LAZY = {
     "load_skinned": "warpskin.io.skinned",
     "write_two_layer": "warpskin.io.twolayer",
     "load_two_layer": "warpskin.io.twolayer",
+    "load_rig": "warpskin.io.rigs",
+    "write_rig": "warpskin.io.rigs",
 }
 
 __all__ = ["load_animation", "atomic_output", "check_output_path", *_LAZY]
