@@ -364,7 +364,7 @@ def test_fingerprint_follows_content_and_options(samples, tmp_path):
     options = effective_options(OPTIONS)
     assert options == {
         "bones": 4, "max_influences": 2, "iterations": 3, "tolerance": 1e-3, "seed": 0,
-        "skeleton": False, "mesh": None, "rest_frame": None, "fps": 24.0,
+        "skeleton": False, "fixed_lengths": False, "mesh": None, "rest_frame": None, "fps": 24.0,
     }  # fmt: skip
     on_skeleton = effective_options({"skeleton": True})
     assert (on_skeleton["bones"], on_skeleton["iterations"]) == (None, 40)  # bones chosen from the mesh

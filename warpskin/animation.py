@@ -29,6 +29,8 @@ class MeshAnimation:
         name: a short name (used for prim names on output).
         source: where the animation was loaded from, for messages.
         mesh_path: the prim path of the mesh in the source stage, if any.
+        clips: the takes the frames are made of, in order, when several inputs
+            were joined (:func:`join_clips`); empty for one input.
     """
 
     rest: np.ndarray
@@ -43,6 +45,7 @@ class MeshAnimation:
     source: str = ""
     mesh_path: str = ""
     metadata: dict = field(default_factory=dict)
+    clips: list["Clip"] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.rest = np.ascontiguousarray(self.rest, dtype=np.float64)
@@ -115,6 +118,98 @@ class MeshAnimation:
         if self.bbox_diagonal() <= 0.0:
             raise InputError("the rest pose has zero extent (all points coincide)", where)
         return self
+
+
+@dataclass(frozen=True)
+class Clip:
+    """One take of a character among several joined into one animation.
+
+    Attributes:
+        name: a valid identifier, unique among the takes (the ``clip`` variant's name).
+        start, stop: its frames in the joined animation, ``frames[start:stop]``;
+            their time codes (the take's own timeline) are ``time_codes[start:stop]``.
+        source: the file it came from.
+    """
+
+    name: str
+    start: int
+    stop: int
+    source: str = ""
+
+
+#: Rest poses of two takes of one character agree within this fraction of the rest diagonal.
+REST_TOLERANCE = 1e-4
+
+
+def join_clips(takes: "list[MeshAnimation]", names: "list[str] | None" = None) -> MeshAnimation:
+    """Several takes of one character as one animation: the frames of all, one after the other.
+
+    The takes must share topology and rest pose (the first take's rest pose is
+    kept); each keeps its own time codes, recorded with its frame range in
+    :attr:`MeshAnimation.clips`. One set of weights fitted to the joined frames
+    serves every take.
+
+    Args:
+        takes: the animations, in order (at least one).
+        names: a name per take (made valid identifiers and unique); default
+            the takes' own names.
+
+    Raises:
+        InputError: different vertex counts, faces or rest poses.
+    """
+    if not takes:
+        raise InputError("no takes to join")
+    if len(takes) == 1 and not names:
+        return takes[0]
+    first = takes[0]
+    diagonal = first.bbox_diagonal()
+    for take in takes[1:]:
+        where = take.source or take.name
+        if take.vertex_count != first.vertex_count:
+            raise InputError(
+                f"the takes differ: {take.vertex_count} vertices here, {first.vertex_count} in "
+                f"{first.source or first.name}", where,
+            )  # fmt: skip
+        if not (np.array_equal(take.face_counts, first.face_counts)
+                and np.array_equal(take.face_indices, first.face_indices)):  # fmt: skip
+            raise InputError(f"the takes differ: the faces are not those of {first.source or first.name}", where)
+        gap = float(np.abs(take.rest - first.rest).max()) if take.vertex_count else 0.0
+        if gap > REST_TOLERANCE * max(diagonal, 1e-30):
+            raise InputError(
+                f"the takes differ: the rest pose is {gap:.3g} away from that of {first.source or first.name} "
+                f"(more than {REST_TOLERANCE:g} of its diagonal); give takes of one character", where,
+            )  # fmt: skip
+    labels = [identifier(n) for n in (names or [t.name for t in takes])]
+    seen: dict[str, int] = {}
+    unique = []
+    for label in labels:
+        count = seen.get(label, 0)
+        seen[label] = count + 1
+        unique.append(label if count == 0 else f"{label}_{count}")
+    clips, start = [], 0
+    for take, label in zip(takes, unique):
+        clips.append(Clip(label, start, start + take.frame_count, take.source))
+        start += take.frame_count
+    return MeshAnimation(
+        rest=first.rest, frames=np.concatenate([t.frames for t in takes]), face_counts=first.face_counts,
+        face_indices=first.face_indices, time_codes=np.concatenate([t.time_codes for t in takes]),
+        time_codes_per_second=first.time_codes_per_second, up_axis=first.up_axis,
+        meters_per_unit=first.meters_per_unit, name=first.name, source=first.source, mesh_path=first.mesh_path,
+        metadata=dict(first.metadata), clips=clips,
+    )  # fmt: skip
+
+
+def as_animation(anim: "MeshAnimation | list[MeshAnimation]") -> MeshAnimation:
+    """One animation, or several takes joined with :func:`join_clips` (what every solver takes)."""
+    if isinstance(anim, MeshAnimation):
+        return anim
+    return join_clips(list(anim))
+
+
+def identifier(text: str) -> str:
+    """A valid USD identifier from any text: other characters become ``_``, a leading digit gets ``_``."""
+    out = "".join(c if (c.isascii() and (c.isalnum() or c == "_")) else "_" for c in str(text)) or "clip"
+    return f"_{out}" if out[0].isdigit() else out
 
 
 def vertex_adjacency(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int):

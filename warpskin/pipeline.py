@@ -40,12 +40,15 @@ class DecomposeJob:
     """What :func:`decompose_file` does (the options of ``warpskin decompose``).
 
     Attributes:
-        input: an animated mesh: a USD stage, or a folder / glob of OBJ/PLY/OFF frames.
+        input: an animated mesh: a USD stage, or a folder / glob of OBJ/PLY/OFF
+            frames; or several, the takes of one character (one rig, a
+            ``clip`` variant per take, named after its file).
         output: the UsdSkel stage to write (``.usd``, ``.usda``, ``.usdc``).
         report: also write the report to this JSON file.
         bones: B (default 20); with ``skeleton`` the count to start from
             (default: chosen from the mesh size).
         skeleton: extract a joint hierarchy (Le & Deng 2014) instead of free bones.
+        fixed_lengths: with ``skeleton``, bones of constant length (only rotations below the root).
         max_influences: K, the most bones per vertex.
         iterations: most solver rounds (default 30; 40 with ``skeleton``).
         tolerance: stop when a round lowers the squared error by less than this fraction.
@@ -56,11 +59,12 @@ class DecomposeJob:
         device: ``"cpu"`` or ``"cuda:N"``.
     """
 
-    input: str
+    input: str | tuple[str, ...]
     output: str
     report: str | None = None
     bones: int | None = None
     skeleton: bool = False
+    fixed_lengths: bool = False
     max_influences: int = 4
     iterations: int | None = None
     tolerance: float = 1e-3
@@ -82,11 +86,17 @@ class DecomposeJob:
             _at_least("bones", job.bones, 1)
         _at_least("max_influences", job.max_influences, 1)
         _at_least("iterations", job.iterations, 1)
+        if job.fixed_lengths and not job.skeleton:
+            raise InputError("`fixed_lengths` needs `skeleton`: free bones have no joints to hold")
         if not job.tolerance >= 0.0:  # NaN fails too
             raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
         if not 0.0 < job.fps < math.inf:
             raise InputError(f"`fps` must be a positive number, got {job.fps}")
         return job
+
+    def inputs(self) -> tuple[str, ...]:
+        """The input files, one per take."""
+        return (self.input,) if isinstance(self.input, (str, Path)) else tuple(self.input)
 
     def solver_options(self) -> dict:
         """The options that decide the result (what a batch fingerprint records)."""
@@ -148,8 +158,10 @@ def decompose_file(
     """
     start = time.perf_counter()
     job = job.resolved()
-    out, report_path = _check_outputs(job.input, job.output, job.report)
+    sources = job.inputs()
+    out, report_path = _check_outputs(sources, job.output, job.report)
 
+    from .animation import join_clips
     from .device import init_warp
     from .io import load_animation, write_usd
     from .problem import check_problem
@@ -160,7 +172,8 @@ def decompose_file(
     # of meeting the OOM killer.
     cap = address_space_limit() if exclusive else contextlib.nullcontext()
     with silenced_stderr(exclusive and quiet), cap:
-        anim = load_animation(job.input, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps)
+        takes = [load_animation(s, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps) for s in sources]
+    anim = takes[0] if len(takes) == 1 else join_clips(takes, [clip_name(s) for s in sources])
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton:
@@ -168,14 +181,23 @@ def decompose_file(
 
         bones = job.bones if job.bones is not None else default_start_bones(anim.vertex_count)
         check_problem(anim, bones, job.max_influences)
-        result = extract_skeleton(anim, bones, **options)
+        result = extract_skeleton(anim, bones, fixed_lengths=job.fixed_lengths, **options)
     else:
         from .ssdr import decompose
 
         check_problem(anim, job.bones, job.max_influences)
         result = decompose(anim, job.bones, **options)
     write_usd(result, out)
-    return _finish(result.report, job.input, out, report_path, start)
+    report = result.report
+    if anim.clips:
+        report = replace(report, clips=[clip.name for clip in anim.clips])
+    return _finish(report, sources if len(sources) > 1 else sources[0], out, report_path, start)
+
+
+def clip_name(source: str) -> str:
+    """A take's name: its file's stem (a folder's name for a mesh sequence)."""
+    path = Path(str(source).rstrip("/\\") or source)
+    return path.name if path.is_dir() else path.stem
 
 
 def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
@@ -252,20 +274,22 @@ def _at_least(name: str, value: int, least: int) -> None:
         raise InputError(f"`{name}` must be at least {least}, got {value}")
 
 
-def _check_outputs(source: str, output: str, report: str | None) -> tuple[Path, Path | None]:
-    """Refuse bad OUT / report paths before any work (neither may be the input)."""
+def _check_outputs(source, output: str, report: str | None) -> tuple[Path, Path | None]:
+    """Refuse bad OUT / report paths before any work (neither may be an input)."""
     from .io.atomic import check_output_path
 
-    out = check_output_path(output, inputs=(source,))
+    sources = (source,) if isinstance(source, (str, Path)) else tuple(source)
+    out = check_output_path(output, inputs=sources)
     report_path = None
     if report:
-        report_path = check_output_path(report, inputs=(source, output), extensions=(".json",))
+        report_path = check_output_path(report, inputs=(*sources, output), extensions=(".json",))
     return out, report_path
 
 
-def _finish(report: Report, source: str, out: Path, report_path: Path | None, start: float) -> Report:
+def _finish(report: Report, source, out: Path, report_path: Path | None, start: float) -> Report:
     """The solver's report with the files and the job's seconds; written when asked."""
-    report = replace(report, input=str(source), output=str(out), solve_seconds=report.seconds,
+    source = str(source) if isinstance(source, (str, Path)) else [str(s) for s in source]
+    report = replace(report, input=source, output=str(out), solve_seconds=report.seconds,
                      seconds=time.perf_counter() - start)  # fmt: skip
     if report_path is not None:
         write_json(report.to_dict(), report_path)

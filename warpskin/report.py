@@ -30,6 +30,7 @@ class Report:
         upload_seconds, init_seconds, iterate_seconds: the phases of a decomposition.
         input, output, solve_seconds: set by :mod:`warpskin.pipeline` (the files,
             and the solver's own seconds when ``seconds`` is the command's).
+        clips: the takes' names, when several were fitted together.
     """
 
     e_rms: float
@@ -49,9 +50,10 @@ class Report:
     upload_seconds: float | None = None
     init_seconds: float | None = None
     iterate_seconds: float | None = None
-    input: str | None = None
+    input: str | list[str] | None = None
     output: str | None = None
     solve_seconds: float | None = None
+    clips: list[str] | None = None
 
     def to_dict(self) -> dict:
         """The figures as a JSON-ready dict; fields that were not set are left out."""
@@ -69,6 +71,7 @@ class SkeletonReport(Report):
         bone_length_change: largest change of a parent-child joint distance over
             the animation, as a fraction of the rest bounding-box diagonal.
         smoothness, joint_weight: the weights of the smoothness and joint terms.
+        fixed_lengths: whether the bones kept their lengths (joints held exactly).
     """
 
     joints: int
@@ -77,6 +80,7 @@ class SkeletonReport(Report):
     bone_length_change: float
     smoothness: float
     joint_weight: float
+    fixed_lengths: bool = False
 
 
 @dataclass(kw_only=True)

@@ -55,11 +55,11 @@ def input_sha256(source: str) -> str:
     return digest.hexdigest()
 
 
-def fingerprint(source: str, options: dict, device: str = "cpu") -> dict:
+def fingerprint(source, options: dict, device: str = "cpu") -> dict:
     """What an item's result depends on; ``sha256`` is the digest to compare.
 
     Args:
-        source: the input (file, folder or glob).
+        source: the input (file, folder or glob), or a sequence of them (takes).
         options: the effective decompose options: those of the resolved job,
             ``DecomposeJob(...).resolved().solver_options()``.
         device: ``"cpu"`` or a CUDA device; only its kind counts (any GPU gives the same result).
@@ -67,7 +67,8 @@ def fingerprint(source: str, options: dict, device: str = "cpu") -> dict:
     from .. import __version__
 
     record = {
-        "input_sha256": input_sha256(source),
+        "input_sha256": input_sha256(source) if isinstance(source, str)
+        else [input_sha256(s) for s in source],
         "options": {k: options[k] for k in sorted(options)},
         "device": "cuda" if str(device).startswith("cuda") else "cpu",
         "warpskin": __version__,

@@ -27,6 +27,9 @@ from ..io.load import USD_EXTENSIONS
 from ..io.meshseq import MESH_EXTENSIONS, natural_key
 from .summary import SUMMARY_STEM
 
+#: Between the takes of one character in a text or CSV manifest's input (JSON: a list).
+TAKE_SEPARATOR = ";"
+
 #: The decompose options an item may set, with their types (manifest columns/keys): the
 #: fields of :class:`~warpskin.pipeline.DecomposeJob` that decide the result.
 OPTION_TYPES: dict[str, type] = {
@@ -36,6 +39,7 @@ OPTION_TYPES: dict[str, type] = {
     "tolerance": float,
     "seed": int,
     "skeleton": bool,
+    "fixed_lengths": bool,
     "mesh": str,
     "rest_frame": int,
     "fps": float,
@@ -57,15 +61,20 @@ class BatchItem:
 
     Attributes:
         input: what ``warpskin decompose`` reads: a USD file, a folder or a glob
-            of OBJ/PLY/OFF frames (absolute, so that every worker finds it).
+            of OBJ/PLY/OFF frames (absolute, so that every worker finds it); or
+            a tuple of them, the takes of one character (one rig, a clip each).
         name: the output stem: OUTDIR/<name>.usda and OUTDIR/<name>.json.
         options: this item's own decompose options (keys of
             :data:`OPTION_TYPES`); they override the batch-wide ones.
     """
 
-    input: str
+    input: str | tuple[str, ...]
     name: str
     options: dict = field(default_factory=dict)
+
+    def sources(self) -> tuple[str, ...]:
+        """The input files, one per take."""
+        return (self.input,) if isinstance(self.input, str) else tuple(self.input)
 
 
 def collect_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike | BatchItem]) -> list[BatchItem]:
@@ -242,15 +251,18 @@ def read_manifest(path: str | os.PathLike) -> list[BatchItem]:
     for label, raw in entries:
         raw = dict(raw)
         source = raw.pop("input", None)
-        if not isinstance(source, str) or not source.strip():
+        # Several takes of one character: a JSON list, or paths joined by ';' in text and CSV.
+        takes = source if isinstance(source, list) else str(source or "").split(TAKE_SEPARATOR)
+        takes = [t.strip() for t in takes if isinstance(t, str) and t.strip()]
+        if not takes or (isinstance(source, list) and len(takes) != len(source)):
             raise InputError(f"{label}: no input", where)
         name = raw.pop("name", None)
         if name is not None and not isinstance(name, str):
             raise InputError(f"{label}: 'name' must be text", where)
         options = parse_options(raw, f"{label}", where)
-        source = os.path.expanduser(source.strip())
-        full = source if os.path.isabs(source) else str(base / source)
-        items.append(BatchItem(input=os.path.normpath(full), name=name or default_name(full), options=options))
+        full = [os.path.normpath(t if os.path.isabs(t) else str(base / t)) for t in map(os.path.expanduser, takes)]
+        paths = full[0] if len(full) == 1 else tuple(full)
+        items.append(BatchItem(input=paths, name=name or default_name(full[0]), options=options))
     if not items:
         raise InputError("the manifest lists no inputs", where)
     return items

@@ -54,6 +54,7 @@ def batch(
     tolerance: float | None = None,
     seed: int | None = None,
     skeleton: bool | None = None,
+    fixed_lengths: bool | None = None,
     mesh: str | None = None,
     rest_frame: int | None = None,
     fps: float | None = None,
@@ -81,7 +82,7 @@ def batch(
         device: ``"cpu"``, or ``"cuda"`` / ``"cuda:N"``: locally one worker per
             GPU (or the one card), each pinned to its card.
         gpus: with ``device="cuda"``: which cards (``[0, 2]``), default all.
-        bones, max_influences, iterations, tolerance, seed, skeleton, mesh,
+        bones, max_influences, iterations, tolerance, seed, skeleton, fixed_lengths, mesh,
             rest_frame, fps: ``warpskin decompose``'s options for every item
             (``None``: those of :class:`~warpskin.pipeline.DecomposeJob`); an
             item's manifest entry overrides them.
@@ -131,7 +132,7 @@ def batch(
     common = parse_options(
         {
             "bones": bones, "max_influences": max_influences, "iterations": iterations, "tolerance": tolerance,
-            "seed": seed, "skeleton": skeleton, "mesh": mesh, "rest_frame": rest_frame, "fps": fps,
+            "seed": seed, "skeleton": skeleton, "fixed_lengths": fixed_lengths, "mesh": mesh, "rest_frame": rest_frame, "fps": fps,
         }  # fmt: skip
     )
     items = collect_inputs(inputs)
@@ -231,9 +232,10 @@ def _prepare_outdir(out: Path, items: Sequence[BatchItem], fmt: str) -> Path:
         raise OutputError("the output folder is not writable", str(out))
     target = out.resolve()
     for item in items:
-        source = Path(item.input)
-        if not glob.has_magic(item.input) and target in (source.resolve(), source.resolve().parent):
-            raise InputError("the output folder holds inputs; choose another output folder", str(out))
+        for text in item.sources():
+            source = Path(text)
+            if not glob.has_magic(text) and target in (source.resolve(), source.resolve().parent):
+                raise InputError("the output folder holds inputs; choose another output folder", str(out))
     return out
 
 
@@ -299,7 +301,8 @@ def run_item(spec: dict) -> dict:
     try:
         device = str(spec.get("device", "cpu"))
         options = {k: v for k, v in spec.get("options", {}).items() if v is not None}
-        job = DecomposeJob(input=spec["input"], output=str(output), device=device, **options).resolved()
+        source = spec["input"] if isinstance(spec["input"], str) else tuple(spec["input"])
+        job = DecomposeJob(input=source, output=str(output), device=device, **options).resolved()
         mark = fingerprint(spec["input"], job.solver_options(), device)
         done = None if spec.get("force") else finished_report(output, report_path, mark["sha256"])
         if done is not None:

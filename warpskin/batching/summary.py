@@ -26,10 +26,12 @@ PENDING, DONE, SKIPPED, FAILED, INTERRUPTED = "pending", "done", "skipped", "fai
 _SUMMARY_EVERY_S = 1.0  # while items are skipped, rewrite the summary at most this often
 
 
-def row(source: str, name: str, output: Path) -> dict:
-    """A pending item's row: every column there, ``output`` the stage's file name."""
+def row(source, name: str, output: Path) -> dict:
+    """A pending item's row: every column there, ``output`` the stage's file name
+    (several takes' inputs as one text, joined by ``;``)."""
+    text = source if isinstance(source, str) else ";".join(source)
     return dict.fromkeys(SUMMARY_COLUMNS, None) | {
-        "input": source, "name": name, "status": PENDING, "error": "", "output": output.name,
+        "input": text, "name": name, "status": PENDING, "error": "", "output": output.name,
     }  # fmt: skip
 
 

@@ -53,6 +53,7 @@ def register(sub) -> None:
     g = b.add_argument_group("decompose options (for every item; a manifest's per-item values win)")
     g.add_argument("--bones", type=int, help="number of bones B (default 20; with --skeleton the count to start from)")
     g.add_argument("--skeleton", action="store_true", default=None, help="extract a joint hierarchy")
+    g.add_argument("--fixed-lengths", action="store_true", default=None, help="with --skeleton: bones of constant length")
     g.add_argument("--max-influences", type=int, help="most bones per vertex K (default 4)")
     g.add_argument("--iterations", type=int, help="most solver rounds (default 30; 40 with --skeleton)")
     g.add_argument("--tolerance", type=float, help="relative decrease that stops the solver (default 1e-3)")
@@ -109,6 +110,7 @@ def run(args) -> int:
             tolerance=args.tolerance,
             seed=args.seed,
             skeleton=args.skeleton,
+            fixed_lengths=args.fixed_lengths,
             mesh=args.mesh,
             rest_frame=args.rest_frame,
             fps=args.fps,

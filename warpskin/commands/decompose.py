@@ -20,7 +20,13 @@ def register(sub) -> None:
             "--bones 14 --report report.json"
         ),
     )
-    d.add_argument("input", help="animated mesh: .usd/.usda/.usdc/.usdz, or a folder / glob of .obj/.ply/.off frames")
+    d.add_argument(
+        "input",
+        nargs="+",
+        metavar="IN",
+        help="animated mesh: .usd/.usda/.usdc/.usdz, or a folder / glob of .obj/.ply/.off frames; several: the "
+        "takes of one character, fitted with one rig and written as a 'clip' variant per take (named after its file)",
+    )
     d.add_argument("-o", "--output", required=True, help="output stage (.usd, .usda or .usdc); written atomically")
     d.add_argument(
         "--bones",
@@ -34,6 +40,12 @@ def register(sub) -> None:
         action="store_true",
         help="extract a real joint hierarchy (Le & Deng 2014): joints with parents, rest positions, "
         "per-frame local rotations and translations, smooth weights; the joint count is found",
+    )
+    d.add_argument(
+        "--fixed-lengths",
+        action="store_true",
+        help="with --skeleton: bones of constant length; every joint below the root only rotates "
+        "(its local translation is the rest offset at every frame)",
     )
     d.add_argument("--max-influences", type=int, default=4, help="most bones per vertex K (default 4)")
     d.add_argument("--iterations", type=int, default=None, help="most solver rounds (default 30; 40 with --skeleton)")
@@ -56,7 +68,8 @@ def run(args) -> int:
     from ..pipeline import DecomposeJob, decompose_file
 
     job = DecomposeJob(
-        input=args.input, output=args.output, report=args.report, bones=args.bones, skeleton=args.skeleton,
+        input=args.input[0] if len(args.input) == 1 else tuple(args.input), output=args.output, report=args.report, bones=args.bones, skeleton=args.skeleton,
+        fixed_lengths=args.fixed_lengths,
         max_influences=args.max_influences, iterations=args.iterations, tolerance=args.tolerance, seed=args.seed,
         mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device,
     ).resolved()  # fmt: skip

@@ -14,13 +14,17 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 from ..errors import InputError
 
 
-def bake_points(path: str | os.PathLike, times=None, mesh: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def bake_points(
+    path: str | os.PathLike, times=None, mesh: str | None = None, clip: str | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Skinned mesh points computed by ``UsdSkel.BakeSkinning``.
 
     Args:
         path: a stage with a mesh bound to a Skeleton with a SkelAnimation.
         times: time codes to return (default: every time code BakeSkinning wrote).
         mesh: prim path of the skinned mesh; default: the only skinned mesh.
+        clip: the take to play, where the stage offers several (its ``clip``
+            variant set, see :mod:`warpskin.io.clips`); default: the selected one.
 
     Returns:
         (time codes [T], points [T, N, 3] float64), in world space.
@@ -35,6 +39,10 @@ def bake_points(path: str | os.PathLike, times=None, mesh: str | None = None) ->
     copy = Sdf.Layer.CreateAnonymous(".usda")
     copy.TransferContent(layer)
     stage = Usd.Stage.Open(copy)
+    if clip is not None:
+        from .clips import select_clip
+
+        select_clip(stage, clip)
     prim = _skinned_mesh(stage, mesh, where)
     if not UsdSkel.BakeSkinning(stage.Traverse()):
         raise InputError("UsdSkel could not skin the stage", where)

@@ -152,9 +152,13 @@ def author_skinned_stage(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
         ValueError: inconsistent shapes, joints not parents-first, or bone
             transforms that translate/rotate/scale cannot express.
     """
+    if result.animation.clips:
+        from .clips import author_clips  # several takes: one SkelAnimation each, a `clip` variant set
+
+        return author_clips(result)
     anim, skinning, skeleton = result.animation, result.skinning, result.skeleton
     indices = _check_decomposition(anim, skinning, skeleton)
-    translations, rotations, scales = _joint_animation(skinning, skeleton, anim.bbox_diagonal())
+    translations, rotations, scales = joint_animation(skinning, skeleton, anim.bbox_diagonal())
 
     stage = _new_stage(anim)
     root = UsdSkel.Root.Define(stage, f"/{_identifier(anim.name)}")
@@ -274,7 +278,7 @@ def _local_transforms(world: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return local
 
 
-def _joint_animation(
+def joint_animation(
     skinning: Skinning, skeleton: Skeleton, diagonal: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame joint-local translate/rotate/scale, checked to reproduce the model.

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from ..animation import MeshAnimation
+from ..animation import MeshAnimation, as_animation
 from ..device import init_warp
 from ..kernels.common import skin_errors
 from ..metrics import e_rms_from_sum, stats_from_sums
@@ -47,7 +47,7 @@ def default_start_bones(vertex_count: int) -> int:
 
 
 def extract_skeleton(
-    anim: MeshAnimation,
+    anim: MeshAnimation | list[MeshAnimation],
     bones: int | None = None,
     *,
     max_influences: int = 4,
@@ -61,6 +61,7 @@ def extract_skeleton(
     prune: float = 1e-2,
     merge_angle: float = 1.0,
     merge_tolerance: float = 0.05,
+    fixed_lengths: bool = False,
     transform_sweeps: int = 2,
     init_rounds: int = 10,
     screen_rank: int = 12,
@@ -69,7 +70,8 @@ def extract_skeleton(
     """A joint hierarchy, its per-frame motion and smooth K-sparse weights from the animation alone.
 
     Args:
-        anim: the animation (see :func:`warpskin.load_animation`).
+        anim: the animation (see :func:`warpskin.load_animation`), or a list of takes
+            of one character (as in :func:`warpskin.decompose`).
         bones: bones to start from (an upper bound: redundant ones are pruned);
             default :func:`default_start_bones`.
         max_influences: K, the most joints per vertex.
@@ -92,6 +94,9 @@ def extract_skeleton(
         merge_tolerance: also merge a bone when following its parent rigidly
             would cost its vertices less than this fraction of the current
             squared error (0: never).
+        fixed_lengths: bones of constant length: every child's joint is held
+            exactly where its parent takes it, so below the root the joints only
+            rotate (their local translations are the rest offsets at every frame).
         transform_sweeps, init_rounds, screen_rank: as in :func:`warpskin.decompose`.
         callback: ``callback(iteration, e_rms)`` after every round.
 
@@ -103,7 +108,7 @@ def extract_skeleton(
         rest bounding-box diagonal) and ``root``.
     """
     start = time.perf_counter()
-    anim.validate()
+    anim = as_animation(anim).validate()
     n = anim.vertex_count
     b0 = int(bones) if bones is not None else default_start_bones(n)
     check_problem(anim, b0, max_influences)
@@ -134,7 +139,7 @@ def extract_skeleton(
                     # The tree lost bones: rebuild it on the merged weights.
                     state.prune(prune)
                     topology_now = state.topology(joint_prior)
-                state.update_transforms(joint_weight, transform_sweeps)
+                state.update_transforms(joint_weight, transform_sweeps, fixed_lengths)
                 stable = topology is not None and np.array_equal(topology_now, topology)
                 topology = topology_now
             else:
@@ -152,7 +157,9 @@ def extract_skeleton(
         # The weights were solved last: fit the motion (and joints) to them once more.
         state.prune(None)
         state.topology(joint_prior)
-        state.update_transforms(joint_weight, transform_sweeps)
+        state.update_transforms(joint_weight, transform_sweeps, fixed_lengths)
+        if fixed_lengths:
+            state.hold_joints()
         result = state.finish(anim)
     sq_sum, sq_max = result.pop("errors")
     stats = stats_from_sums(sq_sum, float(np.sqrt(sq_max.max())), n, 1.0)
@@ -164,7 +171,8 @@ def extract_skeleton(
         iterations=rounds, tolerance=tolerance, seed=seed, device=str(dev),
         root=skeleton.joint_names[int(np.flatnonzero(skeleton.parents < 0)[0])],
         bone_length_change=bone_length_change(skinning, skeleton, anim.bbox_diagonal()),
-        smoothness=smoothness, joint_weight=joint_weight, seconds=time.perf_counter() - start,
+        smoothness=smoothness, joint_weight=joint_weight, fixed_lengths=fixed_lengths,
+        seconds=time.perf_counter() - start,
     )  # fmt: skip
     return Decomposition(anim, skinning, skeleton, report)
 
@@ -330,14 +338,30 @@ class SkeletonSolver:
         self.alive.assign(self.alive_host)
         return int(rigid.size)
 
-    def update_transforms(self, joint_weight: float, sweeps: int) -> None:
+    def update_transforms(self, joint_weight: float, sweeps: int, fixed_lengths: bool = False) -> None:
         alive = np.flatnonzero(self.alive_host)
         # lambda in vertices' worth: the average bone's mass (sum of w^2) times joint_weight.
         lam = joint_weight * float(self.mass[alive].mean())
         joints = JointConstraints.from_edges(
-            self.bone_count, self.parents, self.joint_pos, np.full(self.bone_count, lam), self.data.device
-        )
+            self.bone_count, self.parents, self.joint_pos, np.full(self.bone_count, lam), self.data.device,
+            fixed_lengths=fixed_lengths,
+        )  # fmt: skip
         self.fitter.update(self.transforms, sweeps, joints)
+
+    def hold_joints(self) -> None:
+        """Put every child's joint exactly where its parent takes it, parents first.
+
+        The Gauss-Seidel pass holds each child at its parent's transform of the
+        moment, which a later parent update moves; one pass down the tree makes
+        the constraint exact (only translations change: ``T_k = M_p o_k - R_k o_k``).
+        """
+        m = self.transforms.numpy()
+        oh = np.concatenate([self.joint_pos, np.ones((self.bone_count, 1))], axis=1)
+        for k in tree_order(self.parents, self.alive_host):
+            p = self.parents[k]
+            if p >= 0:
+                m[:, k, :3, 3] = (m[:, p] @ oh[k])[:, :3] - m[:, k, :3, :3] @ self.joint_pos[k]
+        self.transforms.assign(m)
 
     def finish(self, anim: MeshAnimation) -> dict:
         """Compact the live bones, order them parents first, and build the skeleton and skinning in world units."""

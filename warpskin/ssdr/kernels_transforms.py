@@ -63,6 +63,51 @@ def rigid_from_moments(x: wp.mat44d, pjj: wp.mat44d, previous: wp.mat44d, proxim
     )
 
 
+@wp.func
+def rigid_about_pivot(
+    x: wp.mat44d, pjj: wp.mat44d, o: wp.vec3d, p: wp.vec3d, previous: wp.mat44d, proximal: wp.float64
+) -> wp.mat44d:
+    """Best rigid transform that takes the rest point ``o`` exactly to ``p`` (a joint held
+    by its parent): only the rotation is fitted, ``T = p - R o``. Same moments as
+    :func:`rigid_from_moments`: ``H = sum_i w_i (q_i - w_i p)(v_i - o)^T``."""
+    s = pjj[3, 3]
+    x3 = wp.mat33d(
+        x[0, 0], x[0, 1], x[0, 2],
+        x[1, 0], x[1, 1], x[1, 2],
+        x[2, 0], x[2, 1], x[2, 2],
+    )
+    wq = wp.vec3d(x[0, 3], x[1, 3], x[2, 3])
+    wv = wp.vec3d(pjj[0, 3], pjj[1, 3], pjj[2, 3])
+    h = x3 - wp.outer(wq, o) - wp.outer(p, wv) + s * wp.outer(p, o)
+    r_prev = wp.mat33d(
+        previous[0, 0], previous[0, 1], previous[0, 2],
+        previous[1, 0], previous[1, 1], previous[1, 2],
+        previous[2, 0], previous[2, 1], previous[2, 2],
+    )
+    h = h + (proximal * s) * r_prev
+    u = wp.mat33d()
+    sigma = wp.vec3d()
+    v = wp.mat33d()
+    wp.svd3(h, u, sigma, v)
+    r = u * wp.transpose(v)
+    if wp.determinant(r) < wp.float64(0.0):
+        m = int(0)
+        if sigma[1] < sigma[m]:
+            m = 1
+        if sigma[2] < sigma[m]:
+            m = 2
+        for row in range(3):
+            u[row, m] = -u[row, m]
+        r = u * wp.transpose(v)
+    tr = p - r * o
+    return wp.mat44d(
+        r[0, 0], r[0, 1], r[0, 2], tr[0],
+        r[1, 0], r[1, 1], r[1, 2], tr[1],
+        r[2, 0], r[2, 1], r[2, 2], tr[2],
+        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0),
+    )
+
+
 @wp.kernel
 def _update_transforms(
     offset: int,
@@ -74,6 +119,8 @@ def _update_transforms(
     joint_points: wp.array(dtype=wp.vec3d),
     joint_other: wp.array(dtype=wp.int32),
     joint_weight: wp.array(dtype=wp.float64),
+    pivot_bone: wp.array(dtype=wp.int32),
+    pivot_point: wp.array(dtype=wp.vec3d),
     sweeps: int,
     proximal: wp.float64,
     min_mass: wp.float64,
@@ -99,7 +146,14 @@ def _update_transforms(
                     lam = joint_weight[e]
                     x = x + lam * wp.outer(wp.vec4d(target[0], target[1], target[2], wp.float64(0.0)), oh)
                     pjj = pjj + lam * wp.outer(oh, oh)
-                transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
+                held = pivot_bone[j]
+                if held >= 0:
+                    # Fixed lengths: the joint to the parent is where the parent takes it.
+                    o = pivot_point[j]
+                    p = wp.transform_point(transforms[t, held], o)
+                    transforms[t, j] = rigid_about_pivot(x, pjj, o, p, transforms[t, j], proximal)
+                else:
+                    transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
 
 
 def update_transforms(
@@ -124,7 +178,7 @@ def update_transforms(
         dim=transforms.shape[0],
         inputs=[
             frame_mom, pair_mom, neighbour_counts, neighbours,
-            joints.offsets, joints.points, joints.other, joints.weight,
+            joints.offsets, joints.points, joints.other, joints.weight, joints.pivot_bone, joints.pivot_point,
             sweeps, proximal, min_mass, transforms,
         ],
         device=transforms.device,
@@ -135,17 +189,21 @@ def update_transforms(
 
 @dataclass
 class JointConstraints:
-    """Per bone, the joints it shares with other bones (CSR by bone).
+    """Per bone, the joints it shares with other bones (CSR by bone), soft or held.
 
     Bone j's entries ``offsets[j]:offsets[j + 1]`` each hold a rest joint
     position ``points[e]``, the bone ``other[e]`` across that joint, and the
     constraint weight ``weight[e]`` (lambda, in units of vertex weight^2).
+    ``pivot_bone[j] >= 0`` holds bone j's joint ``pivot_point[j]`` exactly where
+    that bone (its parent) takes it: a bone of fixed length, only rotating.
     """
 
     offsets: wp.array
     points: wp.array
     other: wp.array
     weight: wp.array
+    pivot_bone: wp.array
+    pivot_point: wp.array
 
     @staticmethod
     def empty(bone_count: int, device) -> "JointConstraints":
@@ -154,18 +212,30 @@ class JointConstraints:
             points=wp.zeros(1, dtype=wp.vec3d, device=device),
             other=wp.zeros(1, dtype=wp.int32, device=device),
             weight=wp.zeros(1, dtype=wp.float64, device=device),
+            pivot_bone=wp.full(bone_count, -1, dtype=wp.int32, device=device),
+            pivot_point=wp.zeros(bone_count, dtype=wp.vec3d, device=device),
         )
 
     @staticmethod
-    def from_edges(bone_count: int, parents, positions, weights, device) -> "JointConstraints":
+    def from_edges(
+        bone_count: int, parents, positions, weights, device, *, fixed_lengths: bool = False
+    ) -> "JointConstraints":
         """Constraints of a tree: child k's joint ``positions[k]`` ties it to ``parents[k]`` (both ways).
 
         Args:
             parents: [B] parent bone per bone, -1 for roots.
             positions: [B, 3] rest position of each bone's joint to its parent.
             weights: [B] lambda of each joint.
+            fixed_lengths: also hold every child's joint exactly at its parent's
+                (the child only rotates about it).
         """
         parents = np.asarray(parents).reshape(-1)
+        pivot_bone = np.where(parents >= 0, parents, -1) if fixed_lengths else np.full(bone_count, -1)
+        pivot = dict(
+            pivot_bone=wp.array(pivot_bone.astype(np.int32), dtype=wp.int32, device=device),
+            pivot_point=wp.array(np.asarray(positions, dtype=np.float64).reshape(bone_count, 3), dtype=wp.vec3d,
+                                 device=device),
+        )  # fmt: skip
         child = np.flatnonzero(parents >= 0)
         owner = np.concatenate([child, parents[child]])
         other = np.concatenate([parents[child], child])
@@ -181,4 +251,5 @@ class JointConstraints:
             points=wp.array(points[order], dtype=wp.vec3d, device=device),
             other=wp.array(other[order].astype(np.int32), dtype=wp.int32, device=device),
             weight=wp.array(lam[order].astype(np.float64), dtype=wp.float64, device=device),
+            **pivot,
         )

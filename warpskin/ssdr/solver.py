@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from ..animation import MeshAnimation
+from ..animation import MeshAnimation, as_animation
 from ..device import init_warp
 from ..errors import SolveError
 from ..kernels.common import skin_errors
@@ -39,7 +39,8 @@ class SSDRSolver:
     :meth:`iterate`, :meth:`result`) or to time them.
 
     Args:
-        anim: the animation (see :func:`warpskin.load_animation`).
+        anim: the animation (see :func:`warpskin.load_animation`), or a list of
+            takes of one character (joined with :func:`warpskin.animation.join_clips`).
         bones: number of bones B (1 <= B <= vertex count).
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
@@ -60,7 +61,7 @@ class SSDRSolver:
         fast_init: bool | None = None,
         screen_rank: int = 12,
     ):
-        anim.validate()
+        anim = as_animation(anim).validate()
         check_problem(anim, bones, max_influences)
         if not 0 <= int(global_candidates) <= 8:
             raise ValueError(f"global_candidates must be in [0, 8], got {global_candidates}")
@@ -168,7 +169,7 @@ class SSDRSolver:
 
 
 def decompose(
-    anim: MeshAnimation,
+    anim: MeshAnimation | list[MeshAnimation],
     bones: int,
     *,
     max_influences: int = 4,
@@ -193,7 +194,10 @@ def decompose(
     ``bones`` bones.
 
     Args:
-        anim: the animation (see :func:`warpskin.load_animation`).
+        anim: the animation (see :func:`warpskin.load_animation`), or a list of
+            takes of one character: one rest pose, one set of weights fitted to
+            the frames of all, each take keeping its own bone motion and time
+            codes (``result.animation.clips``; written as a ``clip`` variant set).
         bones: number of bones B (1 <= B <= vertex count).
         max_influences: K, the most bones per vertex.
         iterations: most rounds of (transforms, weights).
