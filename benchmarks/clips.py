@@ -41,7 +41,7 @@ def joint_motion(path: Path) -> dict:
     parents = np.asarray(query.GetTopology().GetParentIndices())
     times = anim.GetJointTransformTimeSamples()
     local = np.stack([np.asarray(anim.ComputeJointLocalTransforms(t), dtype=float) for t in times])
-    world = np.stack([np.asarray(query.ComputeJointWorldTransforms(t), dtype=float) for t in times])
+    world = np.stack([np.asarray(query.ComputeJointSkelTransforms(t), dtype=float) for t in times])
     rest = np.asarray(skel.GetBindTransformsAttr().Get(), dtype=float)[:, 3, :3]
     extent = float(np.linalg.norm(np.ptp(rest, axis=0)))
     child = np.flatnonzero(parents >= 0)

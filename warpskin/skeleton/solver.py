@@ -41,6 +41,10 @@ from .kernels import rigidness_weights
 from .topology import bone_length_change, joint_solve, spanning_tree, tree_order
 
 
+#: Most rounds with held joints after the tree has settled (``fixed_lengths``).
+HOLD_ROUNDS = 20
+
+
 def default_start_bones(vertex_count: int) -> int:
     """Over-complete start when no count is given: enough for a full body, never more than N/8."""
     return int(max(2, min(60, vertex_count // 8)))
@@ -94,9 +98,11 @@ def extract_skeleton(
         merge_tolerance: also merge a bone when following its parent rigidly
             would cost its vertices less than this fraction of the current
             squared error (0: never).
-        fixed_lengths: bones of constant length: every child's joint is held
-            exactly where its parent takes it, so below the root the joints only
-            rotate (their local translations are the rest offsets at every frame).
+        fixed_lengths: bones of constant length: once the tree has settled with
+            soft joints, up to :data:`HOLD_ROUNDS` more rounds hold every child's
+            joint exactly where its parent takes it (each joint placed where its
+            bone's vertices fit best), so below the root the joints only rotate
+            (their local translations are the rest offsets at every frame).
         transform_sweeps, init_rounds, screen_rank: as in :func:`warpskin.decompose`.
         callback: ``callback(iteration, e_rms)`` after every round.
 
@@ -139,7 +145,7 @@ def extract_skeleton(
                     # The tree lost bones: rebuild it on the merged weights.
                     state.prune(prune)
                     topology_now = state.topology(joint_prior)
-                state.update_transforms(joint_weight, transform_sweeps, fixed_lengths)
+                state.update_transforms(joint_weight, transform_sweeps)
                 stable = topology is not None and np.array_equal(topology_now, topology)
                 topology = topology_now
             else:
@@ -154,9 +160,30 @@ def extract_skeleton(
             if stable and prev is not None and abs(prev - sq) <= tolerance * prev:
                 break
             prev = sq
+        if fixed_lengths:
+            # The tree found with soft joints, then held: rotations only below the root,
+            # weights re-fitted to the held motion.
+            prev = None
+            state.prune(None)
+            state.topology(joint_prior)  # the tree and its joints, fixed from here on
+            for _ in range(HOLD_ROUNDS):
+                state.prune(None)
+                state.place_held_joints()
+                state.update_transforms(joint_weight, transform_sweeps, fixed_lengths=True)
+                sq = state.update_weights()
+                e_rms = e_rms_from_sum(sq, n, data.frame_count)
+                history.append(e_rms)
+                clock.append(time.perf_counter() - loop_start)
+                rounds += 1
+                if callback is not None:
+                    callback(rounds, e_rms)
+                if prev is not None and abs(prev - sq) <= tolerance * prev:
+                    break
+                prev = sq
         # The weights were solved last: fit the motion (and joints) to them once more.
         state.prune(None)
-        state.topology(joint_prior)
+        if not fixed_lengths:
+            state.topology(joint_prior)
         state.update_transforms(joint_weight, transform_sweeps, fixed_lengths)
         if fixed_lengths:
             state.hold_joints()
@@ -347,6 +374,39 @@ class SkeletonSolver:
             fixed_lengths=fixed_lengths,
         )  # fmt: skip
         self.fitter.update(self.transforms, sweeps, joints)
+
+    def place_held_joints(self) -> None:
+        """Move each held joint to the pivot its own bone's vertices fit best.
+
+        With the joint held, child k's translation is ``T_tk = (R_tp - R_tk) o + T_tp``,
+        linear in the joint ``o``; its vertices' error is
+        ``s_k |T_tk - T*_tk|^2`` + const, ``T*_tk`` the free best translation for the
+        current rotation (from the moments). So ``o`` solves a 3x3 least squares over
+        the frames. Small dense algebra on the [T, B] moment tables (numpy).
+        """
+        frame = self.fitter.frame_mom.numpy()  # [T, B, 4, 4]: sum_i w_ij v'_ti [v_i; 1]^T
+        pair = self.pair  # [B, B, 4, 4]
+        m = self.transforms.numpy()
+        # The cross moment of each bone with the others' motion taken out: X_tk = Y_tk - sum_n M_tn P_nk.
+        others = np.einsum("tnab,nkbc->tkac", m, pair) - np.einsum("tkab,kkbc->tkac", m, pair)
+        x = frame - others
+        for k in np.flatnonzero((self.parents >= 0) & (self.alive_host > 0)):
+            p = self.parents[k]
+            s = pair[k, k, 3, 3]
+            if s <= 1e-12:
+                continue
+            rk, rp, tp = m[:, k, :3, :3], m[:, p, :3, :3], m[:, p, :3, 3]
+            best = x[:, k, :3, 3] / s - rk @ (pair[k, k, :3, 3] / s)  # T*_tk
+            a = rp - rk
+            lhs = np.einsum("tba,tbc->ac", a, a)
+            rhs = np.einsum("tba,tb->a", a, best - tp)
+            values, vectors = np.linalg.eigh(lhs)
+            keep = values > 1e-9 * max(values[-1], 1e-300)
+            # Directions the motion does not pin down (a hinge's axis) keep the current joint.
+            current = self.joint_pos[k]
+            coords = vectors.T @ (rhs - lhs @ current)
+            step = np.where(keep, coords / np.where(keep, values, 1.0), 0.0)
+            self.joint_pos[k] = current + vectors @ step
 
     def hold_joints(self) -> None:
         """Put every child's joint exactly where its parent takes it, parents first.

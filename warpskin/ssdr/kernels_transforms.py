@@ -121,6 +121,7 @@ def _update_transforms(
     joint_weight: wp.array(dtype=wp.float64),
     pivot_bone: wp.array(dtype=wp.int32),
     pivot_point: wp.array(dtype=wp.vec3d),
+    order: wp.array(dtype=wp.int32),
     sweeps: int,
     proximal: wp.float64,
     min_mass: wp.float64,
@@ -129,7 +130,8 @@ def _update_transforms(
     t = wp.tid() + offset
     bone_count = frame_mom.shape[1]
     for sweep in range(sweeps):
-        for j in range(bone_count):
+        for jj in range(bone_count):
+            j = order[jj]  # parents before children where joints are held
             pjj = pair_mom[j, j]
             if pjj[3, 3] > min_mass:
                 x = frame_mom[t, j]
@@ -179,7 +181,7 @@ def update_transforms(
         inputs=[
             frame_mom, pair_mom, neighbour_counts, neighbours,
             joints.offsets, joints.points, joints.other, joints.weight, joints.pivot_bone, joints.pivot_point,
-            sweeps, proximal, min_mass, transforms,
+            joints.order, sweeps, proximal, min_mass, transforms,
         ],
         device=transforms.device,
         min_chunk=1,  # a thread is a frame's whole Gauss-Seidel pass
@@ -196,6 +198,9 @@ class JointConstraints:
     constraint weight ``weight[e]`` (lambda, in units of vertex weight^2).
     ``pivot_bone[j] >= 0`` holds bone j's joint ``pivot_point[j]`` exactly where
     that bone (its parent) takes it: a bone of fixed length, only rotating.
+    ``order`` is the order of the Gauss-Seidel pass over the bones: parents
+    before children when joints are held, so a child pivots where its parent
+    has just moved.
     """
 
     offsets: wp.array
@@ -204,6 +209,7 @@ class JointConstraints:
     weight: wp.array
     pivot_bone: wp.array
     pivot_point: wp.array
+    order: wp.array
 
     @staticmethod
     def empty(bone_count: int, device) -> "JointConstraints":
@@ -214,6 +220,7 @@ class JointConstraints:
             weight=wp.zeros(1, dtype=wp.float64, device=device),
             pivot_bone=wp.full(bone_count, -1, dtype=wp.int32, device=device),
             pivot_point=wp.zeros(bone_count, dtype=wp.vec3d, device=device),
+            order=wp.array(np.arange(bone_count, dtype=np.int32), dtype=wp.int32, device=device),
         )
 
     @staticmethod
@@ -231,7 +238,9 @@ class JointConstraints:
         """
         parents = np.asarray(parents).reshape(-1)
         pivot_bone = np.where(parents >= 0, parents, -1) if fixed_lengths else np.full(bone_count, -1)
+        sweep_order = _parents_first(parents) if fixed_lengths else np.arange(bone_count)
         pivot = dict(
+            order=wp.array(sweep_order.astype(np.int32), dtype=wp.int32, device=device),
             pivot_bone=wp.array(pivot_bone.astype(np.int32), dtype=wp.int32, device=device),
             pivot_point=wp.array(np.asarray(positions, dtype=np.float64).reshape(bone_count, 3), dtype=wp.vec3d,
                                  device=device),
@@ -244,7 +253,7 @@ class JointConstraints:
         order = np.argsort(owner, kind="stable")
         counts = np.bincount(owner, minlength=bone_count)
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        if order.size == 0:
+        if owner.size == 0:
             return JointConstraints.empty(bone_count, device)
         return JointConstraints(
             offsets=wp.array(offsets, dtype=wp.int32, device=device),
@@ -253,3 +262,16 @@ class JointConstraints:
             weight=wp.array(lam[order].astype(np.float64), dtype=wp.float64, device=device),
             **pivot,
         )
+
+
+def _parents_first(parents: np.ndarray) -> np.ndarray:
+    """Every bone once, each after its parent (roots and their trees in index order)."""
+    children: dict[int, list[int]] = {}
+    for k, p in enumerate(parents):
+        children.setdefault(int(p), []).append(k)
+    order, stack = [], list(reversed(children.get(-1, [])))
+    while stack:
+        k = stack.pop()
+        order.append(k)
+        stack.extend(reversed(children.get(k, [])))
+    return np.array(order, dtype=np.int64)
