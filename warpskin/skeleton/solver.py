@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from ..animation import MeshAnimation
+from ..animation import MeshAnimation, as_animation
 from ..device import init_warp
 from ..kernels.common import skin_errors
 from ..metrics import e_rms_from_sum, stats_from_sums
@@ -41,13 +41,17 @@ from .kernels import rigidness_weights
 from .topology import bone_length_change, joint_solve, spanning_tree, tree_order
 
 
+#: Most rounds with held joints after the tree has settled (``fixed_lengths``).
+HOLD_ROUNDS = 20
+
+
 def default_start_bones(vertex_count: int) -> int:
     """Over-complete start when no count is given: enough for a full body, never more than N/8."""
     return int(max(2, min(60, vertex_count // 8)))
 
 
 def extract_skeleton(
-    anim: MeshAnimation,
+    anim: MeshAnimation | list[MeshAnimation],
     bones: int | None = None,
     *,
     max_influences: int = 4,
@@ -61,6 +65,7 @@ def extract_skeleton(
     prune: float = 1e-2,
     merge_angle: float = 1.0,
     merge_tolerance: float = 0.05,
+    fixed_lengths: bool = False,
     transform_sweeps: int = 2,
     init_rounds: int = 10,
     screen_rank: int = 12,
@@ -69,7 +74,8 @@ def extract_skeleton(
     """A joint hierarchy, its per-frame motion and smooth K-sparse weights from the animation alone.
 
     Args:
-        anim: the animation (see :func:`warpskin.load_animation`).
+        anim: the animation (see :func:`warpskin.load_animation`), or a list of takes
+            of one character (as in :func:`warpskin.decompose`).
         bones: bones to start from (an upper bound: redundant ones are pruned);
             default :func:`default_start_bones`.
         max_influences: K, the most joints per vertex.
@@ -92,6 +98,11 @@ def extract_skeleton(
         merge_tolerance: also merge a bone when following its parent rigidly
             would cost its vertices less than this fraction of the current
             squared error (0: never).
+        fixed_lengths: bones of constant length: once the tree has settled with
+            soft joints, up to :data:`HOLD_ROUNDS` more rounds hold every child's
+            joint exactly where its parent takes it (each joint placed where its
+            bone's vertices fit best), so below the root the joints only rotate
+            (their local translations are the rest offsets at every frame).
         transform_sweeps, init_rounds, screen_rank: as in :func:`warpskin.decompose`.
         callback: ``callback(iteration, e_rms)`` after every round.
 
@@ -103,7 +114,7 @@ def extract_skeleton(
         rest bounding-box diagonal) and ``root``.
     """
     start = time.perf_counter()
-    anim.validate()
+    anim = as_animation(anim).validate()
     n = anim.vertex_count
     b0 = int(bones) if bones is not None else default_start_bones(n)
     check_problem(anim, b0, max_influences)
@@ -149,10 +160,33 @@ def extract_skeleton(
             if stable and prev is not None and abs(prev - sq) <= tolerance * prev:
                 break
             prev = sq
+        if fixed_lengths:
+            # The tree found with soft joints, then held: rotations only below the root,
+            # weights re-fitted to the held motion.
+            prev = None
+            state.prune(None)
+            state.topology(joint_prior)  # the tree and its joints, fixed from here on
+            for _ in range(HOLD_ROUNDS):
+                state.prune(None)
+                state.place_held_joints()
+                state.update_transforms(joint_weight, transform_sweeps, fixed_lengths=True)
+                sq = state.update_weights()
+                e_rms = e_rms_from_sum(sq, n, data.frame_count)
+                history.append(e_rms)
+                clock.append(time.perf_counter() - loop_start)
+                rounds += 1
+                if callback is not None:
+                    callback(rounds, e_rms)
+                if prev is not None and abs(prev - sq) <= tolerance * prev:
+                    break
+                prev = sq
         # The weights were solved last: fit the motion (and joints) to them once more.
         state.prune(None)
-        state.topology(joint_prior)
-        state.update_transforms(joint_weight, transform_sweeps)
+        if not fixed_lengths:
+            state.topology(joint_prior)
+        state.update_transforms(joint_weight, transform_sweeps, fixed_lengths)
+        if fixed_lengths:
+            state.hold_joints()
         result = state.finish(anim)
     sq_sum, sq_max = result.pop("errors")
     stats = stats_from_sums(sq_sum, float(np.sqrt(sq_max.max())), n, 1.0)
@@ -164,7 +198,8 @@ def extract_skeleton(
         iterations=rounds, tolerance=tolerance, seed=seed, device=str(dev),
         root=skeleton.joint_names[int(np.flatnonzero(skeleton.parents < 0)[0])],
         bone_length_change=bone_length_change(skinning, skeleton, anim.bbox_diagonal()),
-        smoothness=smoothness, joint_weight=joint_weight, seconds=time.perf_counter() - start,
+        smoothness=smoothness, joint_weight=joint_weight, fixed_lengths=fixed_lengths,
+        seconds=time.perf_counter() - start,
     )  # fmt: skip
     return Decomposition(anim, skinning, skeleton, report)
 
@@ -330,14 +365,63 @@ class SkeletonSolver:
         self.alive.assign(self.alive_host)
         return int(rigid.size)
 
-    def update_transforms(self, joint_weight: float, sweeps: int) -> None:
+    def update_transforms(self, joint_weight: float, sweeps: int, fixed_lengths: bool = False) -> None:
         alive = np.flatnonzero(self.alive_host)
         # lambda in vertices' worth: the average bone's mass (sum of w^2) times joint_weight.
         lam = joint_weight * float(self.mass[alive].mean())
         joints = JointConstraints.from_edges(
-            self.bone_count, self.parents, self.joint_pos, np.full(self.bone_count, lam), self.data.device
-        )
+            self.bone_count, self.parents, self.joint_pos, np.full(self.bone_count, lam), self.data.device,
+            fixed_lengths=fixed_lengths,
+        )  # fmt: skip
         self.fitter.update(self.transforms, sweeps, joints)
+
+    def place_held_joints(self) -> None:
+        """Move each held joint to the pivot its own bone's vertices fit best.
+
+        With the joint held, child k's translation is ``T_tk = (R_tp - R_tk) o + T_tp``,
+        linear in the joint ``o``; its vertices' error is
+        ``s_k |T_tk - T*_tk|^2`` + const, ``T*_tk`` the free best translation for the
+        current rotation (from the moments). So ``o`` solves a 3x3 least squares over
+        the frames. Small dense algebra on the [T, B] moment tables (numpy).
+        """
+        frame = self.fitter.frame_mom.numpy()  # [T, B, 4, 4]: sum_i w_ij v'_ti [v_i; 1]^T
+        pair = self.pair  # [B, B, 4, 4]
+        m = self.transforms.numpy()
+        # The cross moment of each bone with the others' motion taken out: X_tk = Y_tk - sum_n M_tn P_nk.
+        others = np.einsum("tnab,nkbc->tkac", m, pair) - np.einsum("tkab,kkbc->tkac", m, pair)
+        x = frame - others
+        for k in np.flatnonzero((self.parents >= 0) & (self.alive_host > 0)):
+            p = self.parents[k]
+            s = pair[k, k, 3, 3]
+            if s <= 1e-12:
+                continue
+            rk, rp, tp = m[:, k, :3, :3], m[:, p, :3, :3], m[:, p, :3, 3]
+            best = x[:, k, :3, 3] / s - rk @ (pair[k, k, :3, 3] / s)  # T*_tk
+            a = rp - rk
+            lhs = np.einsum("tba,tbc->ac", a, a)
+            rhs = np.einsum("tba,tb->a", a, best - tp)
+            values, vectors = np.linalg.eigh(lhs)
+            keep = values > 1e-9 * max(values[-1], 1e-300)
+            # Directions the motion does not pin down (a hinge's axis) keep the current joint.
+            current = self.joint_pos[k]
+            coords = vectors.T @ (rhs - lhs @ current)
+            step = np.where(keep, coords / np.where(keep, values, 1.0), 0.0)
+            self.joint_pos[k] = current + vectors @ step
+
+    def hold_joints(self) -> None:
+        """Put every child's joint exactly where its parent takes it, parents first.
+
+        The Gauss-Seidel pass holds each child at its parent's transform of the
+        moment, which a later parent update moves; one pass down the tree makes
+        the constraint exact (only translations change: ``T_k = M_p o_k - R_k o_k``).
+        """
+        m = self.transforms.numpy()
+        oh = np.concatenate([self.joint_pos, np.ones((self.bone_count, 1))], axis=1)
+        for k in tree_order(self.parents, self.alive_host):
+            p = self.parents[k]
+            if p >= 0:
+                m[:, k, :3, 3] = (m[:, p] @ oh[k])[:, :3] - m[:, k, :3, :3] @ self.joint_pos[k]
+        self.transforms.assign(m)
 
     def finish(self, anim: MeshAnimation) -> dict:
         """Compact the live bones, order them parents first, and build the skeleton and skinning in world units."""
