@@ -141,3 +141,24 @@ def test_a_batch_manifest_groups_takes(tube, tmp_path):
     assert result.ok, result.rows
     assert result.rows[0]["input"] == f"{folder / 'walk.usda'};{folder / 'run.usda'}"
     assert clip_names(Usd.Stage.Open(str(tmp_path / "out" / "hero.usda"))) == ["walk", "run"]
+
+
+def test_takes_on_an_existing_rig(tmp_path):
+    # New takes for a skinned character: its weights kept, each take's motion solved (--weights-from),
+    # or its skeleton and animation kept, the weights solved over both takes (--skeleton-from).
+    from warpskin.model import Decomposition
+
+    anim, truth, skeleton = synthetic.creature(seed=0)
+    rig = warpskin.write_usd(Decomposition(anim, truth, skeleton), tmp_path / "rig.usda")
+    walk, run = takes(anim, 20)
+    run = replace(run, time_codes=run.time_codes + 20)  # the rig's animation covers 0..39
+    a, b = write_animation(walk, tmp_path / "walk.usda"), write_animation(run, tmp_path / "run.usda")
+    for flag in ("--weights-from", "--skeleton-from"):
+        out = tmp_path / f"{flag[2:]}.usda"
+        assert cli.main(["decompose", str(a), str(b), "-o", str(out), flag, str(rig), "--quiet"]) == 0
+        assert validation_errors(out) == []
+        assert clip_names(Usd.Stage.Open(str(out))) == ["walk", "run"]
+        for name, take in (("walk", walk), ("run", run)):
+            codes, points = bake_points(out, clip=name)
+            np.testing.assert_array_equal(codes, take.time_codes)
+            assert reconstruction_error(take.frames, points, anim.bbox_diagonal()).e_rms < 0.05, (flag, name)

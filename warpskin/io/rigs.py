@@ -191,16 +191,22 @@ def write_rig(result: Decomposition, path: str | os.PathLike, rig: GivenRig, *, 
     tokens = Vt.TokenArray([*(str(t) for t in rig.joint_tokens), *helper_tokens])
     root = stage.GetDefaultPrim()
     skel = UsdSkel.Skeleton(root.GetChild("Skeleton"))
-    animation = UsdSkel.Animation(skel.GetPrim().GetChild("Animation"))
     skel.GetJointsAttr().Set(tokens)
-    animation.GetJointsAttr().Set(tokens)
+    codes = result.animation.time_codes
+    clips = result.animation.clips
+    # One SkelAnimation, or one per take (io/clips.py), each over its own frames.
+    animations = [(skel.GetPrim().GetChild(c.name), c.start, c.stop) for c in clips] or [
+        (skel.GetPrim().GetChild("Animation"), 0, codes.size)]
+    for prim, first, stop in animations:
+        animation = UsdSkel.Animation(prim)
+        animation.GetJointsAttr().Set(tokens)
+        _copy_motion(animation, rig, codes[first:stop], np.asarray(kept, bool), first)
     bind = list(rig.bind_raw) + list(skel.GetBindTransformsAttr().Get())[b:]
     skel.GetBindTransformsAttr().Set(Vt.Matrix4dArray(bind))
     if rig.rest_raw is not None:
         rest = list(rig.rest_raw) + list(skel.GetRestTransformsAttr().Get())[b:]
         skel.GetRestTransformsAttr().Set(Vt.Matrix4dArray(rest))
-    _copy_motion(animation, rig, result.animation.time_codes, np.asarray(kept, bool))
-    _place_skeleton(skel, rig.to_world, result.animation.time_codes)
+    _place_skeleton(skel, rig.to_world, codes)
 
     mesh = UsdGeom.Mesh(mesh_prim)
     binding = UsdSkel.BindingAPI(mesh_prim)
@@ -218,7 +224,8 @@ def write_rig(result: Decomposition, path: str | os.PathLike, rig: GivenRig, *, 
             mesh.GetPointsAttr().Set(vec3f(mesh_points))
             mesh.GetExtentAttr().Set(extent(mesh_points))
         binding.GetGeomBindTransformAttr().Set(Gf.Matrix4d(np.linalg.inv(bind_at).T.tolist()))
-    _world_extent(root, result, rig.to_world)
+    if not clips:  # takes share time codes: author_clips wrote one box around them all
+        _world_extent(root, result, rig.to_world)
     export_stage(stage, out)
     return out
 
@@ -331,8 +338,9 @@ def _read_mesh(prim, cache, skel_query, parameter, where) -> RigMesh:
 # ------------------------------------------------------------------- writing
 
 
-def _copy_motion(animation, rig: GivenRig, codes, kept: np.ndarray) -> None:
-    """RIG's own values for the kept joints, at every time code, over the solved ones."""
+def _copy_motion(animation, rig: GivenRig, codes, kept: np.ndarray, first: int = 0) -> None:
+    """RIG's own values for the kept joints, at every time code, over the solved ones
+    (``first``: the index in RIG's values of the frame at ``codes[0]``)."""
     if rig.translations is None or not kept.any():
         return
     position = {t: i for i, t in enumerate(rig.animation_joints)}
@@ -348,7 +356,7 @@ def _copy_motion(animation, rig: GivenRig, codes, kept: np.ndarray) -> None:
         code = Usd.TimeCode(float(t))
         for attr, (vt, values, dtype) in zip(attrs, kinds):
             current = np.array(attr.Get(code), dtype=dtype)
-            current[ours] = values[f][theirs]
+            current[ours] = values[first + f][theirs]
             attr.Set(vt.FromNumpy(np.ascontiguousarray(current)), code)
 
 
