@@ -10,10 +10,19 @@ For each sequence and bone count, in one run on one machine:
   context, loading the compiled kernels), as in a batch of many files.
 * Dem Bones: ``py_dem_bones`` in a subprocess; the time is its compute alone
   (the call to ``solve_skinning``), E_RMS from its weights and transforms.
+  It runs with its own defaults (read back from the solver and recorded:
+  weightsSmooth 1e-4, transAffine 10, 5 transform sweeps and 3 weight passes
+  per iteration, 10 init rounds); ``--dembones-smooth-off`` adds rows with
+  weightsSmooth 0, so that the error comparison is like for like (warpskin
+  runs no regulariser: 2 transform sweeps and 1 exact weight solve per round).
 
 Both with the same bone count, K influences and iteration count; peak memory
-is each subprocess's maximum resident set. Writes ``results.json``,
-``results.md`` and PNG plots into ``--out``.
+is each subprocess's maximum resident set. Besides the totals, each row has
+the time to quality: Dem Bones' time to its plateau (the first iteration
+within 1% of its final error), warpskin's time to reach Dem Bones' final
+error (upload and initialisation included; for the command, everything but
+the rounds after that point), and the bones each really used (any weight).
+Writes ``results.json``, ``results.md`` and PNG plots into ``--out``.
 
     pip install -e .[bench]
     python benchmarks/compare.py --sets horse_gallop samba --bones 30
@@ -38,6 +47,35 @@ HERE = Path(__file__).resolve().parent
 DATA = HERE.parents[1] / "shared" / "data"
 SETS = ("horse_gallop", "samba", "dembones_bone")
 BONES = (10, 20, 30, 50, 100)
+#: Dem Bones' settings recorded with its results (its defaults unless a row says otherwise).
+SETTINGS = ("weightsSmooth", "weightsSmoothStep", "transAffine", "transAffineNorm", "nTransIters", "nWeightsIters",
+            "nInitIters")  # fmt: skip
+#: Dem Bones' plateau: the first iteration within this fraction of its final error.
+PLATEAU = 0.01
+
+
+def time_to_quality(row: dict, peer: str = "dembones") -> dict:
+    """Dem Bones' seconds to its plateau, warpskin's to Dem Bones' final error (solve and command)."""
+    w, d = row["warpskin"], row.get(peer, {})
+    if "history" not in d or "history" not in w:
+        return {}
+    final = d["e_rms"]
+    clock = d["history_seconds"]
+    # The curve comes from one-iteration compute() calls, which each pay some set-up again: it gives
+    # the shape, the one full solve the time (its seconds in proportion).
+    plateau = next(s for e, s in zip(d["history"], clock) if e <= (1 + PLATEAU) * d["history"][-1])
+    plateau = d["seconds"] * plateau / clock[-1]
+    out = {"peer_plateau_seconds": plateau, "peer_final_e_rms": final}
+    # warpskin's loop history is in its own normalised units, the same E_RMS as the file's (to 1e-4).
+    hit = next((i for i, e in enumerate(w["history"]) if e <= final), None)
+    if hit is not None:
+        reached = w["history_seconds"][hit]
+        out["warpskin_rounds_to_peer"] = hit + 1
+        out["warpskin_solve_to_peer"] = w["fixed_seconds"] + reached
+        out["warpskin_command_to_peer"] = w["seconds"] - (w["iterate_seconds"] - reached)
+        out["ratio_solve"] = plateau / out["warpskin_solve_to_peer"]
+        out["ratio_command"] = plateau / out["warpskin_command_to_peer"]
+    return out
 
 
 def machine() -> str:
@@ -91,13 +129,17 @@ def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, w
     if rc != 0:
         return {"error": f"exit {rc}"}
     rep = json.loads(report.read_text())
-    from warpskin.io import bake_points, load_animation
+    from warpskin.io import bake_points, load_animation, load_skinned
     from warpskin.metrics import reconstruction_error
 
     anim = load_animation(path)
     _, baked = bake_points(out, anim.time_codes)
     stats = reconstruction_error(anim.frames, baked, anim.bbox_diagonal())
+    written = load_skinned(out).skinning
     return {
+        "bones_used": int(np.unique(written.indices[written.weights > 0]).size),
+        "fixed_seconds": rep.get("upload_seconds", 0.0) + rep.get("init_seconds", 0.0),
+        "iterate_seconds": rep.get("iterate_seconds"),
         "seconds": wall,
         "solve_seconds": rep.get("solve_seconds", rep["seconds"]),
         "e_rms": stats.e_rms,
@@ -111,8 +153,9 @@ def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, w
     }
 
 
-def run_dembones(path: Path, bones: int, k: int, iterations: int) -> dict:
-    return _run_worker("dembones", path, bones, k, iterations)
+def run_dembones(path: Path, bones: int, k: int, iterations: int, smooth: float | None = None) -> dict:
+    extra = [] if smooth is None else [smooth]
+    return _run_worker("dembones", path, bones, k, iterations, *extra)
 
 
 def run_warm(path: Path, bones: int, k: int, iterations: int, device: str) -> dict:
@@ -154,8 +197,16 @@ def worker(argv: list[str]) -> None:
     faces = np.split(anim.face_indices, np.cumsum(counts)[:-1])
     rest = anim.rest.astype(np.float64)
     frames = anim.frames.astype(np.float64)
+    smooth = float(argv[5]) if len(argv) > 5 else None
+
+    def configured(solver):
+        if smooth is not None:
+            solver.weightsSmooth = smooth
+        return solver
+
     # Per-iteration curve: the same solver run one iteration at a time.
-    solver = portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1)
+    solver = configured(portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1))
+    settings = {name: getattr(solver, name) for name in SETTINGS}
     # The clock counts compute() only: reading the result back and measuring
     # the error between iterations is the benchmark's cost, not Dem Bones'.
     curve, clock, elapsed = [], [], 0.0
@@ -166,13 +217,17 @@ def worker(argv: list[str]) -> None:
         clock.append(elapsed)
         r = portable._read_skinning_result(solver)
         curve.append(_erms(anim, rest, frames, r))
+    full = configured(portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k,
+                                                iterations=iterations))  # fmt: skip
     start = time.perf_counter()
-    result = pdb.solve_skinning(rest, frames, bones, faces=faces, max_influences=k, iterations=iterations)
+    result = pdb.solve_skinning(rest, frames, bones, faces=faces, max_influences=k, iterations=iterations,
+                                solver=full)  # fmt: skip
     seconds = time.perf_counter() - start
     e = _erms(anim, rest, frames, result, full=True)
     print(json.dumps({
-        "seconds": seconds, "e_rms": e[0], "max_error": e[1], "bones_used": int(result.weights.shape[0]),
-        "history": curve, "history_seconds": clock, "peak_mib": _peak_mib(),
+        "seconds": seconds, "e_rms": e[0], "max_error": e[1],
+        "bones_used": int((np.abs(result.weights) > 0).any(axis=1).sum()),
+        "history": curve, "history_seconds": clock, "peak_mib": _peak_mib(), "settings": settings,
     }))
 
 
@@ -192,31 +247,47 @@ def _erms(anim, rest, frames, result, full=False):
     return (stats.e_rms, stats.max_error) if full else stats.e_rms
 
 
+PEERS = (("dembones", "Dem Bones (its defaults)"), ("dembones_smooth_off", "Dem Bones, weightsSmooth 0"))
+
+
 def table(rows: list[dict], title: str) -> str:
+    """Totals per row and peer, then the time to quality."""
     lines = [
         f"### {title}",
         "",
-        "| sequence | V | T | bones | warpskin E_RMS | Dem Bones E_RMS | warpskin s (whole command) | warpskin s (solve) | warpskin s (warm solve) | Dem Bones s (compute) | speed-up (command) | speed-up (solve) | speed-up (warm solve) | warpskin MiB | Dem Bones MiB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| sequence | V | T | bones | peer | warpskin E_RMS | peer E_RMS | bones used (warpskin / peer) | warpskin s (command) "
+        "| warpskin s (solve) | warpskin s (warm solve) | peer s (compute) | speed-up (command / solve / warm) "
+        "| peer s to its plateau | warpskin s to the peer's error (solve / command) | time-to-quality speed-up (solve / command) "
+        "| warpskin MiB | peer MiB |",
+        "|" + "---|" * 18,
     ]
     for r in rows:
-        w, d = r["warpskin"], r.get("dembones", {})
+        w = r["warpskin"]
         if "error" in w:
-            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['error']} |" + " |" * 10)
+            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | | {w['error']} |" + " |" * 12)
             continue
-        de = f"{d['e_rms']:.3f}" if "e_rms" in d else d.get("error", "-")
-        ds = f"{d['seconds']:.2f}" if "seconds" in d else "-"
-        ratio = f"{d['seconds'] / w['seconds']:.1f}x" if "seconds" in d else "-"
-        solve_ratio = f"{d['seconds'] / w['solve_seconds']:.1f}x" if "seconds" in d else "-"
         warm = r.get("warm", {})
-        ws = f"{warm['seconds']:.3f}" if "seconds" in warm else "-"
-        warm_ratio = f"{d['seconds'] / warm['seconds']:.1f}x" if "seconds" in d and "seconds" in warm else "-"
-        dm = f"{d['peak_mib']:.0f}" if d.get("peak_mib") else "-"
-        wm = f"{w['peak_mib']:.0f}" if w.get("peak_mib") else "-"
-        lines.append(
-            f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {w['e_rms']:.3f} | {de} | "
-            f"{w['seconds']:.2f} | {w['solve_seconds']:.2f} | {ws} | {ds} | {ratio} | {solve_ratio} | {warm_ratio} | {wm} | {dm} |"
-        )
+        for key, label in PEERS:
+            if key not in r:
+                continue
+            d = r[key]
+            if "e_rms" not in d:
+                lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {label} | "
+                             f"{w['e_rms']:.3f} | {d.get('error', '-')} |" + " |" * 11)  # fmt: skip
+                continue
+            q = time_to_quality(r, key)
+            speed = f"{d['seconds'] / w['seconds']:.1f}x / {d['seconds'] / w['solve_seconds']:.1f}x"
+            speed += f" / {d['seconds'] / warm['seconds']:.1f}x" if "seconds" in warm else " / -"
+            reach = (f"{q['warpskin_solve_to_peer']:.2f} / {q['warpskin_command_to_peer']:.2f} "
+                     f"(round {q['warpskin_rounds_to_peer']})") if "ratio_solve" in q else "not reached"  # fmt: skip
+            ttq = f"{q['ratio_solve']:.1f}x / {q['ratio_command']:.1f}x" if "ratio_solve" in q else "-"
+            ws = f"{warm['seconds']:.3f}" if "seconds" in warm else "-"
+            lines.append(
+                f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {label} | {w['e_rms']:.3f} | "
+                f"{d['e_rms']:.3f} | {w.get('bones_used', '-')} / {d.get('bones_used', '-')} | {w['seconds']:.2f} | "
+                f"{w['solve_seconds']:.2f} | {ws} | {d['seconds']:.2f} | {speed} | {q.get('peer_plateau_seconds', 0):.2f} | "
+                f"{reach} | {ttq} | {w.get('peak_mib', 0):.0f} | {d.get('peak_mib', 0):.0f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -273,9 +344,11 @@ def iteration_text(args) -> str:
 
 def write_results(rows: list[dict], args) -> str:
     """Write results.md and results.json into ``args.out``; returns the markdown."""
+    settings = next((r["dembones"]["settings"] for r in rows if "settings" in r.get("dembones", {})), None)
     title = (
         f"K={args.max_influences}, {iteration_text(args)}, warpskin on {args.device}{gpu_name(args.device)}; "
-        f"machine: {machine()}"
+        f"machine: {machine()}; warpskin: no regulariser, 2 transform sweeps + 1 exact weight solve a round; "
+        f"Dem Bones: {settings}"
     )
     md = table(rows, title)
     (args.out / "results.md").write_text(md)
@@ -302,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-dembones", action="store_true", help="skip the peer (e.g. when py-dem-bones is missing)")
     p.add_argument("--no-warm", action="store_true", help="skip the warm in-process solve (a second run per row)")
+    p.add_argument("--dembones-smooth-off", action="store_true",
+                   help="also run Dem Bones with weightsSmooth 0 (no regulariser, like warpskin)")  # fmt: skip
     p.add_argument("--out", type=Path, default=HERE / "results")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -327,6 +402,8 @@ def main(argv: list[str] | None = None) -> int:
                     row["warm"] = run_warm(path, b, args.max_influences, own, args.device)
                 if not args.no_dembones:
                     row["dembones"] = run_dembones(path, b, args.max_influences, args.iterations)
+                    if args.dembones_smooth_off:
+                        row["dembones_smooth_off"] = run_dembones(path, b, args.max_influences, args.iterations, 0.0)
                 rows.append(row)
                 write_results(rows, args)  # after every row: a run cut short still leaves its table
                 w, d = row["warpskin"], row.get("dembones", {})
