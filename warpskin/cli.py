@@ -21,7 +21,7 @@ from .commands.common import PROG, Terminated, flag_text
 from .errors import WarpskinError
 
 #: Subcommands, each a module of ``warpskin.commands`` with ``register(subparsers)``.
-COMMANDS = ("decompose", "evaluate", "info", "reduce", "compress", "batch")
+COMMANDS = ("decompose", "evaluate", "info", "reduce", "compress", "batch", "warmup")
 
 
 class _Parser(argparse.ArgumentParser):

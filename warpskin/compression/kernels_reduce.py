@@ -22,9 +22,9 @@ wp.set_module_options({"enable_backward": False})
 def _subset_kernel(solve_size: int):
     """Per vertex, the best K of its (at most ``solve_size``) bones by exhaustive search."""
     S = solve_size
-    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
+    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
 
-    @wp.kernel
+    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
     def best_subset(
         offset: int,
         rest: wp.array(dtype=wp.vec3d),

@@ -204,7 +204,7 @@ def _coefficient_kernel(cand_size: int):
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
 
-    @wp.kernel
+    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
     def solve_coefficients(
         offset: int,
         rest: wp.array(dtype=wp.vec3d),
@@ -430,9 +430,9 @@ def _occupied(m: wp.mat44d) -> int:
 def _column_kernel(solve_size: int):
     """Exact simplex QP per dictionary column, for at most ``solve_size`` master bones."""
     S = solve_size
-    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
+    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
 
-    @wp.kernel
+    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
     def solve_columns(
         gram_q: wp.array2d(dtype=wp.mat44d),
         phi: wp.array2d(dtype=wp.mat44d),

@@ -78,6 +78,12 @@ def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
     out[x, y] = total
 
 
+# Every element type the solvers sum, declared up front: an overload made at the first
+# launch would change the module after its first load and compile it twice.
+for _element in (wp.float64, wp.vec4d, wp.mat44d):
+    wp.overload(_sum_chunks, [wp.array3d(dtype=_element), wp.array2d(dtype=_element)])
+
+
 def sum_chunks(partial, out):
     """``out[x, y] = sum_c partial[c, x, y]`` for the chunked sums' partial tables (any dtype)."""
     wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device)
@@ -192,20 +198,24 @@ def build_segments(indices: wp.array, weights: wp.array, bone_count: int, out: S
 
 
 @functools.cache
-def simplex_funcs(solve_size: int):
+def simplex_funcs(solve_size: int, module: str | None = None):
     """The solver for at most ``solve_size`` unknowns: ``(simplex_qp, objective, vec, ivec, mat)``.
 
     ``simplex_qp(gram, rhs, allowed, ridge, tol)`` minimises ``x^T gram x - 2 rhs^T x``
     over ``x >= 0``, ``sum x = 1``, ``x = 0`` where ``allowed`` is 0: Lawson-Hanson
     active set with the affinity constraint carried by a Lagrange multiplier, so the
     KKT conditions hold to round-off.
+
+    ``module``: the Warp module the functions join (``"unique"``: their own, as
+    for the per-size kernels that call them): functions added to a module
+    after its first load would change its hash and compile it a second time.
     """
     S = solve_size
     vec_s = wp.types.vector(length=S, dtype=wp.float64)
     ivec_s = wp.types.vector(length=S, dtype=wp.int32)
     mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
 
-    @wp.func
+    @wp.func(module=module)
     def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64) -> vec_s:
         # min x^T H x - 2 h^T x  s.t. sum(x) = 1 on the passive set: x = H^-1 (h - lam 1),
         # by a Cholesky factorisation of the passive block.
@@ -256,7 +266,7 @@ def simplex_funcs(solve_size: int):
             out[idx[r]] = y1[r] - lam * y2[r]
         return out
 
-    @wp.func
+    @wp.func(module=module)
     def simplex_qp(gram: mat_s, rhs: vec_s, allowed: ivec_s, ridge: wp.float64, tol: wp.float64) -> vec_s:
         # Lawson-Hanson active set on {x >= 0, sum x = 1}, from the best single entry.
         best = int(-1)
@@ -312,7 +322,7 @@ def simplex_funcs(solve_size: int):
                             passive[c] = 0
         return x
 
-    @wp.func
+    @wp.func(module=module)
     def objective(gram: mat_s, rhs: vec_s, x: vec_s) -> wp.float64:
         return wp.dot(x, gram * x) - wp.float64(2.0) * wp.dot(rhs, x)
 

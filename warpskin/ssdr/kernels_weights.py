@@ -32,7 +32,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
     """Build the per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates."""
     S = solve_size
     C = cand_size
-    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
+    simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
 
@@ -47,7 +47,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
             return cand, n + 1
         return cand, n
 
-    @wp.kernel
+    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
     def solve_weights(
         offset: int,
         frames: wp.array2d(dtype=wp.vec3),

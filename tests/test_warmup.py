@@ -1,0 +1,29 @@
+"""``warpskin warmup`` builds every kernel a usual run needs: afterwards nothing compiles."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "usd_samples" / "creature.usdc"
+
+
+def test_after_warmup_a_run_compiles_nothing(tmp_path):
+    cache = tmp_path / "kernels"
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+
+    def warpskin(*args):
+        subprocess.run([sys.executable, "-m", "warpskin", *map(str, args), "--quiet"], check=True, env=env)
+
+    def built():
+        return {p.name for p in cache.rglob("wp_*") if p.is_dir()}
+
+    warpskin("warmup")
+    ahead = built()
+    assert any("solve_weights" in name for name in ahead) and any("kernels.common" in name for name in ahead)
+    warpskin("decompose", SAMPLE, "-o", tmp_path / "free.usdc", "--bones", 6, "--iterations", 3)
+    warpskin("decompose", SAMPLE, "-o", tmp_path / "tree.usdc", "--skeleton", "--bones", 8, "--iterations", 3)
+    assert built() == ahead
