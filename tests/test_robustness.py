@@ -215,8 +215,9 @@ def _input_cases() -> dict:
         "stage with no mesh": (lambda tmp: usd(tmp), [], "no animated mesh", True),
         "mesh without time samples": (lambda tmp: usd(tmp, static={"/root/mesh": blob[1.0]}), [], "no animated mesh", True),
         "one time sample": (lambda tmp: usd(tmp, meshes={"/root/mesh": {1.0: blob[1.0]}}), [], "1 time sample", True),
-        "several animated meshes": (
-            lambda tmp: usd(tmp, meshes={"/root/a": blob, "/root/b": blob}), [], "2 animated meshes", True),
+        # several animated meshes are decomposed together (test_production.py), under one SkelRoot
+        "animated meshes with no common parent": (
+            lambda tmp: usd(tmp, meshes={"/a/mesh": blob, "/b/mesh": blob}), [], "no ancestor prim", True),
         "--mesh names a non-mesh": (lambda tmp: usd(tmp, meshes={"/root/a": blob}), ["--mesh", "/root"], "not a Mesh", True),
         "--mesh names nothing": (lambda tmp: usd(tmp, meshes={"/root/a": blob}), ["--mesh", "/nope"], "no prim at /nope", True),
         # broken animation data

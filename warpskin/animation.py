@@ -1,7 +1,9 @@
 """The input of every solver: one mesh of fixed topology over many frames.
 
 Arrays only (numpy); loaders in :mod:`warpskin.io` fill it, solvers read it.
-Points are in world space, in the units of the source file.
+Points are in world space, in the units of the source file, unless
+``space_path`` names the prim whose space they are in (a production stage:
+see :class:`MeshPart`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,53 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+
+
+@dataclass
+class MeshPart:
+    """One source mesh inside a :class:`MeshAnimation` that holds several, concatenated.
+
+    Solvers see one mesh; writers split the result back with :meth:`vertices`.
+
+    Attributes:
+        path: the mesh's prim path in the source stage.
+        vertex_start, vertex_count: its rows of ``rest`` / ``frames``.
+        face_start, face_count: its entries of ``face_counts`` (its corners in
+            ``face_indices`` are offset by ``vertex_start``).
+        geom_bind: mesh-local rest points to the animation's space, shape
+            [4, 4], column convention (the UsdSkel geomBindTransform).
+    """
+
+    path: str
+    vertex_start: int
+    vertex_count: int
+    face_start: int
+    face_count: int
+    geom_bind: np.ndarray
+
+    def vertices(self) -> slice:
+        """Its rows in the concatenated arrays."""
+        return slice(self.vertex_start, self.vertex_start + self.vertex_count)
+
+
+@dataclass
+class RigidPart:
+    """A mesh whose points are static but whose transform (relative to the animation's space) moves.
+
+    It is not given to the solver: one joint with weight 1 plays it exactly.
+
+    Attributes:
+        path: the mesh's prim path in the source stage.
+        rest: its rest points in the animation's space, shape [vertex_count, 3], float64.
+        transforms: its motion in that space, rest to frame t, shape [frame_count, 4, 4]
+            (column convention: a skinning transform).
+        geom_bind: mesh-local points to the animation's space at rest, shape [4, 4].
+    """
+
+    path: str
+    rest: np.ndarray
+    transforms: np.ndarray
+    geom_bind: np.ndarray
 
 
 @dataclass
@@ -29,6 +78,16 @@ class MeshAnimation:
         name: a short name (used for prim names on output).
         source: where the animation was loaded from, for messages.
         mesh_path: the prim path of the mesh in the source stage, if any.
+        metadata: free-form notes (generators record their settings here).
+        parts: the source meshes concatenated here (empty: one mesh, or a sequence).
+        rigid_parts: rigidly moving meshes that ride along (not solved; see :class:`RigidPart`).
+        space_path: the prim whose space ``rest`` and ``frames`` are in ("" = world).
+        to_world: that space to world at each frame, shape [frame_count, 4, 4]
+            (column convention); ``None`` = identity.
+        rest_to_world: that space to world for the rest pose, shape [4, 4]
+            (``None``: ``to_world[0]``, or identity).
+        primvars: mesh primvars to write with the mesh (``"st"`` from an OBJ's
+            ``vt``): name -> :class:`Primvar`.
     """
 
     rest: np.ndarray
@@ -43,6 +102,12 @@ class MeshAnimation:
     source: str = ""
     mesh_path: str = ""
     metadata: dict = field(default_factory=dict)
+    parts: list[MeshPart] = field(default_factory=list)
+    rigid_parts: list[RigidPart] = field(default_factory=list)
+    space_path: str = ""
+    to_world: np.ndarray | None = None
+    rest_to_world: np.ndarray | None = None
+    primvars: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.rest = np.ascontiguousarray(self.rest, dtype=np.float64)
@@ -62,6 +127,25 @@ class MeshAnimation:
     @property
     def face_count(self) -> int:
         return int(self.face_counts.shape[0])
+
+    def world_frames(self) -> np.ndarray:
+        """The frames in world space (``frames`` itself when ``to_world`` is ``None``)."""
+        return self.in_world(self.frames)
+
+    def world_rest(self) -> np.ndarray:
+        """The rest pose in world space (through ``rest_to_world``)."""
+        m = self.rest_to_world if self.rest_to_world is not None else (
+            self.to_world[0] if self.to_world is not None else None)
+        if m is None:
+            return self.rest
+        return self.rest @ m[:3, :3].T + m[:3, 3]
+
+    def in_world(self, poses: np.ndarray) -> np.ndarray:
+        """Poses [frame_count, vertex_count, 3] of this animation's space taken to world space (float64)."""
+        if self.to_world is None:
+            return poses
+        m = self.to_world
+        return np.einsum("tij,tnj->tni", m[:, :3, :3], np.asarray(poses, np.float64)) + m[:, None, :3, 3]
 
     def bbox_diagonal(self) -> float:
         """Diagonal of the rest pose's axis-aligned bounding box (the E_RMS scale)."""
@@ -115,6 +199,23 @@ class MeshAnimation:
         if self.bbox_diagonal() <= 0.0:
             raise InputError("the rest pose has zero extent (all points coincide)", where)
         return self
+
+
+@dataclass
+class Primvar:
+    """A mesh primvar carried from the input to the output (e.g. OBJ texture coordinates).
+
+    Attributes:
+        values: the values, shape [value_count, ...].
+        indices: per-element indices into ``values`` (``None``: not indexed).
+        interpolation: a UsdGeom interpolation token (``"faceVarying"``, ``"vertex"``, ...).
+        type_name: the Sdf value type name (``"texCoord2f[]"``).
+    """
+
+    values: np.ndarray
+    indices: np.ndarray | None = None
+    interpolation: str = "faceVarying"
+    type_name: str = "texCoord2f[]"
 
 
 def vertex_adjacency(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int):

@@ -50,7 +50,10 @@ class DecomposeJob:
         iterations: most solver rounds (default 30; 40 with ``skeleton``).
         tolerance: stop when a round lowers the squared error by less than this fraction.
         seed: seed of the initial clustering.
-        mesh: prim path of the mesh when the stage has several animated ones.
+        mesh: prim path(s) of the meshes to skin (a string or a sequence of them);
+            default: every animated mesh of a USD stage, decomposed together.
+        layer: write OUT as a small layer over IN (IN sublayered by a relative
+            path) instead of the whole asset; USD input only.
         rest_frame: frame (0-based) used as the rest pose.
         fps: frame rate of a mesh sequence.
         device: ``"cpu"`` or ``"cuda:N"``.
@@ -65,10 +68,11 @@ class DecomposeJob:
     iterations: int | None = None
     tolerance: float = 1e-3
     seed: int = 0
-    mesh: str | None = None
+    mesh: str | tuple[str, ...] | None = None
     rest_frame: int | None = None
     fps: float = 24.0
     device: str = "cpu"
+    layer: bool = False
 
     def resolved(self) -> "DecomposeJob":
         """The job with the defaults that depend on other options filled in (iterations
@@ -77,6 +81,7 @@ class DecomposeJob:
             self,
             iterations=self.iterations if self.iterations is not None else (40 if self.skeleton else 30),
             bones=self.bones if self.bones is not None or self.skeleton else 20,
+            mesh=_mesh_option(self.mesh),
         )
         if job.bones is not None:  # with a skeleton, None: chosen from the mesh once it is loaded
             _at_least("bones", job.bones, 1)
@@ -86,11 +91,14 @@ class DecomposeJob:
             raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
         if not 0.0 < job.fps < math.inf:
             raise InputError(f"`fps` must be a positive number, got {job.fps}")
+        if job.layer and not _is_usd(job.input):
+            raise InputError("`layer` needs a USD stage as input (a layer over a mesh sequence cannot be made)",
+                             job.input)  # fmt: skip
         return job
 
     def solver_options(self) -> dict:
         """The options that decide the result (what a batch fingerprint records)."""
-        skip = {"input", "output", "report", "device"}
+        skip = {"input", "output", "report", "device", "layer"}
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
 
 
@@ -155,12 +163,21 @@ def decompose_file(
     from .problem import check_problem
     from .resources import address_space_limit
 
+    production = _is_usd(job.input)
+    if job.layer:
+        from .io.usd_production import relative_source_path
+
+        relative_source_path(job.input, out)  # no relative path: an error before any work
+
     init_warp(job.device)
     # Capped: a damaged file that claims huge arrays fails with an error instead
     # of meeting the OOM killer.
     cap = address_space_limit() if exclusive else contextlib.nullcontext()
     with silenced_stderr(exclusive and quiet), cap:
-        anim = load_animation(job.input, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps)
+        mesh = job.mesh[0] if job.mesh and len(job.mesh) == 1 and not production else job.mesh
+        anim = load_animation(job.input, mesh=mesh, rest_frame=job.rest_frame, fps=job.fps, scene=production)
+    if job.layer and not anim.parts:
+        raise InputError(f"`layer`: the mesh {anim.mesh_path} has no parent prim to become the SkelRoot", job.input)
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton:
@@ -174,8 +191,45 @@ def decompose_file(
 
         check_problem(anim, job.bones, job.max_influences)
         result = decompose(anim, job.bones, **options)
-    write_usd(result, out)
+    if anim.parts:
+        from .io.usd_production import write_production
+
+        result = replace(result, report=world_report(result))
+        write_production(result, out, layer=job.layer)
+    else:
+        write_usd(result, out)
     return _finish(result.report, job.input, out, report_path, start)
+
+
+def world_report(result) -> Report:
+    """The report with its error figures measured in world space (what a viewer of OUT shows).
+
+    A production animation is solved in its SkelRoot's space; the transforms
+    above it (``animation.to_world``, possibly scaling) apply after skinning,
+    so the error is taken to world space frame by frame, on the world rest
+    pose's diagonal, and the meshes are listed (``meshes``, ``rigid_meshes``).
+    """
+    import numpy as np
+
+    from .metrics import stats_from_sums
+
+    anim, skinning = result.animation, result.skinning
+    rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
+    squared = np.zeros(anim.frame_count)
+    worst = 0.0
+    for f in range(anim.frame_count):
+        blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][skinning.indices, :3, :])
+        error = np.einsum("nij,nj->ni", blended, rest_h) - anim.frames[f]
+        if anim.to_world is not None:
+            error = error @ anim.to_world[f][:3, :3].T
+        d2 = (error**2).sum(axis=1)
+        squared[f] = d2.sum()
+        worst = max(worst, float(np.sqrt(d2.max())))
+    rest = anim.world_rest()
+    stats = stats_from_sums(squared, worst, anim.vertex_count, float(np.linalg.norm(rest.max(0) - rest.min(0))))
+    return replace(result.report, e_rms=stats.e_rms, max_error=stats.max_error,
+                   frame_e_rms=[float(x) for x in stats.frame_e_rms], meshes=[p.path for p in anim.parts],
+                   rigid_meshes=[p.path for p in anim.rigid_parts])  # fmt: skip
 
 
 def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
@@ -245,6 +299,20 @@ def write_json(data: dict, path: str | Path) -> None:
 
     with atomic_output(path) as tmp:
         Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _is_usd(path: str) -> bool:
+    from .io.load import USD_EXTENSIONS
+
+    return Path(str(path)).suffix.lower() in USD_EXTENSIONS and not Path(str(path)).is_dir()
+
+
+def _mesh_option(mesh) -> tuple[str, ...] | None:
+    """``mesh`` as a tuple of prim paths (a string is one path), or ``None``."""
+    if mesh is None:
+        return None
+    paths = (mesh,) if isinstance(mesh, str) else tuple(str(m) for m in mesh)
+    return paths or None
 
 
 def _at_least(name: str, value: int, least: int) -> None:

@@ -30,6 +30,9 @@ class Report:
         upload_seconds, init_seconds, iterate_seconds: the phases of a decomposition.
         input, output, solve_seconds: set by :mod:`warpskin.pipeline` (the files,
             and the solver's own seconds when ``seconds`` is the command's).
+        meshes, rigid_meshes: a production stage's meshes decomposed together,
+            and those played rigidly by one joint each (set by the pipeline;
+            the error figures are then measured in world space).
     """
 
     e_rms: float
@@ -52,6 +55,8 @@ class Report:
     input: str | None = None
     output: str | None = None
     solve_seconds: float | None = None
+    meshes: list[str] | None = None
+    rigid_meshes: list[str] | None = None
 
     def to_dict(self) -> dict:
         """The figures as a JSON-ready dict; fields that were not set are left out."""

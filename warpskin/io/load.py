@@ -20,6 +20,7 @@ def load_animation(
     rest_frame: int | None = None,
     *,
     fps: float = 24.0,
+    scene: bool = False,
 ) -> MeshAnimation:
     """Load an animated mesh of fixed topology from a USD stage or a mesh sequence.
 
@@ -37,9 +38,14 @@ def load_animation(
     Args:
         path: the input (see above).
         mesh: USD only: prim path of the mesh, needed when the stage has
-            several animated meshes (e.g. ``"/horse/mesh"``).
+            several animated meshes (e.g. ``"/horse/mesh"``); with ``scene``
+            one or several paths (default: every animated mesh).
         rest_frame: index of the frame to use as the rest pose instead.
         fps: mesh sequences only: frames per second (USD stages carry their own).
+        scene: USD only: read the meshes for one shared skeleton in their
+            SkelRoot's space, concatenated, as
+            :func:`warpskin.io.usd_scene.load_scene` does (what ``decompose``
+            reads); a lone mesh at the stage's root is read as without it.
 
     Returns:
         A validated :class:`~warpskin.animation.MeshAnimation`: rest
@@ -62,13 +68,17 @@ def load_animation(
     source = Path(text)
     suffix = source.suffix.lower()
     if source.is_dir() or (not source.exists() and glob.has_magic(text)) or suffix in MESH_EXTENSIONS:
-        if mesh is not None:
+        if mesh is not None and (isinstance(mesh, str) or len(mesh)):
             raise InputError("`mesh` applies to USD stages only, not to mesh sequences", text)
         from .meshseq import load_mesh_sequence
 
         return load_mesh_sequence(text, rest_frame=rest_frame, fps=fps)
     if suffix in USD_EXTENSIONS:
         # Imported here so that mesh-sequence users never pay for pxr.
+        if scene:
+            from .usd_scene import load_scene
+
+            return load_scene(text, meshes=mesh, rest_frame=rest_frame)
         from .usd_read import load_usd
 
         return load_usd(text, mesh=mesh, rest_frame=rest_frame)

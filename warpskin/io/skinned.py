@@ -27,19 +27,24 @@ def bake_points(path: str | os.PathLike, times=None, mesh: str | None = None) ->
     """
     where = str(path)
     try:
-        layer = Sdf.Layer.FindOrOpen(where)
+        stage = Usd.Stage.Open(where)
     except Tf.ErrorException:
-        layer = None
-    if layer is None:
+        stage = None
+    if stage is None:
         raise InputError("cannot open the stage", where)
-    copy = Sdf.Layer.CreateAnonymous(".usda")
-    copy.TransferContent(layer)
-    stage = Usd.Stage.Open(copy)
+    # BakeSkinning writes to the edit target: the session layer, never saved,
+    # so the file is untouched (and relative sublayers still resolve).
+    # The session layer must share the root layer's time scale, or samples land rescaled.
+    stage.GetSessionLayer().timeCodesPerSecond = stage.GetTimeCodesPerSecond()
+    stage.SetEditTarget(Usd.EditTarget(stage.GetSessionLayer()))
     prim = _skinned_mesh(stage, mesh, where)
     if not UsdSkel.BakeSkinning(stage.Traverse()):
         raise InputError("UsdSkel could not skin the stage", where)
     points = UsdGeom.Mesh(prim).GetPointsAttr()
     written = np.array(points.GetTimeSamples(), dtype=np.float64)
+    if written.size == 0:
+        # A rigidly bound mesh (constant joint influences): BakeSkinning moves its transform instead.
+        written = np.array(UsdGeom.Xformable(prim).GetTimeSamples(), dtype=np.float64)
     codes = written if times is None else np.asarray(times, dtype=np.float64)
     missing = set(codes.tolist()) - set(written.tolist())
     if missing:
@@ -48,7 +53,7 @@ def bake_points(path: str | os.PathLike, times=None, mesh: str | None = None) ->
     out = []
     for t in codes:
         cache.SetTime(Usd.TimeCode(float(t)))
-        local = np.asarray(points.Get(float(t)), dtype=np.float64)
+        local = np.asarray(points.Get(Usd.TimeCode(float(t))), dtype=np.float64)
         m = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64)
         out.append(local @ m[:3, :3] + m[3, :3])
     return codes, np.stack(out)

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom
 
 from ..animation import MeshAnimation
 from ..errors import InputError
@@ -76,7 +76,7 @@ def has_animated_mesh(path: str | os.PathLike, mesh: str | None = None) -> bool:
     try:
         if mesh is None:
             return any(True for _ in _iter_animated_meshes(stage))
-        _check_prim_path(mesh, str(file))
+        check_prim_path(mesh, str(file))
         prim = stage.GetPrimAtPath(mesh)
         return bool(prim) and prim.IsA(UsdGeom.Mesh) and _is_animated(UsdGeom.Mesh(prim))
     except Tf.ErrorException as exc:
@@ -120,10 +120,10 @@ def open_stage(path: str | os.PathLike) -> Usd.Stage:
 def _select_mesh(stage: Usd.Stage, mesh: str | None, where: str) -> UsdGeom.Mesh:
     """The mesh to read: the one asked for, else the only animated one."""
     if mesh is not None:
-        _check_prim_path(mesh, where)
+        check_prim_path(mesh, where)
         prim = stage.GetPrimAtPath(mesh)
         if not prim:
-            known = _listing(animated_meshes(stage), " (animated meshes: ", ")")
+            known = prim_listing(animated_meshes(stage), " (animated meshes: ", ")")
             raise InputError(f"no prim at {mesh}{known}", where)
         if not prim.IsA(UsdGeom.Mesh):
             kind = prim.GetTypeName() or "typeless prim"
@@ -134,13 +134,13 @@ def _select_mesh(stage: Usd.Stage, mesh: str | None, where: str) -> UsdGeom.Mesh
         raise InputError("no animated mesh: no Mesh prim has time-sampled points", where)
     if len(animated) > 1:
         raise InputError(
-            f"{len(animated)} animated meshes{_listing(animated, ' (', ')')}; choose one with `mesh`",
+            f"{len(animated)} animated meshes{prim_listing(animated, ' (', ')')}; choose one with `mesh`",
             where,
         )
     return animated[0]
 
 
-def _check_prim_path(mesh: str, where: str) -> None:
+def check_prim_path(mesh: str, where: str) -> None:
     """Refuse a ``mesh`` that is not an absolute prim path (pxr would only warn on stderr)."""
     if not Sdf.Path.IsValidPathString(mesh) or not Sdf.Path(mesh).IsAbsolutePath():
         raise InputError(f"'{mesh}' is not an absolute prim path (like /root/mesh)", where)
@@ -159,7 +159,7 @@ def _is_animated(geom: UsdGeom.Mesh) -> bool:
     return geom.GetPointsAttr().GetNumTimeSamples() >= 1
 
 
-def _listing(meshes: Sequence[UsdGeom.Mesh], before: str, after: str, limit: int = 6) -> str:
+def prim_listing(meshes: Sequence[UsdGeom.Mesh], before: str, after: str, limit: int = 6) -> str:
     """Prim paths for a message, e.g. " (/a/mesh, /b/mesh)"; empty when there are none."""
     if not meshes:
         return ""
@@ -180,7 +180,7 @@ def _read_mesh(stage: Usd.Stage, geom: UsdGeom.Mesh, file: Path, rest_frame: int
             where,
         )
     frames = _world_frames(prim, points, times, where)
-    counts, indices = _topology(geom, times, where)
+    counts, indices = mesh_topology(geom, times, where)
     rest = _rest_pose(prim, points, frames, rest_frame, where)
     return MeshAnimation(
         rest=rest,
@@ -207,7 +207,7 @@ def _world_frames(prim: Usd.Prim, points: Usd.Attribute, times: np.ndarray, wher
         value = points.Get(code)
         if value is None:
             raise InputError(f"no points at time code {time:g} (blocked value)", where)
-        local = _points_array(value, f"the points at time code {time:g}", where)
+        local = points_array(value, f"the points at time code {time:g}", where)
         if frames is None:
             what = f"reading {times.size} frames of {local.shape[0]} points"
             check_host_bytes(12 * times.size * local.shape[0], what, where)
@@ -224,7 +224,7 @@ def _world_frames(prim: Usd.Prim, points: Usd.Attribute, times: np.ndarray, wher
     return frames
 
 
-def _points_array(value, what: str, where: str) -> np.ndarray:
+def points_array(value, what: str, where: str) -> np.ndarray:
     """A Vt array of 3D points as float32 [N, 3]; :class:`InputError` for any other value.
 
     A damaged file can hold a value of another type (a list op, flat floats):
@@ -250,7 +250,7 @@ def _index_array(value, name: str, where: str) -> np.ndarray:
     return array.reshape(-1)
 
 
-def _topology(geom: UsdGeom.Mesh, times: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+def mesh_topology(geom: UsdGeom.Mesh, times: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
     """Face vertex counts and indices; refused if they are time-sampled and change."""
     arrays = []
     for attr in (geom.GetFaceVertexCountsAttr(), geom.GetFaceVertexIndicesAttr()):
@@ -283,15 +283,55 @@ def _rest_pose(
     value = points.Get(Usd.TimeCode.Default())
     if value is None:
         return frames[0].astype(np.float64)
-    local = _points_array(value, "the default points", where)
+    local = points_array(value, "the default points", where)
     if local.shape[0] != frames.shape[1]:
         raise InputError(
             f"the default points (the rest pose) have {local.shape[0]} points but the time samples have "
             f"{frames.shape[1]}; choose a rest frame instead",
             where,
         )
-    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-    return apply_gf(cache.GetLocalToWorldTransform(prim), local)
+    return apply_gf(rest_local_to_world(prim, float(frames_time0(points))), local)
+
+
+def frames_time0(points: Usd.Attribute) -> float:
+    """The first time sample of an attribute (0 when it has none)."""
+    times = points.GetTimeSamples()
+    return float(times[0]) if times else 0.0
+
+
+def rest_local_to_world(prim: Usd.Prim, first_time: float, stop: Usd.Prim | None = None) -> Gf.Matrix4d:
+    """The local-to-world transform (row convention) that goes with the rest pose.
+
+    Each prim up the chain contributes its local transform at the default
+    time when every op it has that is time-sampled also has a default value,
+    else at ``first_time``: DCC exports often author ops only as time
+    samples, and then the default-time transform (the identity) is not the
+    space the frames are in. ``!resetXformStack!`` is honoured.
+
+    Args:
+        prim: the prim (a mesh).
+        first_time: the time code of the first frame.
+        stop: stop below this ancestor (the result is then relative to it).
+    """
+    matrix = Gf.Matrix4d(1.0)
+    current = prim
+    while current and not current.IsPseudoRoot() and current != stop:
+        if current.IsA(UsdGeom.Xformable):
+            xformable = UsdGeom.Xformable(current)
+            matrix = matrix * xformable.GetLocalTransformation(rest_time(xformable, first_time))
+            if xformable.GetResetXformStack():
+                break
+        current = current.GetParent()
+    return matrix
+
+
+def rest_time(xformable: UsdGeom.Xformable, first_time: float) -> Usd.TimeCode:
+    """Default when every time-sampled op of ``xformable`` also has a default value, else ``first_time``."""
+    for op in xformable.GetOrderedXformOps():
+        attr = op.GetAttr()
+        if attr.GetNumTimeSamples() and attr.Get(Usd.TimeCode.Default()) is None:
+            return Usd.TimeCode(first_time)
+    return Usd.TimeCode.Default()
 
 
 def _animation_name(stage: Usd.Stage, prim: Usd.Prim) -> str:

@@ -82,8 +82,8 @@ def author_animation_stage(anim: MeshAnimation) -> Usd.Stage:
     """
     if anim.frames.ndim != 3 or anim.frames.shape[0] != anim.time_codes.shape[0]:
         raise ValueError(f"frames {anim.frames.shape} do not match {anim.time_codes.shape[0]} time codes")
-    stage = _new_stage(anim)
-    root = UsdGeom.Xform.Define(stage, f"/{_identifier(anim.name)}")
+    stage = new_stage(anim)
+    root = UsdGeom.Xform.Define(stage, f"/{identifier(anim.name)}")
     stage.SetDefaultPrim(root.GetPrim())
     mesh = _define_mesh(stage, root.GetPath().AppendChild("mesh"), anim.rest, anim)
     points = mesh.GetPointsAttr()
@@ -153,33 +153,14 @@ def author_skinned_stage(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
             transforms that translate/rotate/scale cannot express.
     """
     anim, skinning, skeleton = result.animation, result.skinning, result.skeleton
-    indices = _check_decomposition(anim, skinning, skeleton)
-    translations, rotations, scales = _joint_animation(skinning, skeleton, anim.bbox_diagonal())
+    indices = check_decomposition(anim, skinning, skeleton)
 
-    stage = _new_stage(anim)
-    root = UsdSkel.Root.Define(stage, f"/{_identifier(anim.name)}")
+    stage = new_stage(anim)
+    root = UsdSkel.Root.Define(stage, f"/{identifier(anim.name)}")
     stage.SetDefaultPrim(root.GetPrim())
-    joints = Vt.TokenArray(skeleton.joint_paths())
-
-    skel = UsdSkel.Skeleton.Define(stage, root.GetPath().AppendChild("Skeleton"))
-    skel.CreateJointsAttr(joints)
-    skel.CreateBindTransformsAttr(to_gf(skeleton.bind_transforms))
-    skel.CreateRestTransformsAttr(to_gf(_local_transforms(skeleton.bind_transforms[None], skeleton.parents)[0]))
-
-    animation = UsdSkel.Animation.Define(stage, skel.GetPath().AppendChild("Animation"))
-    animation.CreateJointsAttr(joints)
-    t_attr = animation.CreateTranslationsAttr()
-    r_attr = animation.CreateRotationsAttr()
-    s_attr = animation.CreateScalesAttr()
-    for f, time in enumerate(anim.time_codes):
-        code = Usd.TimeCode(float(time))
-        t_attr.Set(Vt.Vec3fArray.FromNumpy(translations[f]), code)
-        r_attr.Set(Vt.QuatfArray.FromNumpy(rotations[f]), code)
-        s_attr.Set(Vt.Vec3hArray.FromNumpy(scales[f]), code)
-    # UsdSkel reads skel:animationSource on the Skeleton (it is inherited by
-    # Skeletons at or below the prim that holds it); a prim carrying skel:*
-    # properties needs SkelBindingAPI applied, or validators complain.
-    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+    skel, animation = author_skeleton(
+        stage, root.GetPath().AppendChild("Skeleton"), skinning, skeleton, anim.time_codes, anim.bbox_diagonal()
+    )
 
     mesh = _define_mesh(stage, root.GetPath().AppendChild("mesh"), skinning.rest, anim)
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
@@ -195,6 +176,52 @@ def author_skinned_stage(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
     _author_root_extent(root, skinning, anim.time_codes)
     author_report(root.GetPrim(), report_figures(result.report))
     return stage, mesh.GetPrim()
+
+
+def author_skeleton(
+    stage: Usd.Stage, path: Sdf.Path | str, skinning: Skinning, skeleton: Skeleton, time_codes: np.ndarray,
+    diagonal: float,
+) -> tuple[UsdSkel.Skeleton, UsdSkel.Animation]:
+    """Define a Skeleton at ``path`` and its SkelAnimation ``path/Animation`` from a model.
+
+    Joint j's world transform (in the Skeleton's space) at frame t is
+    ``transforms[t, j] @ bind[j]``, so UsdSkel's skinning transform is the
+    model's ``transforms[t, j]``. ``skel:animationSource`` is set on the
+    Skeleton (SkelBindingAPI applied).
+
+    Args:
+        stage: where to author (its edit target).
+        path: the Skeleton's prim path.
+        skinning: transforms [T, B, 4, 4] and rest points (the TRS check's bounding box).
+        skeleton: joints, parents, bind transforms.
+        time_codes: one per frame of ``skinning.transforms``.
+        diagonal: rest bounding-box diagonal (scale of the TRS check).
+
+    Raises:
+        ValueError: transforms that translate/rotate/scale cannot express.
+    """
+    translations, rotations, scales = _joint_animation(skinning, skeleton, diagonal)
+    joints = Vt.TokenArray(skeleton.joint_paths())
+    skel = UsdSkel.Skeleton.Define(stage, Sdf.Path(str(path)))
+    skel.CreateJointsAttr(joints)
+    skel.CreateBindTransformsAttr(to_gf(skeleton.bind_transforms))
+    skel.CreateRestTransformsAttr(to_gf(_local_transforms(skeleton.bind_transforms[None], skeleton.parents)[0]))
+
+    animation = UsdSkel.Animation.Define(stage, skel.GetPath().AppendChild("Animation"))
+    animation.CreateJointsAttr(joints)
+    t_attr = animation.CreateTranslationsAttr()
+    r_attr = animation.CreateRotationsAttr()
+    s_attr = animation.CreateScalesAttr()
+    for f, time in enumerate(time_codes):
+        code = Usd.TimeCode(float(time))
+        t_attr.Set(Vt.Vec3fArray.FromNumpy(translations[f]), code)
+        r_attr.Set(Vt.QuatfArray.FromNumpy(rotations[f]), code)
+        s_attr.Set(Vt.Vec3hArray.FromNumpy(scales[f]), code)
+    # UsdSkel reads skel:animationSource on the Skeleton (it is inherited by
+    # Skeletons at or below the prim that holds it); a prim carrying skel:*
+    # properties needs SkelBindingAPI applied, or validators complain.
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+    return skel, animation
 
 
 def report_figures(report) -> dict:
@@ -218,7 +245,7 @@ def report_figures(report) -> dict:
     raise TypeError(f"a report must be a Report, a dict or None, not {type(report).__name__}")
 
 
-def _check_decomposition(anim: MeshAnimation, skinning: Skinning, skeleton: Skeleton) -> np.ndarray:
+def check_decomposition(anim: MeshAnimation, skinning: Skinning, skeleton: Skeleton) -> np.ndarray:
     """Check that the parts agree; return joint indices safe to write, shape [vertex_count, K], int32.
 
     Unused slots (weight 0) may hold any index; UsdSkel wants every index in
@@ -392,7 +419,7 @@ def validation_errors(stage: Usd.Stage | str | os.PathLike, validators: Sequence
     ]
 
 
-def _new_stage(anim: MeshAnimation) -> Usd.Stage:
+def new_stage(anim: MeshAnimation) -> Usd.Stage:
     """An in-memory stage with the animation's time range, rate, upAxis and units."""
     stage = Usd.Stage.CreateInMemory()
     # Validators want upAxis and metersPerUnit: always author them.
@@ -417,7 +444,19 @@ def _define_mesh(stage: Usd.Stage, path: Sdf.Path, rest: np.ndarray, anim: MeshA
     mesh.CreateFaceVertexIndicesAttr(int_array(anim.face_indices))
     # Scanned / simulated meshes are final polygons, not subdivision cages.
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    author_primvars(mesh, anim.primvars)
     return mesh
+
+
+def author_primvars(mesh: UsdGeom.Mesh, primvars: Mapping) -> None:
+    """Author a MeshAnimation's carried primvars (name -> :class:`~warpskin.animation.Primvar`) on ``mesh``."""
+    api = UsdGeom.PrimvarsAPI(mesh)
+    for name, carried in primvars.items():
+        type_name = Sdf.ValueTypeNames.Find(carried.type_name)
+        primvar = api.CreatePrimvar(name, type_name, carried.interpolation)
+        primvar.Set(type_name.type.pythonClass.FromNumpy(np.ascontiguousarray(carried.values)))
+        if carried.indices is not None:
+            primvar.SetIndices(int_array(carried.indices))
 
 
 def export_stage(stage: Usd.Stage, out: str | os.PathLike) -> None:
@@ -435,6 +474,6 @@ def export_stage(stage: Usd.Stage, out: str | os.PathLike) -> None:
             raise write_failed("cannot write the USD file", str(out))
 
 
-def _identifier(name: str) -> str:
+def identifier(name: str) -> str:
     """A valid prim name from any string (``Tf.MakeValidIdentifier``: "horse-gallop" -> "horse_gallop")."""
     return Tf.MakeValidIdentifier(str(name) or "mesh")
