@@ -44,7 +44,19 @@ def register(sub) -> None:
         help="stop when a round lowers the squared error by less than this fraction (default 1e-3)",
     )
     d.add_argument("--seed", type=int, default=0, help="seed of the initial clustering (default 0)")
-    d.add_argument("--mesh", help="prim path of the mesh when the stage has several animated meshes")
+    d.add_argument(
+        "--mesh",
+        nargs="+",
+        action="extend",
+        metavar="PRIM",
+        help="prim path(s) of the meshes to skin, one shared skeleton (default: every animated mesh of the stage)",
+    )
+    d.add_argument(
+        "--layer",
+        action="store_true",
+        help="write OUT as a small layer over IN (IN sublayered by a relative path; IN is never written) "
+        "instead of the whole asset",
+    )
     d.add_argument("--rest-frame", type=int, help="use this frame (0-based) as rest pose instead of the mesh's default points")
     d.add_argument("--fps", type=float, default=24.0, help="frame rate of an OBJ/PLY/OFF sequence (default 24)")
     d.add_argument("--report", help="also write the figures of the run to this JSON file")
@@ -58,7 +70,7 @@ def run(args) -> int:
     job = DecomposeJob(
         input=args.input, output=args.output, report=args.report, bones=args.bones, skeleton=args.skeleton,
         max_influences=args.max_influences, iterations=args.iterations, tolerance=args.tolerance, seed=args.seed,
-        mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device,
+        mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device, layer=args.layer,
     ).resolved()  # fmt: skip
     progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "decompose")
     try:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..animation import MeshAnimation
+from ..animation import MeshAnimation, Primvar
 from ..errors import InputError
 from ..resources import check_host_bytes
 
@@ -131,7 +131,55 @@ def load_mesh_sequence(
         name=_sequence_name(source, files),
         source=os.fspath(source),
     )
+    if files[rest_index].suffix.lower() == ".obj":
+        st = obj_texture_coordinates(files[rest_index], first_faces)
+        if st is not None:
+            anim.primvars["st"] = st
     return anim.validate()
+
+
+def obj_texture_coordinates(file: Path, faces: np.ndarray) -> Primvar | None:
+    """An OBJ's ``vt`` coordinates as a faceVarying, indexed ``st`` primvar, or ``None``.
+
+    Read from the file's own ``f v/vt`` corners, which must be the
+    triangles trimesh read, corner for corner (``None`` when the file has no
+    ``vt``, a corner lacks one, or the faces are not those triangles, e.g.
+    polygons that trimesh split).
+
+    Args:
+        file: the OBJ file.
+        faces: the triangles read from it, shape [face_count, 3].
+    """
+    uvs: list[tuple[float, float]] = []
+    corners: list[tuple[int, int]] = []
+    vertex_count = 0
+    try:
+        with open(file, encoding="utf-8", errors="replace") as handle:
+            for line in handle:
+                parts = line.split()
+                if not parts:
+                    continue
+                if parts[0] == "v":
+                    vertex_count += 1
+                elif parts[0] == "vt" and len(parts) >= 3:
+                    uvs.append((float(parts[1]), float(parts[2])))
+                elif parts[0] == "f":
+                    if len(parts) != 4:
+                        return None
+                    for token in parts[1:]:
+                        fields = token.split("/")
+                        if len(fields) < 2 or not fields[1]:
+                            return None
+                        v, t = int(fields[0]), int(fields[1])
+                        corners.append((v - 1 if v > 0 else vertex_count + v, t - 1 if t > 0 else len(uvs) + t))
+    except (OSError, ValueError):
+        return None
+    if not uvs or len(corners) != faces.size:
+        return None
+    corner = np.asarray(corners, dtype=np.int64)
+    if not np.array_equal(corner[:, 0], faces.reshape(-1)) or corner[:, 1].min() < 0 or corner[:, 1].max() >= len(uvs):
+        return None
+    return Primvar(np.asarray(uvs, np.float32), corner[:, 1].astype(np.int32), "faceVarying", "texCoord2f[]")
 
 
 def _read_mesh(trimesh, file: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -299,39 +299,17 @@ def frames_time0(points: Usd.Attribute) -> float:
     return float(times[0]) if times else 0.0
 
 
-def rest_local_to_world(prim: Usd.Prim, first_time: float, stop: Usd.Prim | None = None) -> Gf.Matrix4d:
-    """The local-to-world transform (row convention) that goes with the rest pose.
+def rest_local_to_world(prim: Usd.Prim, first_time: float) -> Gf.Matrix4d:
+    """The local-to-world transform (row convention) that goes with the rest pose: the first frame's.
 
-    Each prim up the chain contributes its local transform at the default
-    time when every op it has that is time-sampled also has a default value,
-    else at ``first_time``: DCC exports often author ops only as time
-    samples, and then the default-time transform (the identity) is not the
-    space the frames are in. ``!resetXformStack!`` is honoured.
-
-    Args:
-        prim: the prim (a mesh).
-        first_time: the time code of the first frame.
-        stop: stop below this ancestor (the result is then relative to it).
+    Not the default-time transform: DCC exports often author transform ops
+    only as time samples (the default-time transform is then the identity),
+    or defaults that differ from the samples; the frames are in the space of
+    the per-time transforms, and the rest pose must be in the same space, or
+    a scale of an ancestor could not be absorbed by rigid bones.
+    ``!resetXformStack!`` is honoured (UsdGeom.XformCache).
     """
-    matrix = Gf.Matrix4d(1.0)
-    current = prim
-    while current and not current.IsPseudoRoot() and current != stop:
-        if current.IsA(UsdGeom.Xformable):
-            xformable = UsdGeom.Xformable(current)
-            matrix = matrix * xformable.GetLocalTransformation(rest_time(xformable, first_time))
-            if xformable.GetResetXformStack():
-                break
-        current = current.GetParent()
-    return matrix
-
-
-def rest_time(xformable: UsdGeom.Xformable, first_time: float) -> Usd.TimeCode:
-    """Default when every time-sampled op of ``xformable`` also has a default value, else ``first_time``."""
-    for op in xformable.GetOrderedXformOps():
-        attr = op.GetAttr()
-        if attr.GetNumTimeSamples() and attr.Get(Usd.TimeCode.Default()) is None:
-            return Usd.TimeCode(first_time)
-    return Usd.TimeCode.Default()
+    return UsdGeom.XformCache(Usd.TimeCode(first_time)).GetLocalToWorldTransform(prim)
 
 
 def _animation_name(stage: Usd.Stage, prim: Usd.Prim) -> str:
