@@ -60,6 +60,8 @@ def main(argv=None) -> int:
     parser.add_argument("--input", default=str(DATA / "horse_gallop.usdc"))
     parser.add_argument("--bones", type=int, default=30)
     parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                        help="clustering seeds of the seed sweep (plain and two-mesh, solve only)")
     parser.add_argument("--out", default=str(HERE / "results" / "cpu_production"))
     args = parser.parse_args(argv)
 
@@ -110,11 +112,20 @@ def main(argv=None) -> int:
         extra["write_layer_s"], _ = best_of(
             args.repeat, lambda: write_production(scene_result, two.parent / "w_layer.usda", layer=True))
 
+        # How much of the two-mesh gap is the clustering's start: the same solve, other seeds.
+        from warpskin.pipeline import world_report
+
+        sweep = {"plain": {}, "two meshes": {}}
+        for seed in args.seeds:
+            sweep["plain"][seed] = decompose(plain_anim, args.bones, seed=seed).report.e_rms
+            sweep["two meshes"][seed] = world_report(decompose(scene, args.bones, seed=seed)).e_rms
+        extra_sweep = sweep
+
     plain = rows[0]["e_rms"]
     for row in rows:
         row["vs_plain"] = row["e_rms"] / plain
     data = {
-        "input": source.name, "bones": args.bones, "repeat": args.repeat, "rows": rows, "extra": extra,
+        "input": source.name, "bones": args.bones, "repeat": args.repeat, "rows": rows, "extra": extra, "seed_sweep": extra_sweep,
         "machine": f"{platform.processor() or platform.machine()}, python {platform.python_version()}",
         "command": "python benchmarks/production.py",
     }  # fmt: skip
@@ -134,6 +145,10 @@ def main(argv=None) -> int:
                      f"{row['validation_errors']} |")  # fmt: skip
     lines += ["", "Extra work (two-mesh stage against the plain file, same process):", ""]
     lines += [f"- {key}: {value:.3f} s" for key, value in extra.items()]
+    lines += ["", "E_RMS (world) by clustering seed (the solve alone):", "", "| case | " +
+              " | ".join(f"seed {s}" for s in args.seeds) + " |", "|---|" + "---|" * len(args.seeds)]
+    for case, by_seed in extra_sweep.items():
+        lines.append(f"| {case} | " + " | ".join(f"{by_seed[s]:.4f}" for s in args.seeds) + " |")
     (folder / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
