@@ -1,16 +1,65 @@
 """The input of every solver: one mesh of fixed topology over many frames.
 
 Arrays only (numpy); loaders in :mod:`warpskin.io` fill it, solvers read it.
-Points are in world space, in the units of the source file.
+Points are in world space, in the units of the source file, unless
+``space_path`` names the prim whose space they are in (a production stage:
+see :class:`MeshPart`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .errors import InputError
+
+
+@dataclass
+class MeshPart:
+    """One source mesh inside a :class:`MeshAnimation` that holds several, concatenated.
+
+    Solvers see one mesh; writers split the result back with :meth:`vertices`.
+
+    Attributes:
+        path: the mesh's prim path in the source stage.
+        vertex_start, vertex_count: its rows of ``rest`` / ``frames``.
+        face_start, face_count: its entries of ``face_counts`` (its corners in
+            ``face_indices`` are offset by ``vertex_start``).
+        geom_bind: mesh-local rest points to the animation's space, shape
+            [4, 4], column convention (the UsdSkel geomBindTransform).
+    """
+
+    path: str
+    vertex_start: int
+    vertex_count: int
+    face_start: int
+    face_count: int
+    geom_bind: np.ndarray
+
+    def vertices(self) -> slice:
+        """Its rows in the concatenated arrays."""
+        return slice(self.vertex_start, self.vertex_start + self.vertex_count)
+
+
+@dataclass
+class RigidPart:
+    """A mesh whose points are static but whose transform (relative to the animation's space) moves.
+
+    It is not given to the solver: one joint with weight 1 plays it exactly.
+
+    Attributes:
+        path: the mesh's prim path in the source stage.
+        rest: its rest points in the animation's space, shape [vertex_count, 3], float64.
+        transforms: its motion in that space, rest to frame t, shape [frame_count, 4, 4]
+            (column convention: a skinning transform).
+        geom_bind: mesh-local points to the animation's space at rest, shape [4, 4].
+    """
+
+    path: str
+    rest: np.ndarray
+    transforms: np.ndarray
+    geom_bind: np.ndarray
 
 
 @dataclass
@@ -31,6 +80,16 @@ class MeshAnimation:
         mesh_path: the prim path of the mesh in the source stage, if any.
         clips: the takes the frames are made of, in order, when several inputs
             were joined (:func:`join_clips`); empty for one input.
+        metadata: free-form notes (generators record their settings here).
+        parts: the source meshes concatenated here (empty: one mesh, or a sequence).
+        rigid_parts: rigidly moving meshes that ride along (not solved; see :class:`RigidPart`).
+        space_path: the prim whose space ``rest`` and ``frames`` are in ("" = world).
+        to_world: that space to world at each frame, shape [frame_count, 4, 4]
+            (column convention); ``None`` = identity.
+        rest_to_world: that space to world for the rest pose, shape [4, 4]
+            (``None``: ``to_world[0]``, or identity).
+        primvars: mesh primvars to write with the mesh (``"st"`` from an OBJ's
+            ``vt``): name -> :class:`Primvar`.
     """
 
     rest: np.ndarray
@@ -46,6 +105,12 @@ class MeshAnimation:
     mesh_path: str = ""
     metadata: dict = field(default_factory=dict)
     clips: list["Clip"] = field(default_factory=list)
+    parts: list[MeshPart] = field(default_factory=list)
+    rigid_parts: list[RigidPart] = field(default_factory=list)
+    space_path: str = ""
+    to_world: np.ndarray | None = None
+    rest_to_world: np.ndarray | None = None
+    primvars: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.rest = np.ascontiguousarray(self.rest, dtype=np.float64)
@@ -65,6 +130,25 @@ class MeshAnimation:
     @property
     def face_count(self) -> int:
         return int(self.face_counts.shape[0])
+
+    def world_frames(self) -> np.ndarray:
+        """The frames in world space (``frames`` itself when ``to_world`` is ``None``)."""
+        return self.in_world(self.frames)
+
+    def world_rest(self) -> np.ndarray:
+        """The rest pose in world space (through ``rest_to_world``)."""
+        m = self.rest_to_world if self.rest_to_world is not None else (
+            self.to_world[0] if self.to_world is not None else None)
+        if m is None:
+            return self.rest
+        return self.rest @ m[:3, :3].T + m[:3, 3]
+
+    def in_world(self, poses: np.ndarray) -> np.ndarray:
+        """Poses [frame_count, vertex_count, 3] of this animation's space taken to world space (float64)."""
+        if self.to_world is None:
+            return poses
+        m = self.to_world
+        return np.einsum("tij,tnj->tni", m[:, :3, :3], np.asarray(poses, np.float64)) + m[:, None, :3, 3]
 
     def bbox_diagonal(self) -> float:
         """Diagonal of the rest pose's axis-aligned bounding box (the E_RMS scale)."""
@@ -190,13 +274,13 @@ def join_clips(takes: "list[MeshAnimation]", names: "list[str] | None" = None) -
     for take, label in zip(takes, unique):
         clips.append(Clip(label, start, start + take.frame_count, take.source))
         start += take.frame_count
-    return MeshAnimation(
-        rest=first.rest, frames=np.concatenate([t.frames for t in takes]), face_counts=first.face_counts,
-        face_indices=first.face_indices, time_codes=np.concatenate([t.time_codes for t in takes]),
-        time_codes_per_second=first.time_codes_per_second, up_axis=first.up_axis,
-        meters_per_unit=first.meters_per_unit, name=first.name, source=first.source, mesh_path=first.mesh_path,
-        metadata=dict(first.metadata), clips=clips,
-    )  # fmt: skip
+    # The first take's mesh, parts and spaces; every take's frames (and spaces over time).
+    moving = [t.to_world for t in takes]
+    to_world = None if all(m is None for m in moving) else np.concatenate(
+        [np.broadcast_to(np.eye(4), (t.frame_count, 4, 4)) if m is None else m for t, m in zip(takes, moving)])
+    return replace(first, frames=np.concatenate([t.frames for t in takes]),
+                   time_codes=np.concatenate([t.time_codes for t in takes]), to_world=to_world,
+                   metadata=dict(first.metadata), clips=clips)  # fmt: skip
 
 
 def as_animation(anim: "MeshAnimation | list[MeshAnimation]") -> MeshAnimation:
@@ -210,6 +294,23 @@ def identifier(text: str) -> str:
     """A valid USD identifier from any text: other characters become ``_``, a leading digit gets ``_``."""
     out = "".join(c if (c.isascii() and (c.isalnum() or c == "_")) else "_" for c in str(text)) or "clip"
     return f"_{out}" if out[0].isdigit() else out
+
+
+@dataclass
+class Primvar:
+    """A mesh primvar carried from the input to the output (e.g. OBJ texture coordinates).
+
+    Attributes:
+        values: the values, shape [value_count, ...].
+        indices: per-element indices into ``values`` (``None``: not indexed).
+        interpolation: a UsdGeom interpolation token (``"faceVarying"``, ``"vertex"``, ...).
+        type_name: the Sdf value type name (``"texCoord2f[]"``).
+    """
+
+    values: np.ndarray
+    indices: np.ndarray | None = None
+    interpolation: str = "faceVarying"
+    type_name: str = "texCoord2f[]"
 
 
 def vertex_adjacency(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int):
