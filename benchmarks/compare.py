@@ -155,11 +155,12 @@ def worker(argv: list[str]) -> None:
     rest = anim.rest.astype(np.float64)
     frames = anim.frames.astype(np.float64)
     # Per-iteration curve: the same solver run one iteration at a time.
-    solver = portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1)
     # The clock counts compute() only: reading the result back and measuring
     # the error between iterations is the benchmark's cost, not Dem Bones'.
     curve, clock, elapsed = [], [], 0.0
-    for _ in range(iterations):
+    with_curve = "--no-curve" not in argv
+    solver = portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1) if with_curve else None
+    for _ in range(iterations if with_curve else 0):
         start = time.perf_counter()
         solver.compute()
         elapsed += time.perf_counter() - start

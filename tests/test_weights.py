@@ -76,7 +76,8 @@ def dense_row(indices: np.ndarray, weights: np.ndarray, bone_count: int) -> np.n
 class Problem:
     """A weight problem on the device, solved by the launcher; numpy copies kept for checking."""
 
-    def __init__(self, rest, frames, transforms, old_indices, old_weights, extra, device, adj=None, adj_weights=None):
+    def __init__(self, rest, frames, transforms, old_indices, old_weights, extra, device, adj=None, adj_weights=None,
+                 **options):  # fmt: skip
         self.rest = np.asarray(rest, np.float64)
         self.frames = np.asarray(frames, np.float32)
         self.transforms = np.asarray(transforms, np.float64)
@@ -119,6 +120,7 @@ class Problem:
             self.new_indices,
             self.new_weights,
             self.errors,
+            **options,
         )
         self.indices_np = self.new_indices.numpy()
         self.weights_np = self.new_weights.numpy()
@@ -144,15 +146,16 @@ class Problem:
         return float(np.sum((a @ w - b) ** 2))
 
 
-def random_problem(device, seed: int, k: int, own: int, extra: int, n: int = 40, t: int = 8, b: int = 6, noise: float = 0.05):
+def random_problem(device, seed: int, k: int, own: int, extra: int, n: int = 40, t: int = 8, b: int = 6, noise: float = 0.05,
+                   true_bones: int = 3, **options):  # fmt: skip
     """Frames from random 3-bone blends plus noise (not exactly LBS); own + extra candidates per vertex."""
     rng = np.random.default_rng(seed)
     rest = rng.normal(size=(n, 3))
     transforms = near_transforms(t, b, rng)
     true_w = np.zeros((n, b))
     for i in range(n):
-        bones = rng.permutation(b)[:3]
-        true_w[i, bones] = rng.dirichlet(np.ones(3))
+        bones = rng.permutation(b)[:true_bones]
+        true_w[i, bones] = rng.dirichlet(np.ones(true_bones))
     vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
     frames = np.einsum("ij,tjab,ib->tia", true_w, transforms[:, :, :3, :], vh)
     frames = (frames + noise * rng.normal(size=frames.shape)).astype(np.float32)
@@ -164,7 +167,7 @@ def random_problem(device, seed: int, k: int, own: int, extra: int, n: int = 40,
         old_indices[i, :own] = bones[:own]
         old_weights[i, :own] = rng.dirichlet(np.ones(own))
         extra_cols[i, :extra] = bones[own : own + extra]
-    return Problem(rest, frames, transforms, old_indices, old_weights, extra_cols, device)
+    return Problem(rest, frames, transforms, old_indices, old_weights, extra_cols, device, **options)
 
 
 def check_constraints(p: Problem, k: int) -> None:
@@ -262,6 +265,43 @@ def test_sparse_solution_is_optimal_on_its_support_and_no_worse_than_before(devi
         exact_hits += ours <= reference * (1 + 1e-6) + 1e-12
     # The support heuristic (largest contributions, re-solved) usually finds the best support.
     assert exact_hits >= 0.7 * p.vertex_count
+
+
+def truncated_optimum(a: np.ndarray, b: np.ndarray, candidates, k: int) -> float:
+    """The old K-sparse rule in numpy: the simplex QP on every candidate, keep the K largest
+    contributions ``w_j^2 G_jj``, solve again on them."""
+    _, w = exact_optimum(a, b, candidates, len(candidates))
+    g = a.T @ a
+    if (w > 0).sum() <= k:
+        return float(np.sum((a @ w - b) ** 2))
+    keep = np.argsort(-(w**2) * np.diag(g), kind="stable")[:k]
+    value, _ = exact_optimum(a, b, sorted(keep.tolist()), k)
+    return value
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_swap_search_finds_the_combinatorial_optimum(device, k):
+    # 8 candidates (2 own + 6 extra, all within the solve's 8 unknowns), frames blended
+    # from 5 of 10 bones: the K-subset matters. The reference enumerates every support.
+    p = random_problem(device, 40 + k, k=k, own=2, extra=6, n=60, b=10, noise=0.1, true_bones=5)
+    plain = random_problem(device, 40 + k, k=k, own=2, extra=6, n=60, b=10, noise=0.1, true_bones=5, swaps=0)
+    check_constraints(p, k)
+    hits = plain_hits = truncation_hits = 0
+    for i in range(p.vertex_count):
+        a, b = system(p.rest, p.frames, p.transforms, i)
+        cand = p.candidates(i)
+        assert len(cand) == 8
+        reference, _ = exact_optimum(a, b, cand, k)
+        ours, theirs = p.fit_error(i), plain.fit_error(i)
+        truncated = truncated_optimum(a, b, cand, k)
+        assert ours >= reference * (1 - 1e-9) - 1e-12
+        # Never worse than truncate-and-re-solve (the search starts there).
+        assert ours <= min(theirs, truncated) * (1 + 1e-9) + 1e-12
+        hits += ours <= reference * (1 + 1e-9) + 1e-12
+        plain_hits += theirs <= reference * (1 + 1e-9) + 1e-12
+        truncation_hits += truncated <= reference * (1 + 1e-9) + 1e-12
+    assert hits >= 0.95 * p.vertex_count
+    assert hits > max(plain_hits, truncation_hits)
 
 
 def test_candidates_come_from_own_bones_neighbours_and_extra(device):

@@ -316,7 +316,58 @@ def simplex_funcs(solve_size: int):
     def objective(gram: mat_s, rhs: vec_s, x: vec_s) -> wp.float64:
         return wp.dot(x, gram * x) - wp.float64(2.0) * wp.dot(rhs, x)
 
+    @wp.func
+    def swap_search(
+        gram: mat_s, rhs: vec_s, keep: ivec_s, allowed: ivec_s, x: vec_s, ridge: wp.float64, tol: wp.float64,
+        passes: int,
+    ) -> vec_s:
+        # Local search over supports of |keep| unknowns: swap one kept unknown for one
+        # allowed outside, keep the swap when the simplex QP on the new support is lower.
+        # The affine-only solve on a support bounds its QP from below (it drops x >= 0),
+        # so a swap whose bound is no better is skipped without the QP: exact pruning.
+        best = objective(gram, rhs, x)
+        margin = wp.float64(1e-12) * wp.abs(best) + tol * wp.float64(1e-3)
+        for it in range(passes):
+            improved = int(0)
+            for a in range(S):
+                if keep[a] != 0:
+                    for c in range(S):
+                        if keep[a] != 0 and keep[c] == 0 and allowed[c] != 0:
+                            trial = ivec_s()
+                            for r in range(S):
+                                trial[r] = keep[r]
+                            trial[a] = 0
+                            trial[c] = 1
+                            z = equality_solve(gram, rhs, trial, ridge)
+                            if objective(gram, rhs, z) < best - margin:
+                                y = simplex_qp(gram, rhs, trial, ridge, tol)
+                                val = objective(gram, rhs, y)
+                                if val < best - margin:
+                                    best = val
+                                    x = y
+                                    keep = trial
+                                    improved = 1
+            if improved == 0:
+                break
+        return x
+
+    _SWAP_SEARCH[S] = swap_search
     return simplex_qp, objective, vec_s, ivec_s, mat_s
+
+
+_SWAP_SEARCH: dict = {}
+
+
+def swap_search_func(solve_size: int):
+    """``swap_search(gram, rhs, keep, allowed, x, ridge, tol, passes) -> x`` for ``solve_size`` unknowns.
+
+    From ``x``, the simplex-QP optimum on the support ``keep``, swaps one kept
+    unknown for one ``allowed`` outside while that lowers the objective (at
+    most ``passes`` sweeps over all swaps): a K-sparse subset choice that ends
+    no worse than where it starts, usually at the best K-subset.
+    """
+    simplex_funcs(solve_size)
+    return _SWAP_SEARCH[solve_size]
 
 
 # -------------------------------------------------------------- normalisation

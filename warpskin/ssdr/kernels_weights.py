@@ -21,7 +21,7 @@ import functools
 
 import warp as wp
 
-from ..kernels.common import simplex_funcs
+from ..kernels.common import simplex_funcs, swap_search_func
 from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
@@ -33,6 +33,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
     S = solve_size
     C = cand_size
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S)
+    swap_search = swap_search_func(S)
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
 
@@ -66,6 +67,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         alive: wp.array(dtype=wp.int32),
         rank: int,
         ridge_rel: wp.float64,
+        swaps: int,
         new_indices: wp.array2d(dtype=wp.int32),
         new_weights: wp.array2d(dtype=wp.float64),
         errors: wp.array(dtype=wp.float64),
@@ -203,7 +205,10 @@ def _weight_kernel(solve_size: int, cand_size: int):
                             best_val = val
                 keep[best] = 1
             w = simplex_qp(gram, rhs, keep, ridge, tol)
-            # The truncation is a heuristic: never end worse than the old support.
+            # The truncation is a start: swap bones in and out while that lowers the error.
+            if swaps > 0:
+                w = swap_search(gram, rhs, keep, allowed, w, ridge, tol, swaps)
+            # Never end worse than the old support.
             if n_own > 0:
                 w_own = simplex_qp(gram, rhs, own, ridge, tol)
                 if objective(gram, rhs, w_own) < objective(gram, rhs, w):
@@ -260,10 +265,13 @@ def solve_weights(
     cand_size: int = 24,
     rank: int | None = None,
     alive=None,
+    swaps: int = 2,
 ):
     """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N].
 
     ``alive`` (int32 [B], optional): bones with 0 are never candidates (pruned bones).
+    ``swaps``: passes of the swap search that improves the K-subset after the
+    truncation (0: truncate and re-solve only).
     """
     kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
     if alive is None:
@@ -274,7 +282,7 @@ def solve_weights(
         inputs=[
             frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
             old_indices, old_weights, adj_weights, alive,
-            coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1]), ridge_rel,
+            coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1]), ridge_rel, int(swaps),
             new_indices, new_weights, errors,
         ],
         device=rest.device,

@@ -44,7 +44,7 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank: as in :func:`decompose`.
+            screen_rank, swap_passes: as in :func:`decompose`.
     """
 
     def __init__(
@@ -59,6 +59,7 @@ class SSDRSolver:
         global_every: int = 2,
         fast_init: bool | None = None,
         screen_rank: int = 12,
+        swap_passes: int = 2,
     ):
         anim.validate()
         check_problem(anim, bones, max_influences)
@@ -82,7 +83,8 @@ class SSDRSolver:
             # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
             self.subspace = build_subspace(self.data, keep=None if self.subspace_fits else self.screen_rank)
             self.weights = WeightStep(self.data, self.subspace, self.bones, self.max_influences,
-                                      extra_candidates=self.global_candidates, screen_rank=self.screen_rank)  # fmt: skip
+                                      extra_candidates=self.global_candidates, screen_rank=self.screen_rank,
+                                      swap_passes=swap_passes)  # fmt: skip
             wp.synchronize_device(self.device)
         self.phases["upload_seconds"] = time.perf_counter() - mark
         self.transforms: wp.array | None = None
@@ -182,6 +184,7 @@ def decompose(
     global_every: int = 2,
     fast_init: bool | None = None,
     screen_rank: int = 12,
+    swap_passes: int = 2,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -210,6 +213,9 @@ def decompose(
             default: when vertices x frames exceeds 2e7.
         screen_rank: leading trajectory-subspace directions used to rank bones
             for a vertex (rankings only: every kept fit is exact).
+        swap_passes: when a vertex's best weights use more than K bones, its K
+            bones are chosen by truncation, then by this many sweeps of a swap
+            search (one bone out, one in, kept when the error drops; 0: truncation only).
         callback: called as ``callback(iteration, e_rms)`` after every round.
 
     Returns:
@@ -221,6 +227,7 @@ def decompose(
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
+        swap_passes=swap_passes,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip

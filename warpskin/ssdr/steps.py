@@ -103,15 +103,17 @@ class WeightStep:
         errors: each vertex's fit error after the last solve, [N] float64.
         extra: [N, C] extra candidates (-1: none).
         neighbour_weights: smoothness weight per adjacency entry, float64.
+        swap_passes: sweeps of the K-subset swap search after the truncation (0: none).
     """
 
     def __init__(self, data: DeviceAnimation, subspace: Subspace, bone_count: int, max_influences: int,
-                 *, extra_candidates: int = 4, screen_rank: int = 12):  # fmt: skip
+                 *, extra_candidates: int = 4, screen_rank: int = 12, swap_passes: int = 2):  # fmt: skip
         d = data.device
         n, k = data.vertex_count, int(max_influences)
         self.data, self.subspace = data, subspace
         self.bone_count = int(bone_count)
         self.screen_rank = int(screen_rank)
+        self.swap_passes = int(swap_passes)
         self.indices = wp.zeros((n, k), dtype=wp.int32, device=d)
         self.weights = wp.zeros((n, k), dtype=wp.float64, device=d)
         self._next_indices = wp.empty_like(self.indices)
@@ -156,6 +158,7 @@ class WeightStep:
             data.frames, data.rest, transforms, self.gram_q, sub.coeffs, self._basis, data.traj_sq,
             data.adj_offsets, data.adj, self.extra, self.indices, self.weights, self.neighbour_weights,
             self._next_indices, self._next_weights, self.errors, rank=self.screen_rank, alive=alive,
+            swaps=self.swap_passes,
         )  # fmt: skip
         self.indices, self._next_indices = self._next_indices, self.indices
         self.weights, self._next_weights = self._next_weights, self.weights
