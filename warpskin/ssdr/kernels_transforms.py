@@ -182,3 +182,44 @@ class JointConstraints:
             other=wp.array(other[order].astype(np.int32), dtype=wp.int32, device=device),
             weight=wp.array(lam[order].astype(np.float64), dtype=wp.float64, device=device),
         )
+
+
+@wp.kernel
+def _extrapolate_rigid(
+    fitted: wp.array2d(dtype=wp.mat44d),
+    old: wp.array2d(dtype=wp.mat44d),
+    beta: wp.float64,
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    # fitted + beta (fitted - old), its rotation block projected back onto SO(3).
+    t, j = wp.tid()
+    a = fitted[t, j]
+    m = a + beta * (a - old[t, j])
+    h = wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+    u = wp.mat33d()
+    sigma = wp.vec3d()
+    v = wp.mat33d()
+    wp.svd3(h, u, sigma, v)
+    r = u * wp.transpose(v)
+    if wp.determinant(r) < wp.float64(0.0):
+        k = int(0)
+        if sigma[1] < sigma[k]:
+            k = 1
+        if sigma[2] < sigma[k]:
+            k = 2
+        for row in range(3):
+            u[row, k] = -u[row, k]
+        r = u * wp.transpose(v)
+    out[t, j] = wp.mat44d(
+        r[0, 0], r[0, 1], r[0, 2], m[0, 3],
+        r[1, 0], r[1, 1], r[1, 2], m[1, 3],
+        r[2, 0], r[2, 1], r[2, 2], m[2, 3],
+        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0),
+    )  # fmt: skip
+
+
+def extrapolate_rigid(fitted, old, beta: float, out):
+    """``out = fitted + beta (fitted - old)`` per frame and bone, rotations kept rigid (the
+    alternation's momentum step); all [T, B] mat44d."""
+    wp.launch(_extrapolate_rigid, dim=out.shape, inputs=[fitted, old, float(beta), out], device=out.device)
+    return out

@@ -24,6 +24,7 @@ from ..problem import check_problem, to_world, upload
 from ..report import Report
 from .clustering import cluster_bones
 from .memory import check_decompose_memory
+from . import kernels_transforms as kt
 from .steps import TransformFitter, WeightStep
 from .subspace import build_subspace
 
@@ -44,7 +45,8 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank, swap_passes: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum: as in :func:`decompose`.
+        momentum_max: the largest extrapolation fraction.
     """
 
     def __init__(
@@ -60,8 +62,11 @@ class SSDRSolver:
         fast_init: bool | None = None,
         screen_rank: int = 12,
         swap_passes: int = 2,
+        momentum: float = 0.5,
+        momentum_max: float = 2.0,
     ):
         anim.validate()
+        self.momentum, self.momentum_max = float(momentum), float(momentum_max)
         check_problem(anim, bones, max_influences)
         if not 0 <= int(global_candidates) <= 8:
             raise ValueError(f"global_candidates must be in [0, 8], got {global_candidates}")
@@ -115,12 +120,31 @@ class SSDRSolver:
         start = time.perf_counter()
         previous = None
         rounds = 0
+        beta = self.momentum
+        self.accepted = 0
         with wp.ScopedDevice(self.device):
+            self._used = wp.empty_like(self.transforms)
+            self._trial = wp.empty_like(self.transforms)
             for it in range(max(int(iterations), 1)):
                 if it > 0:
+                    wp.copy(self._used, self.transforms)
                     self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
                 screen = self.global_candidates > 0 and it % self.global_every == 0
-                sq = step.solve(self.transforms, screen=screen)
+                if beta > 0.0 and previous is not None:
+                    # Momentum: go on past the fitted transforms along the last step; kept
+                    # only when the weights solved for them lower the error, else undone.
+                    kt.extrapolate_rigid(self.transforms, self._used, beta, out=self._trial)
+                    sq = step.solve(self._trial, screen=screen)
+                    if sq < previous:
+                        wp.copy(self.transforms, self._trial)
+                        beta = min(beta * 1.5, self.momentum_max)
+                        self.accepted += 1
+                    else:
+                        step.undo()
+                        sq = step.solve(self.transforms, screen=screen)
+                        beta = self.momentum * 0.5
+                else:
+                    sq = step.solve(self.transforms, screen=screen)
                 e_rms = e_rms_from_sum(sq, data.vertex_count, data.frame_count)
                 if not np.isfinite(e_rms):
                     raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
@@ -185,6 +209,7 @@ def decompose(
     fast_init: bool | None = None,
     screen_rank: int = 12,
     swap_passes: int = 2,
+    momentum: float = 0.5,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -216,6 +241,10 @@ def decompose(
         swap_passes: when a vertex's best weights use more than K bones, its K
             bones are chosen by truncation, then by this many sweeps of a swap
             search (one bone out, one in, kept when the error drops; 0: truncation only).
+        momentum: from the third round, the weights are solved for the fitted
+            transforms extrapolated by this fraction of their last step (rotations
+            kept rigid); kept when the error drops (the fraction then grows, up to
+            2), else undone and solved again unextrapolated. 0: plain alternation.
         callback: called as ``callback(iteration, e_rms)`` after every round.
 
     Returns:
@@ -227,7 +256,7 @@ def decompose(
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
-        swap_passes=swap_passes,
+        swap_passes=swap_passes, momentum=momentum,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip

@@ -164,3 +164,8 @@ class WeightStep:
         self.weights, self._next_weights = self._next_weights, self.weights
         wp.utils.array_sum(self.errors, out=self._total)
         return float(self._total.numpy()[0])
+
+    def undo(self) -> None:
+        """Back to the weights before the last :meth:`solve` (``errors`` then belong to that solve)."""
+        self.indices, self._next_indices = self._next_indices, self.indices
+        self.weights, self._next_weights = self._next_weights, self.weights
