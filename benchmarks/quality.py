@@ -45,6 +45,15 @@ ROOT = HERE.parent
 
 def warpskin_command(path: Path, bones: int, k: int, iterations: int, workdir: Path, tree: Path | None,
                      tag: str) -> dict:  # fmt: skip
+    """:func:`warpskin_once`, run again once if it failed (a kernel build racing another process)."""
+    result = warpskin_once(path, bones, k, iterations, workdir, tree, tag)
+    if "error" in result:
+        result = warpskin_once(path, bones, k, iterations, workdir, tree, tag) | {"retried": result["error"]}
+    return result
+
+
+def warpskin_once(path: Path, bones: int, k: int, iterations: int, workdir: Path, tree: Path | None,
+                  tag: str) -> dict:  # fmt: skip
     """The whole ``warpskin decompose`` command from ``tree`` (None: this one), re-skinned by OpenUSD."""
     out = workdir / f"{path.stem}_{bones}_{tag}.usdc"
     report = workdir / f"{path.stem}_{bones}_{tag}.json"

@@ -64,8 +64,11 @@ class SSDRSolver:
         swap_passes: int = 2,
         momentum: float = 0.5,
         momentum_max: float = 2.0,
+        reseed_every: int = 0,
+        idle_fraction: float = 0.1,
     ):
         anim.validate()
+        self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
         self.momentum, self.momentum_max = float(momentum), float(momentum_max)
         check_problem(anim, bones, max_influences)
         if not 0 <= int(global_candidates) <= 8:
@@ -122,6 +125,8 @@ class SSDRSolver:
         rounds = 0
         beta = self.momentum
         self.accepted = 0
+        self.reseeded = 0
+        forced_screen = False
         with wp.ScopedDevice(self.device):
             self._used = wp.empty_like(self.transforms)
             self._trial = wp.empty_like(self.transforms)
@@ -129,7 +134,8 @@ class SSDRSolver:
                 if it > 0:
                     wp.copy(self._used, self.transforms)
                     self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
-                screen = self.global_candidates > 0 and it % self.global_every == 0
+                screen = self.global_candidates > 0 and (it % self.global_every == 0 or forced_screen)
+                forced_screen = False
                 if beta > 0.0 and previous is not None:
                     # Momentum: go on past the fitted transforms along the last step; kept
                     # only when the weights solved for them lower the error, else undone.
@@ -157,6 +163,11 @@ class SSDRSolver:
                 if (previous is not None and previous - sq <= tolerance * previous) or e_rms < 1e-4:
                     break
                 previous = sq
+                if self.reseed_every > 0 and rounds % self.reseed_every == 0 and rounds <= iterations * 2 // 3:
+                    if reseed_idle_bones(self, self.idle_fraction) > 0:
+                        # The error jumps up for a round or two: no momentum, no stop on it.
+                        previous = None
+                        forced_screen = True
             wp.synchronize_device(self.device)
         self.phases["iterate_seconds"] = time.perf_counter() - start
         return rounds
@@ -260,6 +271,59 @@ def decompose(
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
+
+
+def reseed_idle_bones(solver: SSDRSolver, idle_fraction: float) -> int:
+    """Move bones that carry little weight to where the error is largest; returns how many.
+
+    A bone is idle when its weight mass ``sum_i w_ij^2`` is below ``idle_fraction``
+    of the mean. Each idle bone (at most B/10 a call) is given the rigid motion of
+    the two-ring around the worst-explained vertex not yet near another re-seed
+    (Kabsch per frame, numpy on a few dozen points); the next weight solve, with
+    fresh global candidates, moves vertices onto it and off its old ones.
+    """
+    step, data, b = solver.weights, solver.data, solver.bones
+    if b < 2:
+        return 0
+    idx, w = step.indices.numpy(), step.weights.numpy()
+    mass = np.bincount(idx.ravel(), weights=(w * w).ravel(), minlength=b)
+    idle = [int(j) for j in np.argsort(mass, kind="stable") if mass[j] < idle_fraction * mass.mean()]
+    idle = idle[: max(1, b // 10)]
+    if not idle:
+        return 0
+    if not hasattr(solver, "_host"):
+        solver._host = (data.adj_offsets.numpy(), data.adj.numpy(), data.rest.numpy(), data.frames.numpy())
+    offsets, adj, rest, frames = solver._host
+    err = step.errors.numpy().copy()
+    full = solver.transforms.numpy()
+
+    def ring(seeds: np.ndarray) -> np.ndarray:
+        parts = [adj[offsets[i] : offsets[i + 1]] for i in seeds]
+        return np.unique(np.concatenate([seeds] + parts))
+
+    made = 0
+    for j in idle:
+        if not np.isfinite(err).any() or err.max() <= 0.0:
+            break
+        region = ring(ring(np.array([int(np.argmax(err))])))
+        if region.size < 3:
+            err[region] = -np.inf
+            continue
+        p = rest[region]
+        q = frames[:, region].astype(np.float64)  # [T, n, 3]
+        pc, qc = p - p.mean(axis=0), q - q.mean(axis=1, keepdims=True)
+        h = np.einsum("tni,nj->tij", qc, pc)
+        u, _, vt = np.linalg.svd(h)
+        d = np.sign(np.linalg.det(u @ vt))
+        u[:, :, 2] *= d[:, None]
+        r = u @ vt
+        full[:, j, :3, :3] = r
+        full[:, j, :3, 3] = q.mean(axis=1) - np.einsum("tij,j->ti", r, p.mean(axis=0))
+        err[ring(region)] = -np.inf
+        made += 1
+    solver.transforms.assign(full)
+    solver.reseeded += made
+    return made
 
 
 def bone_centers(skinning: Skinning) -> np.ndarray:
