@@ -67,7 +67,8 @@ def warpskin_once(path: Path, bones: int, k: int, iterations: int, workdir: Path
         import time
 
         start = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+        # cwd: the temporary folder, never a checkout (``-m`` puts the cwd before PYTHONPATH).
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, cwd=workdir)
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - start
         if os.waitstatus_to_exitcode(status) != 0:
