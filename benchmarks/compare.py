@@ -197,7 +197,8 @@ def worker(argv: list[str]) -> None:
     faces = np.split(anim.face_indices, np.cumsum(counts)[:-1])
     rest = anim.rest.astype(np.float64)
     frames = anim.frames.astype(np.float64)
-    smooth = float(argv[5]) if len(argv) > 5 else None
+    numbers = [a for a in argv[5:] if not a.startswith("--")]
+    smooth = float(numbers[0]) if numbers else None
 
     def configured(solver):
         if smooth is not None:
@@ -205,12 +206,13 @@ def worker(argv: list[str]) -> None:
         return solver
 
     # Per-iteration curve: the same solver run one iteration at a time.
-    solver = configured(portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1))
-    settings = {name: getattr(solver, name) for name in SETTINGS}
     # The clock counts compute() only: reading the result back and measuring
     # the error between iterations is the benchmark's cost, not Dem Bones'.
     curve, clock, elapsed = [], [], 0.0
-    for _ in range(iterations):
+    with_curve = "--no-curve" not in argv
+    solver = configured(portable._prepare_solver(rest, frames, bones, faces=faces, max_influences=k, iterations=1))
+    settings = {name: getattr(solver, name) for name in SETTINGS}
+    for _ in range(iterations if with_curve else 0):
         start = time.perf_counter()
         solver.compute()
         elapsed += time.perf_counter() - start

@@ -24,6 +24,7 @@ from ..problem import check_problem, to_world, upload
 from ..report import Report
 from .clustering import cluster_bones
 from .memory import check_decompose_memory
+from . import kernels_transforms as kt
 from .steps import TransformFitter, WeightStep
 from .subspace import build_subspace
 
@@ -45,7 +46,8 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum: as in :func:`decompose`.
+        momentum_max: the largest extrapolation fraction.
     """
 
     def __init__(
@@ -60,8 +62,15 @@ class SSDRSolver:
         global_every: int = 2,
         fast_init: bool | None = None,
         screen_rank: int = 12,
+        swap_passes: int = 2,
+        momentum: float = 0.5,
+        momentum_max: float = 2.0,
+        reseed_every: int = 0,
+        idle_fraction: float = 0.1,
     ):
         anim = as_animation(anim).validate()
+        self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
+        self.momentum, self.momentum_max = float(momentum), float(momentum_max)
         check_problem(anim, bones, max_influences)
         if not 0 <= int(global_candidates) <= 8:
             raise ValueError(f"global_candidates must be in [0, 8], got {global_candidates}")
@@ -83,7 +92,8 @@ class SSDRSolver:
             # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
             self.subspace = build_subspace(self.data, keep=None if self.subspace_fits else self.screen_rank)
             self.weights = WeightStep(self.data, self.subspace, self.bones, self.max_influences,
-                                      extra_candidates=self.global_candidates, screen_rank=self.screen_rank)  # fmt: skip
+                                      extra_candidates=self.global_candidates, screen_rank=self.screen_rank,
+                                      swap_passes=swap_passes)  # fmt: skip
             wp.synchronize_device(self.device)
         self.phases["upload_seconds"] = time.perf_counter() - mark
         self.transforms: wp.array | None = None
@@ -114,12 +124,34 @@ class SSDRSolver:
         start = time.perf_counter()
         previous = None
         rounds = 0
+        beta = self.momentum
+        self.accepted = 0
+        self.reseeded = 0
+        forced_screen = False
         with wp.ScopedDevice(self.device):
+            self._used = wp.empty_like(self.transforms)
+            self._trial = wp.empty_like(self.transforms)
             for it in range(max(int(iterations), 1)):
                 if it > 0:
+                    wp.copy(self._used, self.transforms)
                     self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
-                screen = self.global_candidates > 0 and it % self.global_every == 0
-                sq = step.solve(self.transforms, screen=screen)
+                screen = self.global_candidates > 0 and (it % self.global_every == 0 or forced_screen)
+                forced_screen = False
+                if beta > 0.0 and previous is not None:
+                    # Momentum: go on past the fitted transforms along the last step; kept
+                    # only when the weights solved for them lower the error, else undone.
+                    kt.extrapolate_rigid(self.transforms, self._used, beta, out=self._trial)
+                    sq = step.solve(self._trial, screen=screen)
+                    if sq < previous:
+                        wp.copy(self.transforms, self._trial)
+                        beta = min(beta * 1.5, self.momentum_max)
+                        self.accepted += 1
+                    else:
+                        step.undo()
+                        sq = step.solve(self.transforms, screen=screen)
+                        beta = self.momentum * 0.5
+                else:
+                    sq = step.solve(self.transforms, screen=screen)
                 e_rms = e_rms_from_sum(sq, data.vertex_count, data.frame_count)
                 if not np.isfinite(e_rms):
                     raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
@@ -132,6 +164,11 @@ class SSDRSolver:
                 if (previous is not None and previous - sq <= tolerance * previous) or e_rms < 1e-4:
                     break
                 previous = sq
+                if self.reseed_every > 0 and rounds % self.reseed_every == 0 and rounds <= iterations * 2 // 3:
+                    if reseed_idle_bones(self, self.idle_fraction) > 0:
+                        # The error jumps up for a round or two: no momentum, no stop on it.
+                        previous = None
+                        forced_screen = True
             wp.synchronize_device(self.device)
         self.phases["iterate_seconds"] = time.perf_counter() - start
         return rounds
@@ -183,6 +220,8 @@ def decompose(
     global_every: int = 2,
     fast_init: bool | None = None,
     screen_rank: int = 12,
+    swap_passes: int = 2,
+    momentum: float = 0.5,
     callback: ProgressCallback | None = None,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
@@ -214,6 +253,13 @@ def decompose(
             default: when vertices x frames exceeds 2e7.
         screen_rank: leading trajectory-subspace directions used to rank bones
             for a vertex (rankings only: every kept fit is exact).
+        swap_passes: when a vertex's best weights use more than K bones, its K
+            bones are chosen by truncation, then by this many sweeps of a swap
+            search (one bone out, one in, kept when the error drops; 0: truncation only).
+        momentum: from the third round, the weights are solved for the fitted
+            transforms extrapolated by this fraction of their last step (rotations
+            kept rigid); kept when the error drops (the fraction then grows, up to
+            2), else undone and solved again unextrapolated. 0: plain alternation.
         callback: called as ``callback(iteration, e_rms)`` after every round.
 
     Returns:
@@ -225,9 +271,63 @@ def decompose(
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
+        swap_passes=swap_passes, momentum=momentum,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
+
+
+def reseed_idle_bones(solver: SSDRSolver, idle_fraction: float) -> int:
+    """Move bones that carry little weight to where the error is largest; returns how many.
+
+    A bone is idle when its weight mass ``sum_i w_ij^2`` is below ``idle_fraction``
+    of the mean. Each idle bone (at most B/10 a call) is given the rigid motion of
+    the two-ring around the worst-explained vertex not yet near another re-seed
+    (Kabsch per frame, numpy on a few dozen points); the next weight solve, with
+    fresh global candidates, moves vertices onto it and off its old ones.
+    """
+    step, data, b = solver.weights, solver.data, solver.bones
+    if b < 2:
+        return 0
+    idx, w = step.indices.numpy(), step.weights.numpy()
+    mass = np.bincount(idx.ravel(), weights=(w * w).ravel(), minlength=b)
+    idle = [int(j) for j in np.argsort(mass, kind="stable") if mass[j] < idle_fraction * mass.mean()]
+    idle = idle[: max(1, b // 10)]
+    if not idle:
+        return 0
+    if not hasattr(solver, "_host"):
+        solver._host = (data.adj_offsets.numpy(), data.adj.numpy(), data.rest.numpy(), data.frames.numpy())
+    offsets, adj, rest, frames = solver._host
+    err = step.errors.numpy().copy()
+    full = solver.transforms.numpy()
+
+    def ring(seeds: np.ndarray) -> np.ndarray:
+        parts = [adj[offsets[i] : offsets[i + 1]] for i in seeds]
+        return np.unique(np.concatenate([seeds] + parts))
+
+    made = 0
+    for j in idle:
+        if not np.isfinite(err).any() or err.max() <= 0.0:
+            break
+        region = ring(ring(np.array([int(np.argmax(err))])))
+        if region.size < 3:
+            err[region] = -np.inf
+            continue
+        p = rest[region]
+        q = frames[:, region].astype(np.float64)  # [T, n, 3]
+        pc, qc = p - p.mean(axis=0), q - q.mean(axis=1, keepdims=True)
+        h = np.einsum("tni,nj->tij", qc, pc)
+        u, _, vt = np.linalg.svd(h)
+        d = np.sign(np.linalg.det(u @ vt))
+        u[:, :, 2] *= d[:, None]
+        r = u @ vt
+        full[:, j, :3, :3] = r
+        full[:, j, :3, 3] = q.mean(axis=1) - np.einsum("tij,j->ti", r, p.mean(axis=0))
+        err[ring(region)] = -np.inf
+        made += 1
+    solver.transforms.assign(full)
+    solver.reseeded += made
+    return made
 
 
 def bone_centers(skinning: Skinning) -> np.ndarray:
