@@ -330,7 +330,7 @@ def evaluate(
 
     if isinstance(result, Decomposition):
         codes = np.asarray(result.animation.time_codes, dtype=np.float64)
-        points = result.skinning.skin()
+        points = result.skinning.skin() if result.correctives is None else result.correctives.skin(result.skinning)
         where, rig = result.animation.source or "result", result
     else:
         from .io import bake_points

@@ -130,6 +130,58 @@ class Decomposition:
     #: The two-layer factors when the model came from :func:`warpskin.compress`
     #: (``skinning`` then holds their product D·A as ordinary sparse weights).
     two_layer: "TwoLayer | None" = None
+    #: Corrective blend shapes applied in rest space before skinning
+    #: (:func:`warpskin.ssdr.correctives.fit_correctives`); written as UsdSkel BlendShapes.
+    correctives: "Correctives | None" = None
+
+
+@dataclass
+class Correctives:
+    """Rank-R corrective blend shapes (EigenSkin style), applied in rest space before skinning.
+
+    Frame t's rest point i becomes ``v_i + sum_s weights[t, s] offsets[s, i]``
+    and is then skinned as usual, which is what UsdSkel does with BlendShape
+    offsets and a SkelAnimation's ``blendShapeWeights``::
+
+        v'_ti = sum_j w_ij M_tj [v_i + delta_ti; 1],   delta_ti = sum_s c_ts d_si
+
+    Attributes:
+        offsets: d, shape [R, vertex_count, 3], float64, in the animation's units;
+            exact zeros where a shape does not move a vertex (written sparse).
+        weights: c, shape [frame_count, R], float64 (one row per frame of every take).
+        names: one valid USD identifier per shape.
+    """
+
+    offsets: np.ndarray
+    weights: np.ndarray
+    names: list[str]
+
+    @property
+    def rank(self) -> int:
+        return int(self.offsets.shape[0])
+
+    def deltas(self) -> np.ndarray:
+        """Per-frame rest-space offsets ``C D``, shape [frame_count, vertex_count, 3]."""
+        return np.einsum("ts,snc->tnc", self.weights, self.offsets)
+
+    def point_indices(self, shape: int) -> np.ndarray:
+        """Vertices shape ``shape`` moves (its nonzero offsets), int32."""
+        return np.flatnonzero(np.any(self.offsets[shape] != 0.0, axis=1)).astype(np.int32)
+
+    def floats(self) -> int:
+        """Stored floats: the nonzero offsets (3 each) plus one weight per shape and frame."""
+        moved = int(np.any(self.offsets != 0.0, axis=2).sum())
+        return 3 * moved + int(self.weights.size)
+
+    def skin(self, skinning: Skinning) -> np.ndarray:
+        """Reconstructed poses with the correction (numpy reference), [frame_count, vertex_count, 3]."""
+        deltas = self.deltas()
+        out = np.zeros_like(deltas)
+        for k in range(skinning.max_influences):
+            m = skinning.transforms[:, skinning.indices[:, k]]  # [T, N, 4, 4]
+            posed = np.einsum("tnij,tnj->tni", m[..., :3, :3], skinning.rest[None] + deltas) + m[..., :3, 3]
+            out += skinning.weights[None, :, k, None] * posed
+        return out
 
 
 @dataclass

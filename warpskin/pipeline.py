@@ -64,6 +64,12 @@ class DecomposeJob:
         add_bones: with ``skeleton_from``, this many free helper bones.
         lock_joints: with ``skeleton_from``, fnmatch patterns of the only joints kept
             fixed (the others are solved).
+        correctives: R > 0 adds R corrective blend shapes after the fit (UsdSkel
+            BlendShapes, see :func:`warpskin.ssdr.correctives.fit_correctives`).
+        scaled_bones: free bones that also scale along their own axes (SkelAnimation
+            ``scales``, see :func:`warpskin.ssdr.bonemodels.decompose_bones`).
+        affine_bones: refused (UsdSkel joints hold translate/rotate/scale only); the
+            Python API fits them.
     """
 
     input: str | tuple[str, ...]
@@ -84,6 +90,9 @@ class DecomposeJob:
     weights_from: str | None = None
     add_bones: int = 0
     lock_joints: tuple[str, ...] = ()
+    correctives: int = 0
+    scaled_bones: bool = False
+    affine_bones: bool = False
 
     def resolved(self) -> "DecomposeJob":
         """The job with the defaults that depend on other options filled in (iterations
@@ -104,6 +113,7 @@ class DecomposeJob:
             raise InputError("`fixed_lengths` needs `skeleton`: free bones have no joints to hold")
         if not job.tolerance >= 0.0:  # NaN fails too
             raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
+        _check_beyond_options(job)
         if not 0.0 < job.fps < math.inf:
             raise InputError(f"`fps` must be a positive number, got {job.fps}")
         return job
@@ -117,7 +127,8 @@ class DecomposeJob:
         skip = {"input", "output", "report", "device"}
         options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         # The rig options only when used: fingerprints of jobs without a rig stay as they were.
-        for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ())):
+        for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ()),
+                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False)):
             if options[name] == unset:
                 del options[name]
         return options
@@ -215,7 +226,13 @@ def decompose_file(
         from .ssdr import decompose
 
         check_problem(anim, job.bones, job.max_influences)
+        if job.scaled_bones:
+            options["bone_model"] = "scaled"
         result = decompose(anim, job.bones, **options)
+    if job.correctives:
+        from .ssdr.correctives import fit_correctives
+
+        result = fit_correctives(result, job.correctives, device=job.device)
     write_usd(result, out)
     report = result.report
     if anim.clips:
@@ -314,6 +331,24 @@ def _check_rig_options(job: DecomposeJob) -> None:
     for path in (job.skeleton_from, job.weights_from):
         if path and not Path(path).is_file():
             raise InputError(f"`{given}` is not a file", path)
+
+
+def _check_beyond_options(job: DecomposeJob) -> None:
+    """``--correctives``, ``--scaled-bones``, ``--affine-bones``: what they combine with."""
+    if job.affine_bones:
+        raise InputError(
+            "`affine_bones` cannot be written to USD: UsdSkel joints hold translate, rotate and per-axis scale "
+            "only (use `scaled_bones`, or fit affine bones with the Python API: "
+            "warpskin.decompose(anim, bones, bone_model='affine'))"
+        )
+    if job.correctives < 0:
+        raise InputError(f"`correctives` must be 0 or more, got {job.correctives}")
+    given = "skeleton_from" if job.skeleton_from else "weights_from" if job.weights_from else None
+    if job.correctives and given:
+        raise InputError(f"`correctives` cannot be used with `{given}` yet")
+    if job.scaled_bones and (job.skeleton or given):
+        raise InputError(f"`scaled_bones` cannot be used with `{'skeleton' if job.skeleton else given}`: "
+                         "only free bones scale")  # fmt: skip
 
 
 def _at_least(name: str, value: int, least: int) -> None:

@@ -31,6 +31,13 @@ class Report:
         input, output, solve_seconds: set by :mod:`warpskin.pipeline` (the files,
             and the solver's own seconds when ``seconds`` is the command's).
         clips: the takes' names, when several were fitted together.
+        bone_model: ``"scaled"`` or ``"affine"`` bones (unset: rigid), see
+            :func:`warpskin.ssdr.bonemodels.decompose_bones`.
+        correctives: R, the corrective blend shapes added (unset: none); ``e_rms``,
+            ``max_error`` and ``frame_e_rms`` then include the correction and
+            ``e_rms_lbs`` / ``max_error_lbs`` are the skinning's alone.
+        corrective_floats: the shapes' stored floats (nonzero offsets x 3, plus
+            one weight per shape and frame).
     """
 
     e_rms: float
@@ -54,6 +61,11 @@ class Report:
     output: str | None = None
     solve_seconds: float | None = None
     clips: list[str] | None = None
+    bone_model: str | None = None
+    correctives: int | None = None
+    corrective_floats: int | None = None
+    e_rms_lbs: float | None = None
+    max_error_lbs: float | None = None
 
     def to_dict(self) -> dict:
         """The figures as a JSON-ready dict; fields that were not set are left out."""

@@ -53,11 +53,14 @@ def emit(args, report, keys: tuple[str, ...], line: str) -> None:
 def summary(args, report) -> None:
     """The decompose run's one summary line (or one JSON object with ``--json``) on stdout."""
     keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device",
-            "joints", "start_bones", "bone_length_change")
+            "joints", "start_bones", "bone_length_change", "bone_model", "correctives", "corrective_floats",
+            "e_rms_lbs")
     joints = getattr(report, "joints", None)
     rig = f"{joints} joints (from {report.start_bones} bones)" if joints is not None else f"{report.bones} bones"
+    shapes = getattr(report, "correctives", None)
+    corrected = f" with {shapes} correctives (skinning alone {report.e_rms_lbs:.4f})" if shapes else ""
     line = (
-        f"E_RMS {report.e_rms:.4f}, max error {report.max_error:.3f}, "
+        f"E_RMS {report.e_rms:.4f}{corrected}, max error {report.max_error:.3f}, "
         f"{rig} x {report.max_influences} influences, {report.iterations} iterations, "
         f"{report.seconds:.2f} s on {report.device} -> {report.output}"
     )

@@ -76,6 +76,26 @@ def register(sub) -> None:
         help="with --skeleton-from: keep only the RIG joints whose name or path matches a pattern "
         "(fnmatch: 'spine*', '*/hand_?') fixed; solve the others",
     )
+    beyond = d.add_argument_group("beyond rigid bones (still plain UsdSkel)")
+    beyond.add_argument(
+        "--correctives",
+        type=int,
+        default=0,
+        metavar="R",
+        help="after the fit, add R corrective blend shapes (rest-space PCA of the residual, EigenSkin style), "
+        "written as UsdSkel BlendShapes with per-time-code weights in the SkelAnimation",
+    )
+    beyond.add_argument(
+        "--scaled-bones",
+        action="store_true",
+        help="free bones that also scale along their own axes each frame (SkelAnimation scales; "
+        "9 numbers per bone and frame instead of 6)",
+    )
+    beyond.add_argument(
+        "--affine-bones",
+        action="store_true",
+        help="refused: UsdSkel cannot hold general affine (flex) bones; the Python API fits them",
+    )
     d.add_argument("--max-influences", type=int, default=4, help="most bones per vertex K (default 4)")
     d.add_argument("--iterations", type=int, default=None, help="most solver rounds (default 30; 40 with --skeleton)")
     d.add_argument(
@@ -102,7 +122,8 @@ def run(args) -> int:
         max_influences=args.max_influences, iterations=args.iterations, tolerance=args.tolerance, seed=args.seed,
         mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device,
         skeleton_from=args.skeleton_from, weights_from=args.weights_from, add_bones=args.add_bones,
-        lock_joints=tuple(args.lock_joints or ()),
+        lock_joints=tuple(args.lock_joints or ()), correctives=args.correctives, scaled_bones=args.scaled_bones,
+        affine_bones=args.affine_bones,
     ).resolved()  # fmt: skip
     progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "rig" if (job.skeleton_from or job.weights_from) else "decompose")
     try:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -152,6 +153,12 @@ def author_skinned_stage(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
         ValueError: inconsistent shapes, joints not parents-first, or bone
             transforms that translate/rotate/scale cannot express.
     """
+    if getattr(result, "correctives", None) is not None:
+        from .blendshapes import author_correctives  # corrective BlendShapes on the rig authored without them
+
+        stage, mesh = author_skinned_stage(replace(result, correctives=None))
+        author_correctives(stage, mesh, result)
+        return stage, mesh
     if result.animation.clips:
         from .clips import author_clips  # several takes: one SkelAnimation each, a `clip` variant set
 

@@ -1,0 +1,101 @@
+"""Corrective blend shapes: residuals pulled back to rest space, corrected skinning.
+
+UsdSkel applies blend shape offsets to the rest points before skinning, so a
+rest-space offset ``delta`` of vertex i moves its skinned point by
+``A_ti delta`` with ``A_ti = sum_j w_ij R_tj`` (the blended linear part).
+:func:`pull_back` gives, per frame and vertex, the LBS residual
+``r_ti = v'_ti - LBS_ti`` and the rest-space offset that removes it,
+``e_ti = A_ti^-1 r_ti``; :func:`corrected_errors` gives the squared error of
+the skinning with per-frame rest offsets. One thread per (frame, vertex).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..kernels.common import skin_point
+from ..kernels.launch import launch
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def blended_linear(
+    indices: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float64),
+    transforms: wp.array2d(dtype=wp.mat44d), t: int, i: int,
+) -> wp.mat33d:  # fmt: skip
+    """``sum_s w_is L_t,idx_is``: the blended linear part of vertex i's bones at frame t."""
+    a = wp.mat33d()
+    for s in range(indices.shape[1]):
+        w = weights[i, s]
+        if w != wp.float64(0.0):
+            m = transforms[t, indices[i, s]]
+            a += w * wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+    return a
+
+
+@wp.kernel
+def _pull_back(
+    offset: int,
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    ridge: wp.float64,
+    residual: wp.array2d(dtype=wp.vec3d),
+    pulled: wp.array2d(dtype=wp.vec3d),
+):
+    t, i = wp.tid()
+    t += offset
+    r = wp.vec3d(frames[t, i]) - skin_point(rest, indices, weights, transforms, t, i)
+    residual[t, i] = r
+    a = blended_linear(indices, weights, transforms, t, i)
+    # Blended rotations that nearly cancel (opposite twists at 50/50) make A
+    # singular: there the least-squares offset (A^T A + ridge I)^-1 A^T r.
+    if wp.abs(wp.determinant(a)) > wp.float64(1e-6):
+        pulled[t, i] = wp.inverse(a) * r
+    else:
+        at = wp.transpose(a)
+        pulled[t, i] = wp.inverse(at * a + ridge * wp.identity(n=3, dtype=wp.float64)) * (at * r)
+
+
+@wp.kernel
+def _corrected_errors(
+    offset: int,
+    frames: wp.array2d(dtype=wp.vec3),
+    rest: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    deltas: wp.array2d(dtype=wp.vec3d),
+    squared: wp.array2d(dtype=wp.float64),
+):
+    t, i = wp.tid()
+    t += offset
+    v = rest[i] + deltas[t, i]
+    p = wp.vec3d()
+    for s in range(indices.shape[1]):
+        w = weights[i, s]
+        if w != wp.float64(0.0):
+            p += w * wp.transform_point(transforms[t, indices[i, s]], v)
+    d = wp.vec3d(frames[t, i]) - p
+    squared[t, i] = wp.dot(d, d)
+
+
+def pull_back(frames, rest, indices, weights, transforms, ridge: float = 1e-6):
+    """Residuals of the skinning and their rest-space pull-backs, both [T, N] vec3d (device arrays)."""
+    shape = frames.shape
+    residual = wp.empty(shape, dtype=wp.vec3d, device=rest.device)
+    pulled = wp.empty(shape, dtype=wp.vec3d, device=rest.device)
+    launch(_pull_back, dim=shape, inputs=[frames, rest, indices, weights, transforms, float(ridge), residual, pulled],
+           device=rest.device)  # fmt: skip
+    return residual, pulled
+
+
+def corrected_errors(frames, rest, indices, weights, transforms, deltas):
+    """Squared vertex errors [T, N] float64 of LBS applied to ``rest + deltas[t]`` (device array)."""
+    squared = wp.empty(frames.shape, dtype=wp.float64, device=rest.device)
+    launch(_corrected_errors, dim=frames.shape, inputs=[frames, rest, indices, weights, transforms, deltas, squared],
+           device=rest.device)  # fmt: skip
+    return squared
