@@ -184,6 +184,7 @@ def decompose(
     fast_init: bool | None = None,
     screen_rank: int = 12,
     callback: ProgressCallback | None = None,
+    bone_model: str = "rigid",
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -215,12 +216,22 @@ def decompose(
         screen_rank: leading trajectory-subspace directions used to rank bones
             for a vertex (rankings only: every kept fit is exact).
         callback: called as ``callback(iteration, e_rms)`` after every round.
+        bone_model: ``"rigid"``; ``"scaled"`` (also a per-axis scale, exact in UsdSkel)
+            or ``"affine"`` (flex bones, not writable): see :mod:`warpskin.ssdr.bonemodels`.
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
         its :class:`~warpskin.report.Report` holds E_RMS, max error, the
         per-frame curve, the history, the phases' seconds and the settings.
     """
+    if bone_model != "rigid":
+        from .bonemodels import decompose_bones  # scaled / affine bones: another transform step
+
+        return decompose_bones(anim, bones, bone_model=bone_model, max_influences=max_influences,
+                               iterations=iterations, tolerance=tolerance, device=device, seed=seed,
+                               transform_sweeps=transform_sweeps, init_rounds=init_rounds,
+                               global_candidates=global_candidates, global_every=global_every, fast_init=fast_init,
+                               screen_rank=screen_rank, callback=callback)  # fmt: skip
     started = time.perf_counter()
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
