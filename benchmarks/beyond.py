@@ -127,6 +127,11 @@ def run_sequence(name: str, data: Path, tmp: Path, images: Path | None) -> list[
         extra={"weight_floats": two_layer.card(), "virtual_bones": VIRTUAL,
                "flops_per_vertex_frame": 2 * 24 + 18 + (24 * int(np.count_nonzero(two_layer.dictionary))) / n,
                "floats_read_per_vertex_frame": 2 * 2 + 3})  # fmt: skip
+    from warpskin.ssdr.correctives import fit_pose_space
+
+    pose = fit_pose_space(rigid, 5, holdout=0.25).summary()
+    rows.append({"sequence": name, "model": "pose-space 5 correctives (held-out last 25%)", "pose_space": pose})
+    print(f"{name:14s} pose space: {json.dumps(pose)}", flush=True)
     if images is not None and ev_five is not None:
         picture(anim, ev_rigid, ev_five, images / f"beyond_{name}_correctives.png")
     return rows
@@ -154,12 +159,22 @@ def markdown(rows: list[dict]) -> str:
              "shape floats | total floats | flops / vertex / frame | BakeSkinning s | solve s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     rigid = {r["sequence"]: r["e_rms"] for r in rows if r["model"] == "rigid"}
+    pose = [r for r in rows if "pose_space" in r]
+    rows = [r for r in rows if "pose_space" not in r]
     for r in rows:
         e = f"{r['e_rms']:.4f}" + ("" if r["written"] else " (numpy; not writable)")
         bake = f"{r['bake_seconds']:.2f}" if "bake_seconds" in r else "-"
         lines.append(f"| {r['sequence']} | {r['model']} | {e} | {r['e_rms'] / rigid[r['sequence']]:.2f} | "
                      f"{r['max_error']:.2f} | {r['animation_floats']} | {r['weight_floats']} | {r['shape_floats']} | "
                      f"{r['total_floats']} | {r['flops_per_vertex_frame']:.0f} | {bake} | {r['solve_seconds']:.1f} |")
+    lines += ["", "Pose-space weights (ridge regression from the bones' rotations, 5 shapes fitted on the first 75% "
+              "of the frames, judged on the last 25%; warpskin's own reconstruction):", "",
+              "| sequence | held-out E_RMS, no correction | predicted weights | fitted weights (best) | "
+              "training frames, predicted |", "|---|---|---|---|---|"]  # fmt: skip
+    for r in pose:
+        p = r["pose_space"]
+        lines.append(f"| {r['sequence']} | {p['e_rms_test_lbs']:.4f} | {p['e_rms_test_predicted']:.4f} | "
+                     f"{p['e_rms_test_fitted']:.4f} | {p['e_rms_train_predicted']:.4f} |")
     return "\n".join(lines) + "\n"
 
 
