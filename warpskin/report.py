@@ -34,6 +34,13 @@ class Report:
         meshes, rigid_meshes: a production stage's meshes decomposed together,
             and those played rigidly by one joint each (set by the pipeline;
             the error figures are then measured in world space).
+        bone_model: ``"scaled"`` or ``"affine"`` bones (unset: rigid), see
+            :func:`warpskin.ssdr.bonemodels.decompose_bones`.
+        correctives: R, the corrective blend shapes added (unset: none); ``e_rms``,
+            ``max_error`` and ``frame_e_rms`` then include the correction and
+            ``e_rms_lbs`` / ``max_error_lbs`` are the skinning's alone.
+        corrective_floats: the shapes' stored floats (nonzero offsets x 3, plus
+            one weight per shape and frame).
     """
 
     e_rms: float
@@ -59,6 +66,11 @@ class Report:
     clips: list[str] | None = None
     meshes: list[str] | None = None
     rigid_meshes: list[str] | None = None
+    bone_model: str | None = None
+    correctives: int | None = None
+    corrective_floats: int | None = None
+    e_rms_lbs: float | None = None
+    max_error_lbs: float | None = None
 
     def to_dict(self) -> dict:
         """The figures as a JSON-ready dict; fields that were not set are left out."""
