@@ -19,13 +19,15 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from scipy.spatial.transform import Rotation
 
 import warpskin.io
+import warpskin.io.usd_result as usd_result
 import warpskin.io.usd_write as usd_write
 from warpskin.animation import MeshAnimation
 from warpskin.errors import InputError, OutputError
 from warpskin.io import atomic_output, load_animation, write_animation, write_usd
 from warpskin.io.atomic import check_output_path
 from warpskin.io.usd_read import has_animated_mesh, load_usd
-from warpskin.io.usd_write import author_skinned_stage, report_figures, validation_errors
+from warpskin.io.usd_result import author_skinned_stage
+from warpskin.io.usd_write import report_figures, validation_errors
 from warpskin.model import Decomposition, Skeleton, Skinning
 from warpskin.report import Report
 
@@ -582,7 +584,7 @@ def test_write_usd_export_failure_keeps_old_output(tmp_path, monkeypatch):
             assert tmp.exists()
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(usd_write, "export_stage", crash_after_writing)
+    monkeypatch.setattr(usd_result, "export_stage", crash_after_writing)
     with pytest.raises(KeyboardInterrupt):
         write_usd(random_decomposition("free"), target)
     assert target.read_text() == "previous run"

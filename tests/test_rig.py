@@ -8,7 +8,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from warpskin import synthetic
 from warpskin.io import write_usd
-from warpskin.skeleton.kernels import rigidness_weights
+from warpskin.ssdr.kernels_smoothness import rigidness_weights
 from warpskin.device import init_warp
 from warpskin.problem import upload
 from warpskin.skeleton import bone_length_change, extract_skeleton, joint_solve, spanning_tree, tree_order

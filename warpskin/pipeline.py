@@ -70,7 +70,7 @@ class DecomposeJob:
         correctives: R > 0 adds R corrective blend shapes after the fit (UsdSkel
             BlendShapes, see :func:`warpskin.ssdr.correctives.fit_correctives`).
         scaled_bones: free bones that also scale along their own axes (SkelAnimation
-            ``scales``, see :func:`warpskin.ssdr.bonemodels.decompose_bones`).
+            ``scales``, see :mod:`warpskin.ssdr.bonemodels`).
         affine_bones: refused (UsdSkel joints hold translate/rotate/scale only); the
             Python API fits them.
     """

@@ -35,7 +35,7 @@ class Report:
             and those played rigidly by one joint each (set by the pipeline;
             the error figures are then measured in world space).
         bone_model: ``"scaled"`` or ``"affine"`` bones (unset: rigid), see
-            :func:`warpskin.ssdr.bonemodels.decompose_bones`.
+            :mod:`warpskin.ssdr.bonemodels`.
         correctives: R, the corrective blend shapes added (unset: none); ``e_rms``,
             ``max_error`` and ``frame_e_rms`` then include the correction and
             ``e_rms_lbs`` / ``max_error_lbs`` are the skinning's alone.

@@ -21,8 +21,10 @@ What lives where:
 * ``load.py`` - :func:`load_animation`: which reader a path goes to.
 * ``usd_read.py`` - :func:`load_usd`, :func:`has_animated_mesh`,
   ``animated_meshes``, ``open_stage`` (every reader opens stages through it).
-* ``usd_write.py`` - :func:`write_usd`, :func:`write_animation`,
-  :func:`validation_errors`; ``author_skinned_stage`` / ``author_animation_stage``
+* ``usd_result.py`` - :func:`write_usd` and ``author_skinned_stage``: the whole
+  result (one rig, takes as a ``clip`` variant set, corrective shapes).
+* ``usd_write.py`` - :func:`write_animation`, :func:`validation_errors`;
+  ``author_rig`` / ``author_animation_stage``
   (the stage in memory), ``export_stage`` (one atomic export), ``report_figures``.
 * ``usd_common.py`` - Gf/numpy matrix conversion, Vt array builders, ``tf_message``.
 * ``usd_info.py`` - ``usd_stage_info``: a stage's figures for :mod:`warpskin.info`.
@@ -41,7 +43,7 @@ from .atomic import atomic_output, check_output_path
 from .load import load_animation
 
 _LAZY = {
-    "write_usd": "warpskin.io.usd_write",
+    "write_usd": "warpskin.io.usd_result",
     "write_animation": "warpskin.io.usd_write",
     "validation_errors": "warpskin.io.usd_write",
     "load_usd": "warpskin.io.usd_read",

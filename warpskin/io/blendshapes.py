@@ -2,7 +2,7 @@
 
 :func:`author_correctives` adds a decomposition's
 :class:`~warpskin.model.Correctives` to the stage that
-:func:`~warpskin.io.usd_write.author_skinned_stage` authored for it, found
+:func:`~warpskin.io.usd_write.author_rig` authored for it, found
 through the skinned mesh's binding (as :mod:`warpskin.io.clips` finds the
 takes)::
 

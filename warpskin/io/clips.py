@@ -3,7 +3,7 @@
 A decomposition of joined takes (:func:`warpskin.animation.join_clips`) has
 one rest pose, one skeleton and one set of weights, and per take its own
 bone motion on its own timeline. It is written as the rig of the first take
-(:func:`warpskin.io.usd_write.author_skinned_stage`), whose single
+(:func:`warpskin.io.usd_write.author_rig`), whose single
 SkelAnimation is then replaced by one per take, as siblings::
 
     <Skeleton>/<clip name>      SkelAnimation, sampled at the take's own time codes
@@ -25,6 +25,7 @@ from pxr import Usd, UsdGeom, UsdSkel, Vt
 
 from ..model import Decomposition, Skinning
 from .usd_common import extent
+from .usd_write import author_rig, joint_animation
 
 #: Name of the variant set that picks a take.
 VARIANT_SET = "clip"
@@ -48,12 +49,11 @@ def author_clips(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
 
     Returns:
         (the stage, the skinned mesh prim), as
-        :func:`~warpskin.io.usd_write.author_skinned_stage` returns them.
+        :func:`~warpskin.io.usd_write.author_rig` returns them.
     """
-    from .usd_write import author_skinned_stage, joint_animation
 
     clips = result.animation.clips
-    stage, mesh = author_skinned_stage(clip_view(result, 0))
+    stage, mesh = author_rig(clip_view(result, 0))
     skeleton_prim = _bound_skeleton(mesh)
     first = UsdSkel.BindingAPI(skeleton_prim).GetAnimationSourceRel().GetTargets()[0]
     folder = first.GetParentPath()

@@ -31,7 +31,8 @@ from ..model import Decomposition, Skeleton
 from .skinned import mesh_influences, skinned_mesh
 from .atomic import check_output_path
 from .usd_common import extent, vec3f
-from .usd_write import author_skinned_stage, export_stage
+from .usd_result import author_skinned_stage
+from .usd_write import export_stage
 
 
 @dataclass

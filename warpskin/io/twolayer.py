@@ -41,7 +41,8 @@ from .atomic import check_output_path
 from .skinned import load_skinned
 from .usd_common import float_array, int_array
 from .usd_read import open_stage
-from .usd_write import author_report, author_skinned_stage, export_stage, report_figures
+from .usd_result import author_skinned_stage
+from .usd_write import author_report, export_stage, report_figures
 
 #: Names of the two-layer attributes on the skinned mesh.
 PREFIX = "warpskin:twoLayer:"
@@ -60,7 +61,7 @@ TWO_LAYER_REPORT_ATTRIBUTES: tuple[str, ...] = ("virtual_bones", "card_two_layer
 def write_two_layer(result: Decomposition, path: str | os.PathLike) -> Path:
     """Write a compressed rig (from :func:`warpskin.compress`) as UsdSkel + two-layer factors, atomically.
 
-    The rig is authored in memory (:func:`~warpskin.io.usd_write.author_skinned_stage`),
+    The rig is authored in memory (:func:`~warpskin.io.usd_result.author_skinned_stage`),
     the factors are added to its skinned mesh, and the stage is exported once.
 
     Args:

@@ -1,7 +1,7 @@
 """Writing USD: a Decomposition as a UsdSkel rig, a MeshAnimation as an animated mesh.
 
 Every writer here first authors the whole result into an in-memory stage
-(:func:`author_skinned_stage`, :func:`author_animation_stage`), then exports
+(:func:`author_rig`, :func:`author_animation_stage`), then exports
 it once through :func:`~warpskin.io.atomic.atomic_output`
 (:func:`export_stage`), so OUT is either complete or untouched; the output
 path is checked before any work. :mod:`warpskin.io.twolayer` adds its
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -96,34 +95,7 @@ def author_animation_stage(anim: MeshAnimation) -> Usd.Stage:
     return stage
 
 
-def write_usd(result: Decomposition, path: str | os.PathLike) -> Path:
-    """Write a decomposition as a UsdSkel stage, atomically.
-
-    The output path is checked first, then the stage is authored in memory
-    (:func:`author_skinned_stage`, which documents the layout) and exported
-    once.
-
-    Args:
-        result: the model, its skeleton and the animation it was fitted to.
-        path: a ``.usd``, ``.usda`` or ``.usdc`` file; not the input file.
-
-    Returns:
-        The path written.
-
-    Raises:
-        OutputError: bad output path (checked before any work) or the write failed.
-        SolveError: NaN or infinite weights or transforms (nothing is written).
-        ValueError: inconsistent shapes, joints not parents-first, or bone
-            transforms that translate/rotate/scale cannot express (shear,
-            reflection).
-    """
-    out = check_output_path(path, inputs=(result.animation.source,))
-    stage, _ = author_skinned_stage(result)
-    export_stage(stage, out)
-    return out
-
-
-def author_skinned_stage(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
+def author_rig(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
     """A decomposition as a UsdSkel rig, in a new in-memory stage.
 
     Layout (``name`` = ``result.animation.name``)::
@@ -153,16 +125,6 @@ def author_skinned_stage(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
         ValueError: inconsistent shapes, joints not parents-first, or bone
             transforms that translate/rotate/scale cannot express.
     """
-    if getattr(result, "correctives", None) is not None:
-        from .blendshapes import author_correctives  # corrective BlendShapes on the rig authored without them
-
-        stage, mesh = author_skinned_stage(replace(result, correctives=None))
-        author_correctives(stage, mesh, result)
-        return stage, mesh
-    if result.animation.clips:
-        from .clips import author_clips  # several takes: one SkelAnimation each, a `clip` variant set
-
-        return author_clips(result)
     anim, skinning, skeleton = result.animation, result.skinning, result.skeleton
     indices = check_decomposition(anim, skinning, skeleton)
 

@@ -3,7 +3,6 @@
 * ``solver.py`` - :class:`SkeletonSolver` and :func:`extract_skeleton`: prune,
   topology, joints, transforms with joint constraints, smooth weights.
 * ``topology.py`` - joint positions, the spanning tree, bone lengths (numpy).
-* ``kernels.py`` - the rigidness Laplacian's edge weights.
 
 Built on Part I's steps (:mod:`warpskin.ssdr.steps`) and clustering.
 """

@@ -37,7 +37,7 @@ from ..ssdr.kernels_moments import transform_gram
 from ..ssdr.kernels_transforms import JointConstraints
 from ..ssdr.steps import TransformFitter, WeightStep
 from ..ssdr.subspace import build_subspace
-from .kernels import rigidness_weights
+from ..ssdr.kernels_smoothness import rigidness_weights
 from .topology import bone_length_change, joint_solve, spanning_tree, tree_order
 
 

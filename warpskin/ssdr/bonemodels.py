@@ -1,7 +1,7 @@
 """Bones beyond rigid: scaled bones (UsdSkel-exact) and affine (flex) bones.
 
-``warpskin.decompose(anim, bones, bone_model="scaled" | "affine")`` runs
-:func:`decompose_bones`: SSDR's clustering and alternation with another
+``warpskin.decompose(anim, bones, bone_model="scaled" | "affine")``: SSDR's
+clustering, then the alternation with :class:`BoneModelFitter` as its
 transform step (:mod:`.kernels_bonemodels`, from the same per-bone moments):
 
 * ``"scaled"``: per frame a rotation, a translation and a per-axis scale in a
@@ -20,14 +20,9 @@ transform step (:mod:`.kernels_bonemodels`, from the same per-bone moments):
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import warp as wp
 
-from ..animation import MeshAnimation
-from ..errors import InputError
-from ..model import Decomposition, Skeleton
 from . import kernels_bonemodels as kb
 from .steps import TransformFitter
 
@@ -77,37 +72,3 @@ def principal_axes(pair_mom: np.ndarray) -> np.ndarray:
     return axes
 
 
-def decompose_bones(
-    anim: MeshAnimation | list[MeshAnimation], bones: int, *, bone_model: str = "scaled", max_influences: int = 4,
-    iterations: int = 30, tolerance: float = 1e-3, device: str = "cpu", seed: int = 0, transform_sweeps: int = 2,
-    init_rounds: int = 10, global_candidates: int = 4, global_every: int = 2, fast_init: bool | None = None,
-    screen_rank: int = 12, callback=None,
-) -> Decomposition:  # fmt: skip
-    """SSDR with scaled or affine bones (see the module docstring); options as :func:`warpskin.decompose`.
-
-    Returns:
-        A decomposition with free bones; for ``"scaled"`` their bind rotations are
-        the bones' scale frames (``report.bone_model`` says which model).
-    """
-    from .solver import SSDRSolver
-
-    if bone_model not in BONE_MODELS:
-        raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
-    started = time.perf_counter()
-    solver = SSDRSolver(
-        anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
-        global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
-    )  # fmt: skip
-    solver.initialize(seed=seed, rounds=init_rounds)  # rigid clustering
-    with wp.ScopedDevice(solver.device):
-        fitter = BoneModelFitter(solver.data, solver.bones, bone_model)
-        solver.fitter = fitter
-    rounds = solver.iterate(iterations=iterations, tolerance=tolerance, callback=callback)
-    result = solver.result(rounds=rounds, tolerance=tolerance, seed=seed, seconds=time.perf_counter() - started)
-    bind = result.skeleton.bind_transforms.copy()
-    if bone_model == "scaled" and fitter.axes is not None:
-        bind[:, :3, :3] = fitter.axes
-    skeleton = Skeleton(result.skeleton.joint_names, result.skeleton.parents, bind)
-    report = result.report
-    report.bone_model = bone_model
-    return Decomposition(result.animation, result.skinning, skeleton, report)

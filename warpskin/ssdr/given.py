@@ -36,7 +36,7 @@ from ..metrics import e_rms_from_sum, stats_from_sums
 from ..model import Skinning
 from ..problem import from_world, to_world, upload
 from ..report import RigReport
-from ..skeleton.kernels import rigidness_weights
+from .kernels_smoothness import rigidness_weights
 from .kernels_transforms import JointConstraints
 from .steps import TransformFitter, WeightStep
 from .subspace import build_subspace

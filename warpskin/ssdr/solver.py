@@ -16,12 +16,13 @@ import warp as wp
 
 from ..animation import MeshAnimation, as_animation
 from ..device import init_warp
-from ..errors import SolveError
+from ..errors import InputError, SolveError
 from ..kernels.common import skin_errors
 from ..metrics import e_rms_from_sum, stats_from_sums
 from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, to_world, upload
 from ..report import Report
+from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import cluster_bones
 from .memory import check_decompose_memory
 from . import kernels_transforms as kt
@@ -66,11 +67,17 @@ class SSDRSolver:
         momentum: float = 0.5,
         momentum_max: float = 2.0,
         reseed_every: int = 0,
+        bone_model: str = "rigid",
         idle_fraction: float = 0.1,
     ):
         anim = as_animation(anim).validate()
         self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
-        self.momentum, self.momentum_max = float(momentum), float(momentum_max)
+        if bone_model != "rigid" and bone_model not in BONE_MODELS:
+            raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
+        self.bone_model = bone_model
+        # The extrapolated step keeps rotations rigid: for rigid bones only.
+        self.momentum = float(momentum) if bone_model == "rigid" else 0.0
+        self.momentum_max = float(momentum_max)
         check_problem(anim, bones, max_influences)
         if not 0 <= int(global_candidates) <= 8:
             raise ValueError(f"global_candidates must be in [0, 8], got {global_candidates}")
@@ -109,6 +116,9 @@ class SSDRSolver:
                 screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
             )  # fmt: skip
             self.weights.start_from_labels(labels)
+            if self.bone_model != "rigid":
+                # Rigid clustering, then the alternation's transform step fits scaled or affine bones.
+                self.fitter = BoneModelFitter(self.data, self.bones, self.bone_model)
             wp.synchronize_device(self.device)
         self.phases["init_seconds"] = time.perf_counter() - mark
 
@@ -190,9 +200,14 @@ class SSDRSolver:
             history=list(self.history), history_seconds=list(self.history_seconds),
             vertices=self.anim.vertex_count, frames=self.anim.frame_count, bones=self.bones,
             max_influences=self.max_influences, iterations=rounds, tolerance=tolerance, seed=seed,
-            device=str(self.device), seconds=seconds, **self.phases,
+            device=str(self.device), seconds=seconds, bone_model=None if self.bone_model == "rigid" else self.bone_model,
+            **self.phases,
         )  # fmt: skip
-        return Decomposition(self.anim, skinning, Skeleton.free_bones(bone_centers(skinning)), report)
+        skeleton = Skeleton.free_bones(bone_centers(skinning))
+        axes = getattr(self.fitter, "axes", None)
+        if self.bone_model == "scaled" and axes is not None:
+            skeleton.bind_transforms[:, :3, :3] = axes  # each bone's scale frame
+        return Decomposition(self.anim, skinning, skeleton, report)
 
     def solve(
         self, *, iterations: int = 30, tolerance: float = 1e-3, seed: int = 0, init_rounds: int = 10,
@@ -270,19 +285,11 @@ def decompose(
         its :class:`~warpskin.report.Report` holds E_RMS, max error, the
         per-frame curve, the history, the phases' seconds and the settings.
     """
-    if bone_model != "rigid":
-        from .bonemodels import decompose_bones  # scaled / affine bones: another transform step
-
-        return decompose_bones(anim, bones, bone_model=bone_model, max_influences=max_influences,
-                               iterations=iterations, tolerance=tolerance, device=device, seed=seed,
-                               transform_sweeps=transform_sweeps, init_rounds=init_rounds,
-                               global_candidates=global_candidates, global_every=global_every, fast_init=fast_init,
-                               screen_rank=screen_rank, callback=callback)  # fmt: skip
     started = time.perf_counter()
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
-        swap_passes=swap_passes, momentum=momentum,
+        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip

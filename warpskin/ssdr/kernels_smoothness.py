@@ -1,4 +1,6 @@
-"""The rigidness Laplacian of skeleton extraction (Le & Deng 2014).
+"""The weight step's smoothness: edge weights of the rigidness Laplacian (Le & Deng 2014).
+
+Used by skeleton extraction and by the weight fits for given rigs.
 
 Edge (i, k) gets ``d_ik = 1 / sqrt(mean_t (|v'_ti - v'_tk| - |v_i - v_k|)^2)``:
 an edge whose length never changes is rigid and pulls its two vertices'
