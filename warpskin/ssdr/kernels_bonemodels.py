@@ -24,46 +24,12 @@ from __future__ import annotations
 import warp as wp
 
 from ..kernels.launch import launch
+from .kernels_transforms import closest_rotation, compose, linear_part
 
 wp.set_module_options({"enable_backward": False})
 
 SCALED = 1
 AFFINE = 2
-
-
-@wp.func
-def closest_rotation(h: wp.mat33d) -> wp.mat33d:
-    """The rotation (det +1) that maximises ``tr(R^T h)``."""
-    u = wp.mat33d()
-    sigma = wp.vec3d()
-    v = wp.mat33d()
-    wp.svd3(h, u, sigma, v)
-    r = u * wp.transpose(v)
-    if wp.determinant(r) < wp.float64(0.0):
-        m = int(0)
-        if sigma[1] < sigma[m]:
-            m = 1
-        if sigma[2] < sigma[m]:
-            m = 2
-        for row in range(3):
-            u[row, m] = -u[row, m]
-        r = u * wp.transpose(v)
-    return r
-
-
-@wp.func
-def linear_part(m: wp.mat44d) -> wp.mat33d:
-    return wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
-
-
-@wp.func
-def compose(l: wp.mat33d, tr: wp.vec3d) -> wp.mat44d:
-    return wp.mat44d(
-        l[0, 0], l[0, 1], l[0, 2], tr[0],
-        l[1, 0], l[1, 1], l[1, 2], tr[1],
-        l[2, 0], l[2, 1], l[2, 2], tr[2],
-        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0),
-    )  # fmt: skip
 
 
 @wp.func

@@ -21,31 +21,14 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
-def rigid_from_moments(x: wp.mat44d, pjj: wp.mat44d, previous: wp.mat44d, proximal: wp.float64) -> wp.mat44d:
-    """Best rigid transform from the cross moment ``x`` (3x4 in rows 0-2) and self moment ``pjj``."""
-    s = pjj[3, 3]
-    p_bar = wp.vec3d(pjj[0, 3], pjj[1, 3], pjj[2, 3]) / s
-    q_bar = wp.vec3d(x[0, 3], x[1, 3], x[2, 3]) / s
-    r_prev = wp.mat33d(
-        previous[0, 0], previous[0, 1], previous[0, 2],
-        previous[1, 0], previous[1, 1], previous[1, 2],
-        previous[2, 0], previous[2, 1], previous[2, 2],
-    )
-    h = wp.mat33d(
-        x[0, 0], x[0, 1], x[0, 2],
-        x[1, 0], x[1, 1], x[1, 2],
-        x[2, 0], x[2, 1], x[2, 2],
-    ) - s * wp.outer(q_bar, p_bar)
-    # A small pull towards the previous rotation picks it among the equally good
-    # ones when the points are degenerate (one vertex, or all on a line).
-    h = h + (proximal * s) * r_prev
+def closest_rotation(h: wp.mat33d) -> wp.mat33d:
+    """The rotation (det +1) that maximises ``tr(R^T h)``."""
     u = wp.mat33d()
     sigma = wp.vec3d()
     v = wp.mat33d()
     wp.svd3(h, u, sigma, v)
     r = u * wp.transpose(v)
     if wp.determinant(r) < wp.float64(0.0):
-        # Reflection: flip the axis of the smallest singular value.
         m = int(0)
         if sigma[1] < sigma[m]:
             m = 1
@@ -54,13 +37,37 @@ def rigid_from_moments(x: wp.mat44d, pjj: wp.mat44d, previous: wp.mat44d, proxim
         for row in range(3):
             u[row, m] = -u[row, m]
         r = u * wp.transpose(v)
-    tr = q_bar - r * p_bar
+    return r
+
+
+@wp.func
+def linear_part(m: wp.mat44d) -> wp.mat33d:
+    """The 3x3 block of a 4x4 transform."""
+    return wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+
+
+@wp.func
+def compose(l: wp.mat33d, tr: wp.vec3d) -> wp.mat44d:
+    """``[l | tr; 0 0 0 1]``."""
     return wp.mat44d(
-        r[0, 0], r[0, 1], r[0, 2], tr[0],
-        r[1, 0], r[1, 1], r[1, 2], tr[1],
-        r[2, 0], r[2, 1], r[2, 2], tr[2],
+        l[0, 0], l[0, 1], l[0, 2], tr[0],
+        l[1, 0], l[1, 1], l[1, 2], tr[1],
+        l[2, 0], l[2, 1], l[2, 2], tr[2],
         wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0),
-    )
+    )  # fmt: skip
+
+
+@wp.func
+def rigid_from_moments(x: wp.mat44d, pjj: wp.mat44d, previous: wp.mat44d, proximal: wp.float64) -> wp.mat44d:
+    """Best rigid transform from the cross moment ``x`` (3x4 in rows 0-2) and self moment ``pjj``."""
+    s = pjj[3, 3]
+    p_bar = wp.vec3d(pjj[0, 3], pjj[1, 3], pjj[2, 3]) / s
+    q_bar = wp.vec3d(x[0, 3], x[1, 3], x[2, 3]) / s
+    h = linear_part(x) - s * wp.outer(q_bar, p_bar)
+    # A small pull towards the previous rotation picks it among the equally good
+    # ones when the points are degenerate (one vertex, or all on a line).
+    r = closest_rotation(h + (proximal * s) * linear_part(previous))
+    return compose(r, q_bar - r * p_bar)
 
 
 @wp.func
@@ -71,41 +78,11 @@ def rigid_about_pivot(
     by its parent): only the rotation is fitted, ``T = p - R o``. Same moments as
     :func:`rigid_from_moments`: ``H = sum_i w_i (q_i - w_i p)(v_i - o)^T``."""
     s = pjj[3, 3]
-    x3 = wp.mat33d(
-        x[0, 0], x[0, 1], x[0, 2],
-        x[1, 0], x[1, 1], x[1, 2],
-        x[2, 0], x[2, 1], x[2, 2],
-    )
     wq = wp.vec3d(x[0, 3], x[1, 3], x[2, 3])
     wv = wp.vec3d(pjj[0, 3], pjj[1, 3], pjj[2, 3])
-    h = x3 - wp.outer(wq, o) - wp.outer(p, wv) + s * wp.outer(p, o)
-    r_prev = wp.mat33d(
-        previous[0, 0], previous[0, 1], previous[0, 2],
-        previous[1, 0], previous[1, 1], previous[1, 2],
-        previous[2, 0], previous[2, 1], previous[2, 2],
-    )
-    h = h + (proximal * s) * r_prev
-    u = wp.mat33d()
-    sigma = wp.vec3d()
-    v = wp.mat33d()
-    wp.svd3(h, u, sigma, v)
-    r = u * wp.transpose(v)
-    if wp.determinant(r) < wp.float64(0.0):
-        m = int(0)
-        if sigma[1] < sigma[m]:
-            m = 1
-        if sigma[2] < sigma[m]:
-            m = 2
-        for row in range(3):
-            u[row, m] = -u[row, m]
-        r = u * wp.transpose(v)
-    tr = p - r * o
-    return wp.mat44d(
-        r[0, 0], r[0, 1], r[0, 2], tr[0],
-        r[1, 0], r[1, 1], r[1, 2], tr[1],
-        r[2, 0], r[2, 1], r[2, 2], tr[2],
-        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0),
-    )
+    h = linear_part(x) - wp.outer(wq, o) - wp.outer(p, wv) + s * wp.outer(p, o)
+    r = closest_rotation(h + (proximal * s) * linear_part(previous))
+    return compose(r, p - r * o)
 
 
 @wp.kernel
@@ -306,27 +283,7 @@ def _extrapolate_rigid(
     t, j = wp.tid()
     a = fitted[t, j]
     m = a + beta * (a - old[t, j])
-    h = wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
-    u = wp.mat33d()
-    sigma = wp.vec3d()
-    v = wp.mat33d()
-    wp.svd3(h, u, sigma, v)
-    r = u * wp.transpose(v)
-    if wp.determinant(r) < wp.float64(0.0):
-        k = int(0)
-        if sigma[1] < sigma[k]:
-            k = 1
-        if sigma[2] < sigma[k]:
-            k = 2
-        for row in range(3):
-            u[row, k] = -u[row, k]
-        r = u * wp.transpose(v)
-    out[t, j] = wp.mat44d(
-        r[0, 0], r[0, 1], r[0, 2], m[0, 3],
-        r[1, 0], r[1, 1], r[1, 2], m[1, 3],
-        r[2, 0], r[2, 1], r[2, 2], m[2, 3],
-        wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0),
-    )  # fmt: skip
+    out[t, j] = compose(closest_rotation(linear_part(m)), wp.vec3d(m[0, 3], m[1, 3], m[2, 3]))
 
 
 def extrapolate_rigid(fitted, old, beta: float, out):
