@@ -128,6 +128,7 @@ def test_fixed_lengths_need_a_skeleton(tube, tmp_path, capfd):
 
 
 def test_a_batch_manifest_groups_takes(tube, tmp_path):
+    pytest.importorskip("distributed")
     anim, _, _ = tube
     walk, run = takes(anim, 10)
     folder = tmp_path / "in"
