@@ -90,6 +90,18 @@ def sum_chunks(partial, out):
     return out
 
 
+def scratch_array(cache: dict | None, key: str, shape: tuple, dtype, device) -> wp.array:
+    """A scratch buffer of ``shape``: ``cache[key]`` when it has that shape (kept there),
+    else a new one. A solver that passes its own dict allocates once per shape, so its
+    loop can be captured as a CUDA graph (no allocation inside the capture)."""
+    if cache is None:
+        return wp.empty(shape, dtype=dtype, device=device)
+    have = cache.get(key)
+    if have is None or tuple(have.shape) != tuple(shape) or have.dtype != dtype:
+        have = cache[key] = wp.empty(shape, dtype=dtype, device=device)
+    return have
+
+
 #: Fewest slots a chunk should sum before more chunks pay for the longer summing pass.
 MIN_CHUNK_SLOTS = 256
 

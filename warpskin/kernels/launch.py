@@ -5,7 +5,7 @@ kernels take a leading ``offset`` argument (added to their first thread
 index), so a launch can be cut into contiguous chunks that run at the same
 time on a thread pool (Warp releases the GIL while a kernel runs). Chunks
 write disjoint outputs, so results do not depend on the split. On CUDA it is
-one ordinary launch with offset 0.
+one ordinary launch with offset 0, and so is a launch inside a graph capture.
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
     if first == 0:
         return
     small = len(dims) == 1 and first < 2 * min_chunk
-    if device.is_cuda or threads == 1 or small or first < threads:
+    # A CPU graph capture records this thread's launches only: no pool then.
+    if device.is_cuda or threads == 1 or small or first < threads or device.is_capturing:
         wp.launch(kernel, dim=dims, inputs=[0, *inputs], device=device)
         return
     global _pool

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..kernels.common import chunk_count, sum_chunks
+from ..kernels.common import chunk_count, scratch_array, sum_chunks
 from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
@@ -199,13 +199,15 @@ def _transform_gram(
         out[k, j] = wp.transpose(acc)
 
 
-def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, chunks: int | None = None):
+def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, chunks: int | None = None,
+                  scratch: dict | None = None):  # fmt: skip
     """``Y[t, j]`` for every frame and bone, shape [T, B] of mat44d (row 3 zero).
 
     On the CPU one thread per (4 frames, bone), split over the cores. On CUDA
     ``FRAME_CHUNKS`` threads per (4 frames, bone) interleave over the bone's
     slots, so that a warp reads consecutive vertices of a frame, then a second
-    pass sums the partial tables. ``chunks`` forces a count (tests).
+    pass sums the partial tables. ``chunks`` forces a count (tests); ``scratch``
+    (a dict) keeps the partial tables between calls (see :func:`scratch_array`).
     """
     t_count = frames.shape[0]
     device = frames.device
@@ -221,7 +223,7 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
         launch(_frame_moments, dim=(blocks, bone_count, 1), inputs=[*inputs, out.reshape((1, t_count, bone_count))],
                device=device)
         return out
-    partial = wp.empty((chunks, t_count, bone_count), dtype=wp.mat44d, device=device)
+    partial = scratch_array(scratch, "frame_moments", (chunks, t_count, bone_count), wp.mat44d, device)
     launch(_frame_moments, dim=(blocks, bone_count, chunks), inputs=[*inputs, partial], device=device)
     sum_chunks(partial, out)
     return out
@@ -235,13 +237,15 @@ def pair_chunks(bone_count: int, slot_count: int | None = None) -> int:
     return max(1, min(wanted, PAIR_SCRATCH_BYTES // (b * b * 128)))
 
 
-def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, chunks: int | None = None):
+def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, chunks: int | None = None,
+                 scratch: dict | None = None):  # fmt: skip
     """``P[j, k]`` for every bone pair, shape [B, B] of mat44d.
 
     On the CPU one thread per bone (split over the cores). On CUDA each bone's
     slots are cut into chunks, one thread each, summed in a second pass: with
     one thread per bone, 100 bones of a 1M-vertex mesh took 0.56 s a call.
-    ``chunks`` forces the chunked form (any device; tests use it on the CPU).
+    ``chunks`` forces the chunked form (any device; tests use it on the CPU);
+    ``scratch`` as in :func:`frame_moments`.
     """
     device = rest.device
     if out is None:
@@ -255,7 +259,7 @@ def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, ch
         return out
     if chunks is None:
         chunks = pair_chunks(bone_count, indices.shape[0] * indices.shape[1])
-    partial = wp.empty((chunks, bone_count, bone_count), dtype=wp.mat44d, device=device)
+    partial = scratch_array(scratch, "pair_moments", (chunks, bone_count, bone_count), wp.mat44d, device)
     wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device)
     sum_chunks(partial, out)
     return out

@@ -5,11 +5,13 @@ fits ``w_ij M ṽ_i`` to the residual ``q_i = v'_ti - sum_{k != j} w_ik M_tk ṽ
 (Kabsch on weighted points). Its sums come from the moment tables:
 ``sum_i w_ij q_i ṽ_i^T = Y[t, j] - sum_{k != j} M_tk P[k, j]`` and ``P[j, j]``,
 so the update costs O(B * neighbours) per frame, whatever the vertex count.
-Frames are independent: one thread each.
+Frames are independent: one thread each on the CPU; on CUDA (frame, bone)
+pairs, the bones of one level of the Gauss-Seidel wavefront at once.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +87,51 @@ def rigid_about_pivot(
     return compose(r, p - r * o)
 
 
+@wp.func
+def update_bone(
+    t: int,
+    j: int,
+    frame_mom: wp.array2d(dtype=wp.mat44d),
+    pair_mom: wp.array2d(dtype=wp.mat44d),
+    neighbour_counts: wp.array(dtype=wp.int32),
+    neighbours: wp.array2d(dtype=wp.int32),
+    joint_offsets: wp.array(dtype=wp.int32),
+    joint_points: wp.array(dtype=wp.vec3d),
+    joint_other: wp.array(dtype=wp.int32),
+    joint_weight: wp.array(dtype=wp.float64),
+    pivot_bone: wp.array(dtype=wp.int32),
+    pivot_point: wp.array(dtype=wp.vec3d),
+    proximal: wp.float64,
+    min_mass: wp.float64,
+    transforms: wp.array2d(dtype=wp.mat44d),
+):
+    """Bone j's Gauss-Seidel update at frame t, the other bones as they are now."""
+    pjj = pair_mom[j, j]
+    if pjj[3, 3] > min_mass:
+        x = frame_mom[t, j]
+        for n in range(neighbour_counts[j]):
+            k = neighbours[j, n]
+            x = x - transforms[t, k] * pair_mom[k, j]
+        # Joint constraints (skeleton extraction): joint o of bone j should land
+        # where the bone across the joint takes it, M_tj o ~ M_tk o; each is one
+        # more weighted correspondence in the absolute orientation.
+        for e in range(joint_offsets[j], joint_offsets[j + 1]):
+            o = joint_points[e]
+            oh = wp.vec4d(o[0], o[1], o[2], wp.float64(1.0))
+            target = wp.transform_point(transforms[t, joint_other[e]], o)
+            lam = joint_weight[e]
+            x = x + lam * wp.outer(wp.vec4d(target[0], target[1], target[2], wp.float64(0.0)), oh)
+            pjj = pjj + lam * wp.outer(oh, oh)
+        held = pivot_bone[j]
+        if held >= 0:
+            # Fixed lengths: the joint to the parent is where the parent takes it.
+            o = pivot_point[j]
+            p = wp.transform_point(transforms[t, held], o)
+            transforms[t, j] = rigid_about_pivot(x, pjj, o, p, transforms[t, j], proximal)
+        else:
+            transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
+
+
 @wp.kernel
 def _update_transforms(
     offset: int,
@@ -109,30 +156,141 @@ def _update_transforms(
     for sweep in range(sweeps):
         for jj in range(bone_count):
             j = order[jj]  # parents before children where joints are held
-            pjj = pair_mom[j, j]
-            if pjj[3, 3] > min_mass:
-                x = frame_mom[t, j]
-                for n in range(neighbour_counts[j]):
-                    k = neighbours[j, n]
-                    x = x - transforms[t, k] * pair_mom[k, j]
-                # Joint constraints (skeleton extraction): joint o of bone j should land
-                # where the bone across the joint takes it, M_tj o ~ M_tk o; each is one
-                # more weighted correspondence in the absolute orientation.
-                for e in range(joint_offsets[j], joint_offsets[j + 1]):
-                    o = joint_points[e]
-                    oh = wp.vec4d(o[0], o[1], o[2], wp.float64(1.0))
-                    target = wp.transform_point(transforms[t, joint_other[e]], o)
-                    lam = joint_weight[e]
-                    x = x + lam * wp.outer(wp.vec4d(target[0], target[1], target[2], wp.float64(0.0)), oh)
-                    pjj = pjj + lam * wp.outer(oh, oh)
-                held = pivot_bone[j]
-                if held >= 0:
-                    # Fixed lengths: the joint to the parent is where the parent takes it.
-                    o = pivot_point[j]
-                    p = wp.transform_point(transforms[t, held], o)
-                    transforms[t, j] = rigid_about_pivot(x, pjj, o, p, transforms[t, j], proximal)
-                else:
-                    transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
+            update_bone(t, j, frame_mom, pair_mom, neighbour_counts, neighbours, joint_offsets, joint_points,
+                        joint_other, joint_weight, pivot_bone, pivot_point, proximal, min_mass, transforms)  # fmt: skip
+
+
+@wp.kernel
+def _bone_levels(
+    neighbour_counts: wp.array(dtype=wp.int32),
+    neighbours: wp.array2d(dtype=wp.int32),
+    joint_offsets: wp.array(dtype=wp.int32),
+    joint_other: wp.array(dtype=wp.int32),
+    pivot_bone: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    position: wp.array(dtype=wp.int32),
+    level: wp.array(dtype=wp.int32),
+    level_offsets: wp.array(dtype=wp.int32),
+    level_bones: wp.array(dtype=wp.int32),
+):
+    # One thread: the wavefront of the Gauss-Seidel order. A bone's level is one more
+    # than the highest level among the bones it reads (neighbours, joints, its pivot)
+    # that come before it in `order`; bones of one level read none of each other, so
+    # running a level at once gives bit for bit the sequential sweep. Levels past the
+    # last bucket share it, run in `order` by one thread a frame (still exact).
+    bone_count = order.shape[0]
+    buckets = level_offsets.shape[0] - 1
+    for q in range(bone_count):
+        position[order[q]] = q
+    for q in range(bone_count):
+        j = order[q]
+        lvl = int(0)
+        for n in range(neighbour_counts[j]):
+            k = neighbours[j, n]
+            if position[k] < q:
+                lvl = wp.max(lvl, level[k] + 1)
+        for e in range(joint_offsets[j], joint_offsets[j + 1]):
+            k = joint_other[e]
+            if position[k] < q:
+                lvl = wp.max(lvl, level[k] + 1)
+        k = pivot_bone[j]
+        if k >= 0:
+            if position[k] < q:
+                lvl = wp.max(lvl, level[k] + 1)
+        level[j] = lvl
+    # Bucket the bones by level, each bucket in `order` (a counting sort).
+    for b in range(buckets + 1):
+        level_offsets[b] = 0
+    for q in range(bone_count):
+        b = wp.min(level[order[q]], buckets - 1)
+        level_offsets[b + 1] = level_offsets[b + 1] + 1
+    for b in range(buckets):
+        level_offsets[b + 1] = level_offsets[b + 1] + level_offsets[b]
+    for b in range(buckets):
+        position[b] = level_offsets[b]  # reused as each bucket's fill pointer
+    for q in range(bone_count):
+        j = order[q]
+        b = wp.min(level[j], buckets - 1)
+        level_bones[position[b]] = j
+        position[b] = position[b] + 1
+
+
+@wp.kernel
+def _update_level(
+    bucket: int,
+    last: int,
+    level_offsets: wp.array(dtype=wp.int32),
+    level_bones: wp.array(dtype=wp.int32),
+    frame_mom: wp.array2d(dtype=wp.mat44d),
+    pair_mom: wp.array2d(dtype=wp.mat44d),
+    neighbour_counts: wp.array(dtype=wp.int32),
+    neighbours: wp.array2d(dtype=wp.int32),
+    joint_offsets: wp.array(dtype=wp.int32),
+    joint_points: wp.array(dtype=wp.vec3d),
+    joint_other: wp.array(dtype=wp.int32),
+    joint_weight: wp.array(dtype=wp.float64),
+    pivot_bone: wp.array(dtype=wp.int32),
+    pivot_point: wp.array(dtype=wp.vec3d),
+    proximal: wp.float64,
+    min_mass: wp.float64,
+    transforms: wp.array2d(dtype=wp.mat44d),
+):
+    # Thread (t, q): the q-th bone of this level at frame t. The last bucket holds every
+    # deeper level: its bones run one after the other, in order, by thread q = 0.
+    t, q = wp.tid()
+    start = level_offsets[bucket]
+    end = level_offsets[bucket + 1]
+    if last == 0:
+        if start + q < end:
+            update_bone(t, level_bones[start + q], frame_mom, pair_mom, neighbour_counts, neighbours, joint_offsets,
+                        joint_points, joint_other, joint_weight, pivot_bone, pivot_point, proximal, min_mass,
+                        transforms)  # fmt: skip
+    elif q == 0:
+        for e in range(start, end):
+            update_bone(t, level_bones[e], frame_mom, pair_mom, neighbour_counts, neighbours, joint_offsets,
+                        joint_points, joint_other, joint_weight, pivot_bone, pivot_point, proximal, min_mass,
+                        transforms)  # fmt: skip
+
+
+#: Levels of the (frame, bone) transform update launched per sweep: bones deeper in the
+#: Gauss-Seidel wavefront share the last one, run in order there (exact either way).
+LEVEL_BUCKETS = 16
+
+
+@dataclass
+class LevelScratch:
+    """Device buffers of the (frame, bone) schedule for ``bone_count`` bones."""
+
+    position: wp.array
+    level: wp.array
+    offsets: wp.array
+    bones: wp.array
+
+    @staticmethod
+    def make(bone_count: int, device, buckets: int = LEVEL_BUCKETS) -> "LevelScratch":
+        buckets = max(1, min(int(buckets), bone_count))  # no empty launches for a few bones
+        return LevelScratch(
+            position=wp.empty(max(bone_count, buckets), dtype=wp.int32, device=device),
+            level=wp.empty(bone_count, dtype=wp.int32, device=device),
+            offsets=wp.empty(buckets + 1, dtype=wp.int32, device=device),
+            bones=wp.empty(bone_count, dtype=wp.int32, device=device),
+        )
+
+
+def use_levels(device, schedule: str | None = None) -> bool:
+    """Whether the transform update runs over (frame, bone) pairs by levels.
+
+    ``schedule``: ``"levels"``, ``"frames"`` (one thread a frame), or None: the
+    ``WARPSKIN_TRANSFORM_SCHEDULE`` variable if set, else levels on CUDA (48 frames
+    are 48 threads there) and frames on the CPU (whose cores the frames already fill).
+    """
+    if schedule is None:
+        schedule = os.environ.get("WARPSKIN_TRANSFORM_SCHEDULE") or None
+    if schedule is None:
+        return wp.get_device(device).is_cuda
+    if schedule not in ("levels", "frames"):
+        raise ValueError(f"schedule must be 'levels' or 'frames', got {schedule!r}")
+    return schedule == "levels"
 
 
 def update_transforms(
@@ -145,24 +303,49 @@ def update_transforms(
     proximal: float = 1e-7,
     min_mass: float = 1e-12,
     joints: "JointConstraints | None" = None,
+    schedule: str | None = None,
+    scratch: "LevelScratch | None" = None,
 ) -> wp.array:
     """Update ``transforms`` [T, B] in place; bones with ``sum w^2 <= min_mass`` keep theirs.
 
     ``joints`` (optional) adds the skeleton's joint constraints (see :class:`JointConstraints`).
+    ``schedule`` (see :func:`use_levels`): ``"frames"`` runs a frame's whole sweep in one
+    thread; ``"levels"`` runs (frame, bone) pairs, the bones of one Gauss-Seidel level
+    at once (same result bit for bit). ``scratch``: that schedule's buffers, reused
+    (needed for graph capture: nothing is allocated then).
     """
+    bone_count = frame_mom.shape[1]
+    device = transforms.device
     if joints is None:
-        joints = JointConstraints.empty(frame_mom.shape[1], transforms.device)
-    launch(
-        _update_transforms,
-        dim=transforms.shape[0],
-        inputs=[
-            frame_mom, pair_mom, neighbour_counts, neighbours,
-            joints.offsets, joints.points, joints.other, joints.weight, joints.pivot_bone, joints.pivot_point,
-            joints.order, sweeps, proximal, min_mass, transforms,
-        ],
-        device=transforms.device,
-        min_chunk=1,  # a thread is a frame's whole Gauss-Seidel pass
-    )
+        joints = JointConstraints.empty(bone_count, device)
+    joint_args = [joints.offsets, joints.points, joints.other, joints.weight, joints.pivot_bone, joints.pivot_point]
+    if not use_levels(device, schedule):
+        launch(
+            _update_transforms,
+            dim=transforms.shape[0],
+            inputs=[frame_mom, pair_mom, neighbour_counts, neighbours, *joint_args, joints.order, sweeps, proximal,
+                    min_mass, transforms],  # fmt: skip
+            device=device,
+            min_chunk=1,  # a thread is a frame's whole Gauss-Seidel pass
+        )
+        return transforms
+    if bone_count == 0 or transforms.shape[0] == 0:
+        return transforms
+    if scratch is None or scratch.level.shape[0] != bone_count:
+        scratch = LevelScratch.make(bone_count, device)
+    buckets = scratch.offsets.shape[0] - 1
+    wp.launch(
+        _bone_levels, dim=1,
+        inputs=[neighbour_counts, neighbours, joints.offsets, joints.other, joints.pivot_bone, joints.order,
+                scratch.position, scratch.level, scratch.offsets, scratch.bones],
+        device=device,
+    )  # fmt: skip
+    rest = [scratch.offsets, scratch.bones, frame_mom, pair_mom, neighbour_counts, neighbours, *joint_args,
+            proximal, min_mass, transforms]  # fmt: skip
+    for _ in range(sweeps):
+        for bucket in range(buckets):
+            wp.launch(_update_level, dim=(transforms.shape[0], bone_count),
+                      inputs=[bucket, int(bucket == buckets - 1), *rest], device=device)  # fmt: skip
     return transforms
 
 
@@ -290,4 +473,25 @@ def extrapolate_rigid(fitted, old, beta: float, out):
     """``out = fitted + beta (fitted - old)`` per frame and bone, rotations kept rigid (the
     alternation's momentum step); all [T, B] mat44d."""
     wp.launch(_extrapolate_rigid, dim=out.shape, inputs=[fitted, old, float(beta), out], device=out.device)
+    return out
+
+
+@wp.kernel
+def _extrapolate_rigid_by(
+    fitted: wp.array2d(dtype=wp.mat44d),
+    old: wp.array2d(dtype=wp.mat44d),
+    beta: wp.array(dtype=wp.float64),
+    out: wp.array2d(dtype=wp.mat44d),
+):
+    # As _extrapolate_rigid, the fraction read from the device (a graph replays it).
+    t, j = wp.tid()
+    a = fitted[t, j]
+    m = a + beta[0] * (a - old[t, j])
+    out[t, j] = compose(closest_rotation(linear_part(m)), wp.vec3d(m[0, 3], m[1, 3], m[2, 3]))
+
+
+def extrapolate_rigid_by(fitted, old, beta: wp.array, out):
+    """:func:`extrapolate_rigid` with the fraction in ``beta`` ([1] float64 on the device),
+    so that a captured graph takes a new fraction each time it is replayed."""
+    wp.launch(_extrapolate_rigid_by, dim=out.shape, inputs=[fitted, old, beta, out], device=out.device)
     return out

@@ -25,7 +25,7 @@ from ..report import Report
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import cluster_bones
 from .memory import check_decompose_memory
-from . import kernels_transforms as kt
+from .rounds import RoundRunner
 from .steps import TransformFitter, WeightStep
 from .subspace import build_subspace
 
@@ -49,6 +49,8 @@ class SSDRSolver:
         transform_sweeps, global_candidates, global_every, fast_init,
             screen_rank, swap_passes, momentum: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
+        graphs: run the rounds as replayed CUDA graphs (see :mod:`warpskin.ssdr.rounds`;
+            default: ``WARPSKIN_GRAPHS`` if set, else on CUDA). Same results either way.
     """
 
     def __init__(
@@ -69,9 +71,11 @@ class SSDRSolver:
         reseed_every: int = 0,
         bone_model: str = "rigid",
         idle_fraction: float = 0.1,
+        graphs: bool | None = None,
     ):
         anim = as_animation(anim).validate()
         self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
+        self.graphs = graphs
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -130,7 +134,7 @@ class SSDRSolver:
         """
         if self.transforms is None:
             raise RuntimeError("initialize() first")
-        data, step = self.data, self.weights
+        data = self.data
         start = time.perf_counter()
         previous = None
         rounds = 0
@@ -139,29 +143,16 @@ class SSDRSolver:
         self.reseeded = 0
         forced_screen = False
         with wp.ScopedDevice(self.device):
-            self._used = wp.empty_like(self.transforms)
-            self._trial = wp.empty_like(self.transforms)
+            runner = RoundRunner(self, self.graphs)
             for it in range(max(int(iterations), 1)):
-                if it > 0:
-                    wp.copy(self._used, self.transforms)
-                    self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
                 screen = self.global_candidates > 0 and (it % self.global_every == 0 or forced_screen)
                 forced_screen = False
-                if beta > 0.0 and previous is not None:
-                    # Momentum: go on past the fitted transforms along the last step; kept
-                    # only when the weights solved for them lower the error, else undone.
-                    kt.extrapolate_rigid(self.transforms, self._used, beta, out=self._trial)
-                    sq = step.solve(self._trial, screen=screen)
-                    if sq < previous:
-                        wp.copy(self.transforms, self._trial)
-                        beta = min(beta * 1.5, self.momentum_max)
-                        self.accepted += 1
-                    else:
-                        step.undo()
-                        sq = step.solve(self.transforms, screen=screen)
-                        beta = self.momentum * 0.5
-                else:
-                    sq = step.solve(self.transforms, screen=screen)
+                sq, accepted = runner.run(fit=it > 0, beta=beta, previous=previous, screen=screen)
+                if accepted:
+                    beta = min(beta * 1.5, self.momentum_max)
+                    self.accepted += 1
+                elif accepted is not None:
+                    beta = self.momentum * 0.5
                 e_rms = e_rms_from_sum(sq, data.vertex_count, data.frame_count)
                 if not np.isfinite(e_rms):
                     raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
@@ -179,7 +170,9 @@ class SSDRSolver:
                         # The error jumps up for a round or two: no momentum, no stop on it.
                         previous = None
                         forced_screen = True
+            runner.close()
             wp.synchronize_device(self.device)
+        self.round_steps = dict(runner.counts)
         self.phases["iterate_seconds"] = time.perf_counter() - start
         return rounds
 

@@ -25,10 +25,19 @@ from .subspace import Subspace
 
 
 class TransformFitter:
-    """Fits rigid bone transforms to fixed weights; owns the moment buffers."""
+    """Fits rigid bone transforms to fixed weights; owns the moment buffers.
 
-    def __init__(self, data: DeviceAnimation, bone_count: int):
+    ``schedule``: how the transform update is spread over threads (see
+    :func:`warpskin.ssdr.kernels_transforms.use_levels`; default: by device).
+    Once the bone count is fixed, :meth:`fit` allocates nothing (graph capture).
+    """
+
+    def __init__(self, data: DeviceAnimation, bone_count: int, schedule: str | None = None):
         d = data.device
+        self.schedule = schedule
+        self.scratch: dict = {}
+        self._joints: kt.JointConstraints | None = None
+        self._levels: kt.LevelScratch | None = None
         self.data = data
         self.frame_mom = wp.empty((data.frame_count, bone_count), dtype=wp.mat44d, device=d)
         self.pair_mom = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
@@ -48,14 +57,16 @@ class TransformFitter:
         self.segments = build_segments(indices, weights, bone_count, out=self.segments)
         self._frame = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
         self._pair = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
-        self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair)
+        self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair,
+                                     scratch=self.scratch)  # fmt: skip
         self._counts, self._neighbours = km.pair_neighbours(
             self._pair,
             self.counts if bone_count == self.counts.shape[0] else None,
             self.neighbours if bone_count == self.neighbours.shape[0] else None,
         )
         if subspace is None:
-            self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count, out=self._frame)
+            self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count,
+                                           out=self._frame, scratch=self.scratch)  # fmt: skip
         else:
             self._frame = kss.subspace_frame_moments(
                 subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
@@ -72,9 +83,19 @@ class TransformFitter:
         """
         if locked is not None:
             kt.lock_bones(self._pair, locked)
+        b = self._pair.shape[0]
+        if joints is None:
+            # Kept between calls: building them is a host-to-device copy.
+            if self._joints is None or self._joints.pivot_bone.shape[0] != b:
+                self._joints = kt.JointConstraints.empty(b, transforms.device)
+            joints = self._joints
+        if kt.use_levels(transforms.device, self.schedule):
+            if self._levels is None or self._levels.level.shape[0] != b:
+                self._levels = kt.LevelScratch.make(b, transforms.device)
         kt.update_transforms(
-            self._frame, self._pair, self._counts, self._neighbours, transforms, sweeps=sweeps, joints=joints
-        )
+            self._frame, self._pair, self._counts, self._neighbours, transforms, sweeps=sweeps, joints=joints,
+            schedule=self.schedule, scratch=self._levels,
+        )  # fmt: skip
 
     def fit(
         self,
@@ -132,6 +153,7 @@ class WeightStep:
         self.extra = wp.full((n, max(int(extra_candidates), 1)), -1, dtype=wp.int32, device=d)
         self.neighbour_weights = wp.zeros(max(data.adj.shape[0], 1), dtype=wp.float64, device=d)
         self.gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
+        self._all_alive = wp.ones(bone_count, dtype=wp.int32, device=d)
         self._basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
 
     def start_from_labels(self, labels: wp.array) -> None:
@@ -157,7 +179,33 @@ class WeightStep:
             screen: refresh ``extra`` with the best single-bone fits over all bones first.
             alive: [B] int32, 0 for bones no vertex may use (pruned ones).
         """
+        self.solve_next(transforms, screen=screen, alive=alive)
+        self.indices, self._next_indices = self._next_indices, self.indices
+        self.weights, self._next_weights = self._next_weights, self.weights
+        return float(self.total.numpy()[0])
+
+    @property
+    def total(self) -> wp.array:
+        """[1] float64 on the device: the total squared fit error of the last solve."""
+        return self._total
+
+    @property
+    def next_indices(self) -> wp.array:
+        """Where :meth:`solve_next` writes the new indices (the current ones are read)."""
+        return self._next_indices
+
+    @property
+    def next_weights(self) -> wp.array:
+        """Where :meth:`solve_next` writes the new weights."""
+        return self._next_weights
+
+    def solve_next(self, transforms: wp.array, *, screen: bool, alive: wp.array | None = None) -> None:
+        """:meth:`solve` without its host read and buffer swap: the new weights go to
+        ``next_indices`` / ``next_weights``, their error to ``total``, all on the device.
+        Allocates nothing and waits for nothing (it can be captured in a CUDA graph)."""
         data, sub, b = self.data, self.subspace, self.bone_count
+        if alive is None and transforms.shape[1] == self._all_alive.shape[0]:
+            alive = self._all_alive
         km.transform_gram(transforms, out=self.gram_q)
         kss.bone_basis(sub.basis, transforms, b, out=self._basis)
         if screen:
@@ -169,10 +217,7 @@ class WeightStep:
             self._next_indices, self._next_weights, self.errors, rank=self.screen_rank, alive=alive,
             swaps=self.swap_passes,
         )  # fmt: skip
-        self.indices, self._next_indices = self._next_indices, self.indices
-        self.weights, self._next_weights = self._next_weights, self.weights
         wp.utils.array_sum(self.errors, out=self._total)
-        return float(self._total.numpy()[0])
 
     def undo(self) -> None:
         """Back to the weights before the last :meth:`solve` (``errors`` then belong to that solve)."""
