@@ -8,17 +8,25 @@ status (2 for usage and input errors, 1 for failures during the run);
 
 from __future__ import annotations
 
-import argparse
 import os
-import signal
-import sys
-import threading
-import traceback
-from importlib import import_module
 
-from . import __version__
-from .commands.common import PROG, Terminated, flag_text
-from .errors import WarpskinError
+# Before numpy loads: its BLAS would start a thread per core for the few small dense
+# products and QRs of a solve (the subspace sketch: 2048 x 58), which then spin against
+# Warp's own CPU threads. On 2 busy cores a 2048 x 58 QR took 0.1-1.3 s so, 6 ms on one
+# thread: about 2 s of the horse's 4 s command. The heavy loops are Warp kernels anyway.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import traceback  # noqa: E402
+from importlib import import_module  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .commands.common import PROG, Terminated, flag_text  # noqa: E402
+from .errors import WarpskinError  # noqa: E402
 
 #: Subcommands, each a module of ``warpskin.commands`` with ``register(subparsers)``.
 COMMANDS = ("decompose", "evaluate", "info", "reduce", "compress", "batch", "warmup")
