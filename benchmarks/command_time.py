@@ -1,0 +1,84 @@
+"""Whole ``warpskin decompose`` commands, fresh processes, checkouts A/B back to back.
+
+    python benchmarks/command_time.py --trees /work/main . --out benchmarks/results/cpu_command
+
+Each repeat runs every (file, tree) once, in that order, so that the machine's
+load hits both alike: ``PYTHONPATH=TREE python -m warpskin decompose FILE -o TMP
+--bones B --quiet --report TMP.json``. Recorded: the command's wall seconds, the
+solve's own (report ``solve_seconds``) and its phases, and E_RMS (which must not
+differ between trees beyond the 4th digit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--trees", nargs="+", default=[str(ROOT)], help="checkouts to put on PYTHONPATH, in turn")
+    ap.add_argument("--files", nargs="+", default=["horse_gallop", "samba"])
+    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
+    ap.add_argument("--bones", type=int, default=30)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    trees = [str(Path(t).resolve()) for t in args.trees]
+    runs: dict = {f: {t: [] for t in trees} for f in args.files}
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeats):
+            for name in args.files:
+                for tree in trees:
+                    report = Path(tmp) / "report.json"
+                    cmd = [sys.executable, "-m", "warpskin", "decompose", str(Path(args.data) / f"{name}.usdc"), "-o",
+                           str(Path(tmp) / "out.usdc"), "--bones", str(args.bones), "--quiet", "--report", str(report),
+                           "--device", args.device]  # fmt: skip
+                    mark = time.perf_counter()
+                    subprocess.run(cmd, check=True, env={**env, "PYTHONPATH": tree}, cwd=tmp)
+                    wall = time.perf_counter() - mark
+                    r = json.loads(report.read_text())
+                    row = {"command_seconds": wall, "e_rms": r["e_rms"], "iterations": r["iterations"]}
+                    row.update({k: r[k] for k in ("solve_seconds", "upload_seconds", "init_seconds", "iterate_seconds")})
+                    runs[name][tree].append(row)
+                    print(f"{name} {tree}: command {wall:.2f} s, solve {row['solve_seconds']:.2f} s, "
+                          f"upload {row['upload_seconds']:.2f}, init {row['init_seconds']:.2f}, "
+                          f"iterate {row['iterate_seconds']:.2f}, E_RMS {row['e_rms']:.6f}", flush=True)
+    out = {"command": "python benchmarks/command_time.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+           "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(), "bones": args.bones,
+           "runs": runs}  # fmt: skip
+    lines = [f"# `warpskin decompose`, {args.bones} bones, {args.device}, {out['cpu_count']} cores "
+             f"({out['cpu']}), fresh processes, trees alternated", "", f"`{out['command']}`", "",
+             "Median (min) seconds over the repeats.", "",
+             "| file | tree | command s | solve s | upload s | init s | iterate s | E_RMS |", "|---" * 8 + "|"]  # fmt: skip
+    for name, by_tree in runs.items():
+        for tree, rows in by_tree.items():
+            def cell(key):
+                values = [r[key] for r in rows]
+                return f"{statistics.median(values):.2f} ({min(values):.2f})"
+
+            lines.append(f"| {name} | {tree} | {cell('command_seconds')} | {cell('solve_seconds')} | "
+                         f"{cell('upload_seconds')} | {cell('init_seconds')} | {cell('iterate_seconds')} | "
+                         f"{rows[0]['e_rms']:.4f} |")  # fmt: skip
+    target = Path(args.out)
+    target.mkdir(parents=True, exist_ok=True)
+    (target / "results.json").write_text(json.dumps(out, indent=1))
+    (target / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {target / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
