@@ -151,7 +151,7 @@ def test_graph_rounds_equal_eager_rounds_bit_for_bit(device):
     runs = {}
     for graphs in (False, True):
         solver = small_solver(device, graphs)
-        solver.iterate(iterations=14, tolerance=0.0)
+        solver.iterate(iterations=20, tolerance=0.0)
         runs[graphs] = (solver.history, solver.weights.indices.numpy(), solver.weights.weights.numpy(),
                         solver.transforms.numpy(), solver.accepted, solver.round_steps)  # fmt: skip
     eager, graph = runs[False], runs[True]
@@ -159,7 +159,7 @@ def test_graph_rounds_equal_eager_rounds_bit_for_bit(device):
     for a, b in zip(graph[1:4], eager[1:4]):
         assert np.array_equal(a, b)
     assert graph[4] == eager[4]
-    assert 0 < eager[4] < 13  # both kinds of momentum step were taken
+    assert 0 < eager[4] < 19  # 19 momentum trials: both accepted and rejected ones (17 and 2 on the CPU)
     assert eager[5]["replayed"] == 0 and graph[5]["replayed"] > 0 and graph[5]["captured"] > 0
 
 
