@@ -24,6 +24,7 @@ from ..problem import check_problem, to_world, upload
 from ..report import Report
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import cluster_bones
+from .rebalance import apply_moves, plan_moves
 from .memory import check_decompose_memory
 from . import kernels_transforms as kt
 from .steps import TransformFitter, WeightStep
@@ -67,11 +68,12 @@ class SSDRSolver:
         momentum: float = 0.5,
         momentum_max: float = 2.0,
         reseed_every: int = 0,
+        reseed_fraction: float = 0.1,
+        reseed_trial: int = 2,
         bone_model: str = "rigid",
-        idle_fraction: float = 0.1,
     ):
         anim = as_animation(anim).validate()
-        self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
+        self.reseed_every, self.reseed_fraction, self.reseed_trial = int(reseed_every), float(reseed_fraction), int(reseed_trial)
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -126,62 +128,120 @@ class SSDRSolver:
         """Alternate the transform and weight steps; returns the rounds run.
 
         Stops after ``iterations`` rounds, when a round lowers the squared
-        error by less than ``tolerance`` of it, or when nothing is left to fit.
+        error by less than ``tolerance`` of it (and a split/merge move, if on,
+        no longer pays), or when nothing is left to fit. Every ``reseed_every``
+        rounds, bones that earn least are moved onto the worst clusters
+        (:mod:`warpskin.ssdr.rebalance`), kept only when the error after
+        ``reseed_trial`` rounds beats the plain alternation's pace.
         """
         if self.transforms is None:
             raise RuntimeError("initialize() first")
-        data, step = self.data, self.weights
+        data = self.data
         start = time.perf_counter()
-        previous = None
-        rounds = 0
-        beta = self.momentum
         self.accepted = 0
         self.reseeded = 0
-        forced_screen = False
+        self.moves_tried = 0
+        self._beta = self.momentum
+        self._sq: list[float] = []
+        self._rejected: set[int] = set()
+        cap = max(int(iterations), 1)
         with wp.ScopedDevice(self.device):
             self._used = wp.empty_like(self.transforms)
             self._trial = wp.empty_like(self.transforms)
-            for it in range(max(int(iterations), 1)):
-                if it > 0:
-                    wp.copy(self._used, self.transforms)
-                    self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
-                screen = self.global_candidates > 0 and (it % self.global_every == 0 or forced_screen)
-                forced_screen = False
-                if beta > 0.0 and previous is not None:
-                    # Momentum: go on past the fitted transforms along the last step; kept
-                    # only when the weights solved for them lower the error, else undone.
-                    kt.extrapolate_rigid(self.transforms, self._used, beta, out=self._trial)
-                    sq = step.solve(self._trial, screen=screen)
-                    if sq < previous:
-                        wp.copy(self.transforms, self._trial)
-                        beta = min(beta * 1.5, self.momentum_max)
-                        self.accepted += 1
-                    else:
-                        step.undo()
-                        sq = step.solve(self.transforms, screen=screen)
-                        beta = self.momentum * 0.5
-                else:
-                    sq = step.solve(self.transforms, screen=screen)
-                e_rms = e_rms_from_sum(sq, data.vertex_count, data.frame_count)
-                if not np.isfinite(e_rms):
-                    raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
-                self.history.append(e_rms)
-                self.history_seconds.append(time.perf_counter() - start)
-                rounds = it + 1
-                if callback is not None:
-                    callback(rounds, e_rms)
-                # Relative progress, or nothing left to fit (an exact rig: E_RMS ~ 1e-4 is float32 round-off).
-                if (previous is not None and previous - sq <= tolerance * previous) or e_rms < 1e-4:
+            rounds = 0
+            last_event = 0
+            while rounds < cap:
+                screen = self.global_candidates > 0 and rounds % self.global_every == 0
+                sq = self._round(first=rounds == 0, screen=screen)
+                rounds += 1
+                self._record(sq, rounds, start, callback)
+                e_rms = self.history[-1]
+                if e_rms < 1e-4:
+                    break  # an exact rig: E_RMS ~ 1e-4 is float32 round-off
+                gain = self._sq[-2] - sq if len(self._sq) > 1 else np.inf
+                converged = gain <= tolerance * self._sq[-2] if len(self._sq) > 1 else False
+                due = self.reseed_every > 0 and rounds - last_event >= self.reseed_every
+                room = cap - rounds >= self.reseed_trial + 2
+                if (due or converged) and room and self.reseed_every > 0:
+                    last_event = rounds
+                    kept, rounds = self._try_moves(rounds, gain, start, callback)
+                    if kept:
+                        continue
+                if converged:
                     break
-                previous = sq
-                if self.reseed_every > 0 and rounds % self.reseed_every == 0 and rounds <= iterations * 2 // 3:
-                    if reseed_idle_bones(self, self.idle_fraction) > 0:
-                        # The error jumps up for a round or two: no momentum, no stop on it.
-                        previous = None
-                        forced_screen = True
             wp.synchronize_device(self.device)
         self.phases["iterate_seconds"] = time.perf_counter() - start
         return rounds
+
+    def _record(self, sq: float, rounds: int, start: float, callback: ProgressCallback | None) -> None:
+        e_rms = e_rms_from_sum(sq, self.data.vertex_count, self.data.frame_count)
+        if not np.isfinite(e_rms):
+            raise SolveError(f"the solve diverged at iteration {rounds} (non-finite error)")
+        self._sq.append(sq)
+        self.history.append(e_rms)
+        self.history_seconds.append(time.perf_counter() - start)
+        if callback is not None:
+            callback(rounds, e_rms)
+
+    def _round(self, *, first: bool, screen: bool) -> float:
+        """One round: transforms for the current weights, then weights for them (with momentum)."""
+        step = self.weights
+        if first:
+            return step.solve(self.transforms, screen=screen)
+        wp.copy(self._used, self.transforms)
+        self.fitter.fit(step.indices, step.weights, self.bones, self.transforms, self.transform_sweeps)
+        previous = self._sq[-1] if self._sq else None
+        if self._beta > 0.0 and previous is not None:
+            # Momentum: go on past the fitted transforms along the last step; kept
+            # only when the weights solved for them lower the error, else undone.
+            kt.extrapolate_rigid(self.transforms, self._used, self._beta, out=self._trial)
+            sq = step.solve(self._trial, screen=screen)
+            if sq < previous:
+                wp.copy(self.transforms, self._trial)
+                self._beta = min(self._beta * 1.5, self.momentum_max)
+                self.accepted += 1
+                return sq
+            step.undo()
+            self._beta = self.momentum * 0.5
+        return step.solve(self.transforms, screen=screen)
+
+    def _try_moves(self, rounds: int, gain: float, start: float, callback) -> tuple[bool, int]:
+        """One split/merge event after a weight solve; returns (kept, rounds now)."""
+        step = self.weights
+        moves = max(1, int(np.ceil(self.bones * self.reseed_fraction)))
+        idx, w, err = step.indices.numpy(), step.weights.numpy(), step.errors.numpy()
+        pairs = plan_moves(idx, w, err, self.bones, moves, exclude=self._rejected)
+        if not pairs:
+            return False, rounds
+        if not hasattr(self, "_host"):
+            self._host = (self.data.rest.numpy(), self.data.frames.numpy())
+        rest, frames = self._host
+        saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra, self.transforms)]
+        sq0, beta0 = self._sq[-1], self._beta
+        self.transforms.assign(apply_moves(self.transforms.numpy(), idx, w, rest, frames, pairs))
+        self.moves_tried += len(pairs)
+        # Weights first (every vertex may take a moved bone), then plain rounds: no momentum
+        # across the jump.
+        self._beta = 0.0
+        sq = step.solve(self.transforms, screen=self.global_candidates > 0)
+        for _ in range(self.reseed_trial):
+            sq = self._round(first=False, screen=False)
+        # Kept only when lower than the unmoved alternation would be by then, at its last pace.
+        if sq < sq0 - (self.reseed_trial + 1) * max(gain, 0.0):
+            for _ in range(self.reseed_trial + 1):
+                rounds += 1
+                self._record(sq, rounds, start, callback)
+            self._beta = self.momentum
+            self.reseeded += len(pairs)
+            return True, rounds
+        for a, b in zip((step.indices, step.weights, step.errors, step.extra, self.transforms), saved):
+            wp.copy(a, b)
+        self._beta = beta0
+        self._rejected.update(v for v, _ in pairs)
+        for _ in range(self.reseed_trial + 1):
+            rounds += 1
+            self._record(sq0, rounds, start, callback)
+        return False, rounds
 
     def result(self, *, rounds: int, tolerance: float, seed: int, seconds: float) -> Decomposition:
         """The current model in world units, with its report."""
@@ -293,59 +353,6 @@ def decompose(
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
-
-
-def reseed_idle_bones(solver: SSDRSolver, idle_fraction: float) -> int:
-    """Move bones that carry little weight to where the error is largest; returns how many.
-
-    A bone is idle when its weight mass ``sum_i w_ij^2`` is below ``idle_fraction``
-    of the mean. Each idle bone (at most B/10 a call) is given the rigid motion of
-    the two-ring around the worst-explained vertex not yet near another re-seed
-    (Kabsch per frame, numpy on a few dozen points); the next weight solve, with
-    fresh global candidates, moves vertices onto it and off its old ones.
-    """
-    step, data, b = solver.weights, solver.data, solver.bones
-    if b < 2:
-        return 0
-    idx, w = step.indices.numpy(), step.weights.numpy()
-    mass = np.bincount(idx.ravel(), weights=(w * w).ravel(), minlength=b)
-    idle = [int(j) for j in np.argsort(mass, kind="stable") if mass[j] < idle_fraction * mass.mean()]
-    idle = idle[: max(1, b // 10)]
-    if not idle:
-        return 0
-    if not hasattr(solver, "_host"):
-        solver._host = (data.adj_offsets.numpy(), data.adj.numpy(), data.rest.numpy(), data.frames.numpy())
-    offsets, adj, rest, frames = solver._host
-    err = step.errors.numpy().copy()
-    full = solver.transforms.numpy()
-
-    def ring(seeds: np.ndarray) -> np.ndarray:
-        parts = [adj[offsets[i] : offsets[i + 1]] for i in seeds]
-        return np.unique(np.concatenate([seeds] + parts))
-
-    made = 0
-    for j in idle:
-        if not np.isfinite(err).any() or err.max() <= 0.0:
-            break
-        region = ring(ring(np.array([int(np.argmax(err))])))
-        if region.size < 3:
-            err[region] = -np.inf
-            continue
-        p = rest[region]
-        q = frames[:, region].astype(np.float64)  # [T, n, 3]
-        pc, qc = p - p.mean(axis=0), q - q.mean(axis=1, keepdims=True)
-        h = np.einsum("tni,nj->tij", qc, pc)
-        u, _, vt = np.linalg.svd(h)
-        d = np.sign(np.linalg.det(u @ vt))
-        u[:, :, 2] *= d[:, None]
-        r = u @ vt
-        full[:, j, :3, :3] = r
-        full[:, j, :3, 3] = q.mean(axis=1) - np.einsum("tij,j->ti", r, p.mean(axis=0))
-        err[ring(region)] = -np.inf
-        made += 1
-    solver.transforms.assign(full)
-    solver.reseeded += made
-    return made
 
 
 def bone_centers(skinning: Skinning) -> np.ndarray:

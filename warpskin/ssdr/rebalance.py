@@ -1,0 +1,121 @@
+"""Split and merge during the SSDR alternation: bones that earn least move to where the error is.
+
+The alternation only ever refines the bones the clustering placed; a bone that
+carries little weight stays idle and a cluster whose vertices move in two ways
+keeps one bone. :func:`plan_moves` pairs the bones whose loss would cost least
+(smallest weight mass) with the clusters of largest error, and gives each
+freed bone the motion of the worse-fitted half of its target cluster (a rigid
+2-means on the cluster's trajectories, Kabsch per frame). The solver then runs
+a couple of rounds and keeps the move only when the error is lower than the
+plain alternation's would be (:meth:`warpskin.ssdr.solver.SSDRSolver.iterate`).
+
+Host numpy on one cluster at a time (a few hundred vertices x T frames),
+run every few rounds: no per-vertex or per-frame Python loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Best rigid transform per frame taking rest points ``p`` [n, 3] to ``q`` [T, n, 3],
+    weighted by ``w`` [n]; returns [T, 4, 4]."""
+    w = w / max(float(w.sum()), 1e-300)
+    pc_mean = w @ p
+    qc_mean = np.einsum("n,tni->ti", w, q)
+    pc = p - pc_mean
+    qc = q - qc_mean[:, None, :]
+    h = np.einsum("tni,nj->tij", qc * w[None, :, None], pc)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    d[d == 0] = 1.0
+    u[:, :, 2] *= d[:, None]
+    r = u @ vt
+    out = np.zeros((q.shape[0], 4, 4))
+    out[:, :3, :3] = r
+    out[:, :3, 3] = qc_mean - np.einsum("tij,j->ti", r, pc_mean)
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def rigid_errors(m: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Per point, the squared error of one rigid bone ``m`` [T, 4, 4] over all frames, [n]."""
+    moved = np.einsum("tij,nj->tni", m[:, :3, :3], p) + m[:, None, :3, 3]
+    return ((moved - q) ** 2).sum(axis=(0, 2))
+
+
+def split_cluster(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Two rigid bones for one cluster: (refit of the kept half, motion of the split-off half).
+
+    Starts the new bone on the quarter of the points nearest (at rest) to the
+    worst-fitted point, then alternates assignment (each point to the bone that
+    fits its trajectory better) and Kabsch refits.
+    """
+    n = p.shape[0]
+    e_old = rigid_errors(m, p, q)
+    worst = int(np.argmax(e_old))
+    near = np.argsort(((p - p[worst]) ** 2).sum(axis=1), kind="stable")[: max(4, n // 4)]
+    group = np.zeros(n, bool)
+    group[near] = True
+    keep = m
+    new = kabsch(p[group], q[:, group], np.ones(int(group.sum())))
+    for _ in range(rounds):
+        e_new = rigid_errors(new, p, q)
+        e_keep = rigid_errors(keep, p, q)
+        group = e_new < e_keep
+        if group.sum() < 3 or (~group).sum() < 3:
+            break
+        new = kabsch(p[group], q[:, group], np.ones(int(group.sum())))
+        keep = kabsch(p[~group], q[:, ~group], np.ones(int((~group).sum())))
+    return keep, new
+
+
+def plan_moves(
+    indices: np.ndarray, weights: np.ndarray, errors: np.ndarray, bone_count: int, moves: int,
+    *, exclude: set[int] | None = None,
+) -> list[tuple[int, int]]:  # fmt: skip
+    """Pairs ``(freed bone, cluster to split)``: the ``moves`` bones of least weight
+    mass ``sum_i w_ij^2`` with the clusters (vertices by dominant bone) of largest
+    error, no bone in two pairs; ``exclude``: bones not to free (tried lately).
+
+    A bone whose cluster holds at least half the error of the cluster it would
+    split is not freed: the move could not pay.
+    """
+    b, exclude = int(bone_count), exclude or set()
+    mass = np.bincount(indices.ravel(), weights=(weights * weights).ravel(), minlength=b)
+    dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
+    share = np.bincount(dominant, weights=errors, minlength=b)
+    size = np.bincount(dominant, minlength=b)
+    targets = [int(j) for j in np.argsort(-share, kind="stable") if size[j] >= 12]
+    victims = [int(j) for j in np.argsort(mass, kind="stable") if int(j) not in exclude]
+    pairs: list[tuple[int, int]] = []
+    used: set[int] = set()
+    for victim in victims:
+        if len(pairs) >= moves:
+            break
+        target = next((t for t in targets if t not in used and t != victim), None)
+        if target is None or victim in used:
+            continue
+        if share[victim] >= share[target] * 0.5:
+            break
+        pairs.append((victim, target))
+        used.update((victim, target))
+    return pairs
+
+
+def apply_moves(
+    transforms: np.ndarray, indices: np.ndarray, weights: np.ndarray, rest: np.ndarray, frames: np.ndarray,
+    pairs: list[tuple[int, int]],
+) -> np.ndarray:  # fmt: skip
+    """``transforms`` [T, B, 4, 4] with each pair's freed bone on the split-off half of its target."""
+    out = transforms.copy()
+    dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
+    for victim, target in pairs:
+        members = np.flatnonzero(dominant == target)
+        p = rest[members].astype(np.float64)
+        q = frames[:, members].astype(np.float64)
+        keep, new = split_cluster(out[:, target], p, q)
+        out[:, target] = keep
+        out[:, victim] = new
+    return out
