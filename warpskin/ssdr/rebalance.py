@@ -23,10 +23,10 @@ def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
     weighted by ``w`` [n]; returns [T, 4, 4]."""
     w = w / max(float(w.sum()), 1e-300)
     pc_mean = w @ p
-    qc_mean = np.einsum("n,tni->ti", w, q)
+    qc_mean = np.matmul(w, q)
     pc = p - pc_mean
     qc = q - qc_mean[:, None, :]
-    h = np.einsum("tni,nj->tij", qc * w[None, :, None], pc)
+    h = np.matmul(qc.transpose(0, 2, 1), pc * w[:, None])
     u, _, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(u @ vt))
     d[d == 0] = 1.0
@@ -41,8 +41,11 @@ def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def rigid_errors(m: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Per point, the squared error of one rigid bone ``m`` [T, 4, 4] over all frames, [n]."""
-    moved = np.einsum("tij,nj->tni", m[:, :3, :3], p) + m[:, None, :3, 3]
-    return ((moved - q) ** 2).sum(axis=(0, 2))
+    d = np.matmul(p, m[:, :3, :3].transpose(0, 2, 1))
+    d += m[:, None, :3, 3]
+    d -= q
+    d *= d
+    return d.sum(axis=(0, 2))
 
 
 def split_cluster(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -73,11 +76,12 @@ def split_cluster(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4) 
 
 def plan_moves(
     indices: np.ndarray, weights: np.ndarray, errors: np.ndarray, bone_count: int, moves: int,
-    *, exclude: set[int] | None = None,
+    *, exclude: set[int] | None = None, idle: float = 0.5,
 ) -> list[tuple[int, int]]:  # fmt: skip
     """Pairs ``(freed bone, cluster to split)``: the ``moves`` bones of least weight
     mass ``sum_i w_ij^2`` with the clusters (vertices by dominant bone) of largest
-    error, no bone in two pairs; ``exclude``: bones not to free (tried lately).
+    error, no bone in two pairs; ``exclude``: bones not to free (tried lately);
+    only bones under ``idle`` times the mean mass are freed.
 
     A bone whose cluster holds at least half the error of the cluster it would
     split is not freed: the move could not pay.
@@ -88,7 +92,8 @@ def plan_moves(
     share = np.bincount(dominant, weights=errors, minlength=b)
     size = np.bincount(dominant, minlength=b)
     targets = [int(j) for j in np.argsort(-share, kind="stable") if size[j] >= 12]
-    victims = [int(j) for j in np.argsort(mass, kind="stable") if int(j) not in exclude]
+    limit = idle * mass.mean()
+    victims = [int(j) for j in np.argsort(mass, kind="stable") if int(j) not in exclude and mass[j] < limit]
     pairs: list[tuple[int, int]] = []
     used: set[int] = set()
     for victim in victims:

@@ -48,8 +48,10 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank, swap_passes, momentum: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum, reseed_every, reseed_fraction: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
+        reseed_trial: rounds a split/merge move runs before it is judged.
+        reseed_idle: only bones under this fraction of the mean weight mass are moved.
     """
 
     def __init__(
@@ -67,13 +69,16 @@ class SSDRSolver:
         swap_passes: int = 2,
         momentum: float = 0.5,
         momentum_max: float = 2.0,
-        reseed_every: int = 0,
-        reseed_fraction: float = 0.1,
+        reseed_every: int = 5,
+        reseed_fraction: float = 0.2,
         reseed_trial: int = 2,
+        reseed_idle: float = 0.5,
         bone_model: str = "rigid",
     ):
         anim = as_animation(anim).validate()
-        self.reseed_every, self.reseed_fraction, self.reseed_trial = int(reseed_every), float(reseed_fraction), int(reseed_trial)
+        # Moves start bones rigid: for rigid bones only (scaled/affine fitters keep per-bone state).
+        self.reseed_every = int(reseed_every) if bone_model == "rigid" else 0
+        self.reseed_fraction, self.reseed_trial, self.reseed_idle = float(reseed_fraction), int(reseed_trial), float(reseed_idle)
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -149,7 +154,7 @@ class SSDRSolver:
             self._used = wp.empty_like(self.transforms)
             self._trial = wp.empty_like(self.transforms)
             rounds = 0
-            last_event = 0
+            last_event, interval = 0, self.reseed_every
             while rounds < cap:
                 screen = self.global_candidates > 0 and rounds % self.global_every == 0
                 sq = self._round(first=rounds == 0, screen=screen)
@@ -160,13 +165,14 @@ class SSDRSolver:
                     break  # an exact rig: E_RMS ~ 1e-4 is float32 round-off
                 gain = self._sq[-2] - sq if len(self._sq) > 1 else np.inf
                 converged = gain <= tolerance * self._sq[-2] if len(self._sq) > 1 else False
-                due = self.reseed_every > 0 and rounds - last_event >= self.reseed_every
+                due = self.reseed_every > 0 and rounds - last_event >= interval
                 room = cap - rounds >= self.reseed_trial + 2
                 if (due or converged) and room and self.reseed_every > 0:
                     last_event = rounds
                     kept, rounds = self._try_moves(rounds, gain, start, callback)
                     if kept:
                         continue
+                    interval *= 2  # moves that do not pay: try less often
                 if converged:
                     break
             wp.synchronize_device(self.device)
@@ -206,41 +212,67 @@ class SSDRSolver:
         return step.solve(self.transforms, screen=screen)
 
     def _try_moves(self, rounds: int, gain: float, start: float, callback) -> tuple[bool, int]:
-        """One split/merge event after a weight solve; returns (kept, rounds now)."""
+        """One split/merge event after a weight solve; returns (any move kept, rounds now).
+
+        All planned moves run together for ``reseed_trial`` rounds; each is then
+        judged on its own vertices (its target's and its freed bone's clusters):
+        kept when their error fell by more than their share of the plain
+        alternation's pace. Moves not kept get their two bones' motions back,
+        and the weights are solved once more; no move kept: everything restored.
+        """
         step = self.weights
         moves = max(1, int(np.ceil(self.bones * self.reseed_fraction)))
-        idx, w, err = step.indices.numpy(), step.weights.numpy(), step.errors.numpy()
-        pairs = plan_moves(idx, w, err, self.bones, moves, exclude=self._rejected)
+        # Copies: on the CPU device ``numpy()`` is a view of buffers the trial overwrites.
+        idx, w, err0 = step.indices.numpy().copy(), step.weights.numpy().copy(), step.errors.numpy().copy()
+        pairs = plan_moves(idx, w, err0, self.bones, moves, exclude=self._rejected, idle=self.reseed_idle)
         if not pairs:
             return False, rounds
         if not hasattr(self, "_host"):
             self._host = (self.data.rest.numpy(), self.data.frames.numpy())
         rest, frames = self._host
-        saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra, self.transforms)]
+        saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
+        old = self.transforms.numpy().copy()
         sq0, beta0 = self._sq[-1], self._beta
-        self.transforms.assign(apply_moves(self.transforms.numpy(), idx, w, rest, frames, pairs))
+        moved = apply_moves(old, idx, w, rest, frames, pairs)
+        self.transforms.assign(moved)
         self.moves_tried += len(pairs)
-        # Weights first (every vertex may take a moved bone), then plain rounds: no momentum
-        # across the jump.
+        screen = self.global_candidates > 0
+        # Weights first (every vertex may take a moved bone), then plain rounds: no momentum across the jump.
         self._beta = 0.0
-        sq = step.solve(self.transforms, screen=self.global_candidates > 0)
+        sq = step.solve(self.transforms, screen=screen)
         for _ in range(self.reseed_trial):
             sq = self._round(first=False, screen=False)
-        # Kept only when lower than the unmoved alternation would be by then, at its last pace.
-        if sq < sq0 - (self.reseed_trial + 1) * max(gain, 0.0):
-            for _ in range(self.reseed_trial + 1):
+        err = step.errors.numpy().copy()
+        dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
+        pace = (self.reseed_trial + 1) * max(gain, 0.0) / max(sq0, 1e-300)
+        kept = []
+        for victim, target in pairs:
+            region = (dominant == victim) | (dominant == target)
+            before = float(err0[region].sum())
+            if float(err[region].sum()) < before * (1.0 - pace):
+                kept.append((victim, target))
+        self._rejected.update(v for v, _ in pairs if (v, _) not in kept)
+        extra = 0
+        if kept and len(kept) < len(pairs):
+            # Back to the old motions for the moves that did not pay, then weights for the mix.
+            now = self.transforms.numpy().copy()
+            for victim, target in set(pairs) - set(kept):
+                now[:, [victim, target]] = old[:, [victim, target]]
+            self.transforms.assign(now)
+            sq = step.solve(self.transforms, screen=screen)
+            extra = 1
+        if kept and sq < sq0:
+            for _ in range(self.reseed_trial + 1 + extra):
                 rounds += 1
                 self._record(sq, rounds, start, callback)
             self._beta = self.momentum
-            self.reseeded += len(pairs)
+            self.reseeded += len(kept)
             return True, rounds
-        for a, b in zip((step.indices, step.weights, step.errors, step.extra, self.transforms), saved):
+        # Nothing kept: all back as it was; the trial's rounds are not counted (only their time).
+        for a, b in zip((step.indices, step.weights, step.errors, step.extra), saved):
             wp.copy(a, b)
+        self.transforms.assign(old)
         self._beta = beta0
-        self._rejected.update(v for v, _ in pairs)
-        for _ in range(self.reseed_trial + 1):
-            rounds += 1
-            self._record(sq0, rounds, start, callback)
         return False, rounds
 
     def result(self, *, rounds: int, tolerance: float, seed: int, seconds: float) -> Decomposition:
@@ -299,6 +331,8 @@ def decompose(
     momentum: float = 0.5,
     callback: ProgressCallback | None = None,
     bone_model: str = "rigid",
+    reseed_every: int = 5,
+    reseed_fraction: float = 0.2,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -339,6 +373,13 @@ def decompose(
         callback: called as ``callback(iteration, e_rms)`` after every round.
         bone_model: ``"rigid"``; ``"scaled"`` (also a per-axis scale, exact in UsdSkel)
             or ``"affine"`` (flex bones, not writable): see :mod:`warpskin.ssdr.bonemodels`.
+        reseed_every: split/merge every this many rounds (and when the tolerance
+            is reached): up to ``reseed_fraction`` x B bones of least weight mass
+            (under half the mean) are moved onto the worse-fitted half of the
+            clusters of largest error, each kept only when, after two rounds, its
+            vertices' error fell faster than the plain alternation's pace, else
+            undone (the interval then doubles). 0: off.
+        reseed_fraction: the most bones moved at a time, as a fraction of B.
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
@@ -349,7 +390,8 @@ def decompose(
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
-        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model,
+        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model, reseed_every=reseed_every,
+        reseed_fraction=reseed_fraction,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
