@@ -80,7 +80,7 @@ def plan_moves(
 ) -> list[tuple[int, int]]:  # fmt: skip
     """Pairs ``(freed bone, cluster to split)``: the ``moves`` bones of least weight
     mass ``sum_i w_ij^2`` with the clusters (vertices by dominant bone) of largest
-    error, no bone in two pairs; ``exclude``: bones not to free (tried lately);
+    error, no bone in two pairs; ``exclude``: clusters not to split (their split did not pay);
     only bones under ``idle`` times the mean mass are freed.
 
     A bone whose cluster holds at least half the error of the cluster it would
@@ -91,9 +91,9 @@ def plan_moves(
     dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
     share = np.bincount(dominant, weights=errors, minlength=b)
     size = np.bincount(dominant, minlength=b)
-    targets = [int(j) for j in np.argsort(-share, kind="stable") if size[j] >= 12]
+    targets = [int(j) for j in np.argsort(-share, kind="stable") if size[j] >= 12 and int(j) not in exclude]
     limit = idle * mass.mean()
-    victims = [int(j) for j in np.argsort(mass, kind="stable") if int(j) not in exclude and mass[j] < limit]
+    victims = [int(j) for j in np.argsort(mass, kind="stable") if mass[j] < limit]
     pairs: list[tuple[int, int]] = []
     used: set[int] = set()
     for victim in victims:

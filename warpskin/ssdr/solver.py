@@ -251,7 +251,9 @@ class SSDRSolver:
             before = float(err0[region].sum())
             if float(err[region].sum()) < before * (1.0 - pace):
                 kept.append((victim, target))
-        self._rejected.update(v for v, _ in pairs if (v, _) not in kept)
+        # A cluster whose split did not pay is not tried again until some move is kept.
+        self._rejected = set() if kept else self._rejected
+        self._rejected.update(t for v, t in pairs if (v, t) not in kept)
         extra = 0
         if kept and len(kept) < len(pairs):
             # Back to the old motions for the moves that did not pay, then weights for the mix.

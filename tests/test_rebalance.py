@@ -1,0 +1,127 @@
+"""Split and merge during the alternation (``warpskin.ssdr.rebalance``, ``SSDRSolver(reseed_every=...)``).
+
+The pieces against numpy references (Kabsch on an exact rigid motion, the
+2-means split of a two-part cluster); the solver on a known rig started with
+one bone idle and two true bones merged on one: the moves must find the
+missing bone, the plain alternation cannot; same seed, same arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from warpskin import synthetic
+from warpskin.ssdr import decompose
+from warpskin.ssdr.rebalance import kabsch, plan_moves, rigid_errors, split_cluster
+from warpskin.ssdr.solver import SSDRSolver
+
+
+def random_motion(rng: np.random.Generator, frames: int) -> np.ndarray:
+    q, _ = np.linalg.qr(rng.normal(size=(frames, 3, 3)))
+    q *= np.sign(np.linalg.det(q))[:, None, None]  # proper rotations
+    m = np.zeros((frames, 4, 4))
+    m[:, :3, :3] = q
+    m[:, :3, 3] = rng.normal(size=(frames, 3))
+    m[:, 3, 3] = 1.0
+    return m
+
+
+def moved(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return np.einsum("tij,nj->tni", m[:, :3, :3], p) + m[:, None, :3, 3]
+
+
+def test_kabsch_recovers_an_exact_rigid_motion():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(20, 3))
+    m = random_motion(rng, 7)
+    q = moved(m, p)
+    fit = kabsch(p, q, rng.uniform(0.5, 2.0, size=20))
+    np.testing.assert_allclose(fit, m, atol=1e-10)
+    assert rigid_errors(fit, p, q).max() < 1e-20
+    # A reflection is never returned: det +1 even for a mirrored target.
+    fit = kabsch(p, q * np.array([1.0, 1.0, -1.0]), np.ones(20))
+    np.testing.assert_allclose(np.linalg.det(fit[:, :3, :3]), 1.0, atol=1e-12)
+
+
+def test_split_cluster_separates_two_rigid_parts():
+    rng = np.random.default_rng(1)
+    p = np.concatenate([rng.normal(size=(40, 3)), rng.normal(size=(30, 3)) + [4.0, 0.0, 0.0]])
+    a, b = random_motion(rng, 6), random_motion(rng, 6)
+    q = np.concatenate([moved(a, p[:40]), moved(b, p[40:])], axis=1)
+    # One bone fitted to the whole cluster explains neither part.
+    whole = kabsch(p, q, np.ones(70))
+    assert rigid_errors(whole, p, q).sum() > 1.0
+    keep, new = split_cluster(whole, p, q)
+    errors = np.minimum(rigid_errors(keep, p, q), rigid_errors(new, p, q))
+    assert errors.max() < 1e-16
+
+
+def test_plan_moves_frees_idle_bones_for_the_worst_clusters():
+    # Bones 0..3; bone 3 carries a sliver of weight, bone 1's cluster holds the error.
+    indices = np.array([[0, 3], [0, 3], [1, 0], [1, 0], [1, 0], [2, 0]] * 3, dtype=np.int32)
+    weights = np.array([[0.9, 0.1], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]] * 3)
+    errors = np.array([0.0, 0.0, 5.0, 6.0, 7.0, 0.1] * 3)
+    indices, weights = np.repeat(indices, 2, axis=0), np.repeat(weights, 2, axis=0)
+    errors = np.repeat(errors, 2)
+    assert plan_moves(indices, weights, errors, 4, 2) == [(3, 1)]
+    # Cluster 1 tried: the others hold no error a split could win.
+    assert plan_moves(indices, weights, errors, 4, 2, exclude={1}) == []
+    # No bone under the idle limit: nothing to move.
+    assert plan_moves(indices, weights, errors, 4, 2, idle=0.005) == []
+
+
+def badly_started(reseed_every: int):
+    """A 4-bone rig started with true bones 2 and 3 merged on bone 2, bone 3 idle far away."""
+    anim, truth, _ = synthetic.articulated(400, 16, 4, seed=3, max_influences=2)
+    solver = SSDRSolver(anim, 4, max_influences=2, reseed_every=reseed_every)
+    solver.initialize(seed=0)
+    labels = truth.indices[np.arange(anim.vertex_count), np.argmax(truth.weights, axis=1)]
+    labels = np.where(labels == 3, 2, labels)
+    idx = np.zeros((anim.vertex_count, 2), np.int32)
+    idx[:, 0] = labels
+    w = np.zeros((anim.vertex_count, 2))
+    w[:, 0] = 1.0
+    solver.weights.start_from(idx, w)
+    t = solver.transforms.numpy().copy()
+    t[:, 3] = np.eye(4)
+    t[:, 3, :3, 3] = 50.0  # nowhere near the mesh: no vertex takes it on its own
+    solver.transforms.assign(t)
+    solver.fitter.fit(solver.weights.indices, solver.weights.weights, 4, solver.transforms, 2)
+    rounds = solver.iterate(iterations=30, tolerance=1e-4)
+    return solver, solver.result(rounds=rounds, tolerance=1e-4, seed=0, seconds=1.0)
+
+
+def test_a_badly_placed_bone_is_recovered_by_the_moves():
+    stuck_solver, stuck = badly_started(0)
+    solver, fixed = badly_started(3)
+    assert stuck_solver.reseeded == 0
+    assert solver.reseeded >= 1
+    assert fixed.report.e_rms < 0.1 < stuck.report.e_rms
+    history = np.array(fixed.report.history)
+    assert fixed.report.iterations == len(history)
+    assert (np.diff(history) <= 1e-9 * history[:-1]).all(), f"E_RMS rose: {history}"
+
+
+def test_moves_never_leave_the_error_above_the_plain_alternation_on_a_known_rig():
+    anim, _, _ = synthetic.articulated(300, 12, 5, seed=1, max_influences=4)
+    plain = decompose(anim, bones=6, iterations=30, reseed_every=0)
+    moved_ = decompose(anim, bones=6, iterations=30, reseed_every=3)
+    assert moved_.report.e_rms <= plain.report.e_rms * (1.0 + 1e-6)
+
+
+def test_same_seed_same_moves_same_arrays():
+    anim, _, _ = synthetic.articulated(300, 12, 5, seed=2, max_influences=4)
+    a = decompose(anim, bones=8, iterations=20, reseed_every=3, seed=4)
+    b = decompose(anim, bones=8, iterations=20, reseed_every=3, seed=4)
+    np.testing.assert_array_equal(a.skinning.indices, b.skinning.indices)
+    np.testing.assert_array_equal(a.skinning.weights, b.skinning.weights)
+    np.testing.assert_array_equal(a.skinning.transforms, b.skinning.transforms)
+    assert a.report.history == b.report.history
+
+
+@pytest.mark.parametrize("bone_model", ["scaled", "affine"])
+def test_moves_are_for_rigid_bones_only(bone_model):
+    anim, _, _ = synthetic.articulated(200, 8, 3, seed=0, max_influences=2)
+    solver = SSDRSolver(anim, 3, max_influences=2, bone_model=bone_model)
+    assert solver.reseed_every == 0
