@@ -115,6 +115,10 @@ class RoundRunner:
     # ----------------------------------------------------------------- graphs
 
     def _step(self, key: tuple, body: Callable[[], None]) -> None:
+        # A graph holds the addresses it was captured with; an eager solve between rounds
+        # (the split/merge trials) swaps the weight buffers, so the addresses are part of the key.
+        step = self.solver.weights
+        key = key + tuple(a.ptr for a in (step.indices, step.weights, step.next_indices, step.next_weights))
         graph = self._captured.get(key)
         if graph is None:
             if key not in self._seen:

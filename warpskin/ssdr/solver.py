@@ -24,6 +24,7 @@ from ..problem import check_problem, to_world, upload
 from ..report import Report
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import cluster_bones
+from .rebalance import apply_moves, plan_moves
 from .memory import check_decompose_memory
 from .rounds import RoundRunner
 from .steps import TransformFitter, WeightStep
@@ -47,10 +48,12 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank, swap_passes, momentum: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum, reseed_every, reseed_fraction: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
         graphs: run the rounds as replayed CUDA graphs (see :mod:`warpskin.ssdr.rounds`;
             default: ``WARPSKIN_GRAPHS`` if set, else on CUDA). Same results either way.
+        reseed_trial: rounds a split/merge move runs before it is judged.
+        reseed_idle: only bones under this fraction of the mean weight mass are moved.
     """
 
     def __init__(
@@ -68,13 +71,17 @@ class SSDRSolver:
         swap_passes: int = 2,
         momentum: float = 0.5,
         momentum_max: float = 2.0,
-        reseed_every: int = 0,
+        reseed_every: int = 5,
+        reseed_fraction: float = 0.2,
+        reseed_trial: int = 2,
+        reseed_idle: float = 0.5,
         bone_model: str = "rigid",
-        idle_fraction: float = 0.1,
         graphs: bool | None = None,
     ):
         anim = as_animation(anim).validate()
-        self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
+        # Moves start bones rigid: for rigid bones only (scaled/affine fitters keep per-bone state).
+        self.reseed_every = int(reseed_every) if bone_model == "rigid" else 0
+        self.reseed_fraction, self.reseed_trial, self.reseed_idle = float(reseed_fraction), int(reseed_trial), float(reseed_idle)
         self.graphs = graphs
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
@@ -130,51 +137,141 @@ class SSDRSolver:
         """Alternate the transform and weight steps; returns the rounds run.
 
         Stops after ``iterations`` rounds, when a round lowers the squared
-        error by less than ``tolerance`` of it, or when nothing is left to fit.
+        error by less than ``tolerance`` of it (and a split/merge move, if on,
+        no longer pays), or when nothing is left to fit. Every ``reseed_every``
+        rounds, bones that earn least are moved onto the worst clusters
+        (:mod:`warpskin.ssdr.rebalance`), kept only when the error after
+        ``reseed_trial`` rounds beats the plain alternation's pace.
         """
         if self.transforms is None:
             raise RuntimeError("initialize() first")
         data = self.data
         start = time.perf_counter()
-        previous = None
-        rounds = 0
-        beta = self.momentum
         self.accepted = 0
         self.reseeded = 0
-        forced_screen = False
+        self.moves_tried = 0
+        self._beta = self.momentum
+        self._sq: list[float] = []
+        self._rejected: set[int] = set()
+        cap = max(int(iterations), 1)
         with wp.ScopedDevice(self.device):
-            runner = RoundRunner(self, self.graphs)
-            for it in range(max(int(iterations), 1)):
-                screen = self.global_candidates > 0 and (it % self.global_every == 0 or forced_screen)
-                forced_screen = False
-                sq, accepted = runner.run(fit=it > 0, beta=beta, previous=previous, screen=screen)
-                if accepted:
-                    beta = min(beta * 1.5, self.momentum_max)
-                    self.accepted += 1
-                elif accepted is not None:
-                    beta = self.momentum * 0.5
-                e_rms = e_rms_from_sum(sq, data.vertex_count, data.frame_count)
-                if not np.isfinite(e_rms):
-                    raise SolveError(f"the solve diverged at iteration {it + 1} (non-finite error)")
-                self.history.append(e_rms)
-                self.history_seconds.append(time.perf_counter() - start)
-                rounds = it + 1
-                if callback is not None:
-                    callback(rounds, e_rms)
-                # Relative progress, or nothing left to fit (an exact rig: E_RMS ~ 1e-4 is float32 round-off).
-                if (previous is not None and previous - sq <= tolerance * previous) or e_rms < 1e-4:
+            self._runner = RoundRunner(self, self.graphs)
+            rounds = 0
+            last_event, interval = 0, self.reseed_every
+            while rounds < cap:
+                screen = self.global_candidates > 0 and rounds % self.global_every == 0
+                sq = self._round(first=rounds == 0, screen=screen)
+                rounds += 1
+                self._record(sq, rounds, start, callback)
+                e_rms = self.history[-1]
+                if e_rms < 1e-4:
+                    break  # an exact rig: E_RMS ~ 1e-4 is float32 round-off
+                gain = self._sq[-2] - sq if len(self._sq) > 1 else np.inf
+                converged = gain <= tolerance * self._sq[-2] if len(self._sq) > 1 else False
+                due = self.reseed_every > 0 and rounds - last_event >= interval
+                room = cap - rounds >= self.reseed_trial + 2
+                if (due or converged) and room and self.reseed_every > 0:
+                    last_event = rounds
+                    kept, rounds = self._try_moves(rounds, gain, start, callback)
+                    if kept:
+                        continue
+                    interval *= 2  # moves that do not pay: try less often
+                if converged:
                     break
-                previous = sq
-                if self.reseed_every > 0 and rounds % self.reseed_every == 0 and rounds <= iterations * 2 // 3:
-                    if reseed_idle_bones(self, self.idle_fraction) > 0:
-                        # The error jumps up for a round or two: no momentum, no stop on it.
-                        previous = None
-                        forced_screen = True
-            runner.close()
+            self._runner.close()
             wp.synchronize_device(self.device)
-        self.round_steps = dict(runner.counts)
+        self.round_steps = dict(self._runner.counts)
         self.phases["iterate_seconds"] = time.perf_counter() - start
         return rounds
+
+    def _record(self, sq: float, rounds: int, start: float, callback: ProgressCallback | None) -> None:
+        e_rms = e_rms_from_sum(sq, self.data.vertex_count, self.data.frame_count)
+        if not np.isfinite(e_rms):
+            raise SolveError(f"the solve diverged at iteration {rounds} (non-finite error)")
+        self._sq.append(sq)
+        self.history.append(e_rms)
+        self.history_seconds.append(time.perf_counter() - start)
+        if callback is not None:
+            callback(rounds, e_rms)
+
+    def _round(self, *, first: bool, screen: bool) -> float:
+        """One round: transforms for the current weights, then weights for them (with
+        momentum), eagerly or as replayed graphs (:class:`~warpskin.ssdr.rounds.RoundRunner`)."""
+        previous = self._sq[-1] if self._sq else None
+        sq, accepted = self._runner.run(fit=not first, beta=0.0 if first else self._beta, previous=previous,
+                                        screen=screen)  # fmt: skip
+        if accepted:
+            self._beta = min(self._beta * 1.5, self.momentum_max)
+            self.accepted += 1
+        elif accepted is not None:
+            self._beta = self.momentum * 0.5
+        return sq
+
+    def _try_moves(self, rounds: int, gain: float, start: float, callback) -> tuple[bool, int]:
+        """One split/merge event after a weight solve; returns (any move kept, rounds now).
+
+        All planned moves run together for ``reseed_trial`` rounds; each is then
+        judged on its own vertices (its target's and its freed bone's clusters):
+        kept when their error fell by more than their share of the plain
+        alternation's pace. Moves not kept get their two bones' motions back,
+        and the weights are solved once more; no move kept: everything restored.
+        """
+        step = self.weights
+        moves = max(1, int(np.ceil(self.bones * self.reseed_fraction)))
+        # Copies: on the CPU device ``numpy()`` is a view of buffers the trial overwrites.
+        idx, w, err0 = step.indices.numpy().copy(), step.weights.numpy().copy(), step.errors.numpy().copy()
+        pairs = plan_moves(idx, w, err0, self.bones, moves, exclude=self._rejected, idle=self.reseed_idle)
+        if not pairs:
+            return False, rounds
+        if not hasattr(self, "_host"):
+            self._host = (self.data.rest.numpy(), self.data.frames.numpy())
+        rest, frames = self._host
+        saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
+        old = self.transforms.numpy().copy()
+        sq0, beta0 = self._sq[-1], self._beta
+        moved = apply_moves(old, idx, w, rest, frames, pairs)
+        self.transforms.assign(moved)
+        self.moves_tried += len(pairs)
+        screen = self.global_candidates > 0
+        # Weights first (every vertex may take a moved bone), then plain rounds: no momentum across the jump.
+        self._beta = 0.0
+        sq = step.solve(self.transforms, screen=screen)
+        for _ in range(self.reseed_trial):
+            sq = self._round(first=False, screen=False)
+        err = step.errors.numpy().copy()
+        dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
+        pace = (self.reseed_trial + 1) * max(gain, 0.0) / max(sq0, 1e-300)
+        kept = []
+        for victim, target in pairs:
+            region = (dominant == victim) | (dominant == target)
+            before = float(err0[region].sum())
+            if float(err[region].sum()) < before * (1.0 - pace):
+                kept.append((victim, target))
+        # A cluster whose split did not pay is not tried again until some move is kept.
+        self._rejected = set() if kept else self._rejected
+        self._rejected.update(t for v, t in pairs if (v, t) not in kept)
+        extra = 0
+        if kept and len(kept) < len(pairs):
+            # Back to the old motions for the moves that did not pay, then weights for the mix.
+            now = self.transforms.numpy().copy()
+            for victim, target in set(pairs) - set(kept):
+                now[:, [victim, target]] = old[:, [victim, target]]
+            self.transforms.assign(now)
+            sq = step.solve(self.transforms, screen=screen)
+            extra = 1
+        if kept and sq < sq0:
+            for _ in range(self.reseed_trial + 1 + extra):
+                rounds += 1
+                self._record(sq, rounds, start, callback)
+            self._beta = self.momentum
+            self.reseeded += len(kept)
+            return True, rounds
+        # Nothing kept: all back as it was; the trial's rounds are not counted (only their time).
+        for a, b in zip((step.indices, step.weights, step.errors, step.extra), saved):
+            wp.copy(a, b)
+        self.transforms.assign(old)
+        self._beta = beta0
+        return False, rounds
 
     def result(self, *, rounds: int, tolerance: float, seed: int, seconds: float) -> Decomposition:
         """The current model in world units, with its report."""
@@ -232,6 +329,8 @@ def decompose(
     momentum: float = 0.5,
     callback: ProgressCallback | None = None,
     bone_model: str = "rigid",
+    reseed_every: int = 5,
+    reseed_fraction: float = 0.2,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -272,6 +371,13 @@ def decompose(
         callback: called as ``callback(iteration, e_rms)`` after every round.
         bone_model: ``"rigid"``; ``"scaled"`` (also a per-axis scale, exact in UsdSkel)
             or ``"affine"`` (flex bones, not writable): see :mod:`warpskin.ssdr.bonemodels`.
+        reseed_every: split/merge every this many rounds (and when the tolerance
+            is reached): up to ``reseed_fraction`` x B bones of least weight mass
+            (under half the mean) are moved onto the worse-fitted half of the
+            clusters of largest error, each kept only when, after two rounds, its
+            vertices' error fell faster than the plain alternation's pace, else
+            undone (the interval then doubles). 0: off.
+        reseed_fraction: the most bones moved at a time, as a fraction of B.
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
@@ -282,63 +388,11 @@ def decompose(
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
-        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model,
+        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model, reseed_every=reseed_every,
+        reseed_fraction=reseed_fraction,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
-
-
-def reseed_idle_bones(solver: SSDRSolver, idle_fraction: float) -> int:
-    """Move bones that carry little weight to where the error is largest; returns how many.
-
-    A bone is idle when its weight mass ``sum_i w_ij^2`` is below ``idle_fraction``
-    of the mean. Each idle bone (at most B/10 a call) is given the rigid motion of
-    the two-ring around the worst-explained vertex not yet near another re-seed
-    (Kabsch per frame, numpy on a few dozen points); the next weight solve, with
-    fresh global candidates, moves vertices onto it and off its old ones.
-    """
-    step, data, b = solver.weights, solver.data, solver.bones
-    if b < 2:
-        return 0
-    idx, w = step.indices.numpy(), step.weights.numpy()
-    mass = np.bincount(idx.ravel(), weights=(w * w).ravel(), minlength=b)
-    idle = [int(j) for j in np.argsort(mass, kind="stable") if mass[j] < idle_fraction * mass.mean()]
-    idle = idle[: max(1, b // 10)]
-    if not idle:
-        return 0
-    if not hasattr(solver, "_host"):
-        solver._host = (data.adj_offsets.numpy(), data.adj.numpy(), data.rest.numpy(), data.frames.numpy())
-    offsets, adj, rest, frames = solver._host
-    err = step.errors.numpy().copy()
-    full = solver.transforms.numpy()
-
-    def ring(seeds: np.ndarray) -> np.ndarray:
-        parts = [adj[offsets[i] : offsets[i + 1]] for i in seeds]
-        return np.unique(np.concatenate([seeds] + parts))
-
-    made = 0
-    for j in idle:
-        if not np.isfinite(err).any() or err.max() <= 0.0:
-            break
-        region = ring(ring(np.array([int(np.argmax(err))])))
-        if region.size < 3:
-            err[region] = -np.inf
-            continue
-        p = rest[region]
-        q = frames[:, region].astype(np.float64)  # [T, n, 3]
-        pc, qc = p - p.mean(axis=0), q - q.mean(axis=1, keepdims=True)
-        h = np.einsum("tni,nj->tij", qc, pc)
-        u, _, vt = np.linalg.svd(h)
-        d = np.sign(np.linalg.det(u @ vt))
-        u[:, :, 2] *= d[:, None]
-        r = u @ vt
-        full[:, j, :3, :3] = r
-        full[:, j, :3, 3] = q.mean(axis=1) - np.einsum("tij,j->ti", r, p.mean(axis=0))
-        err[ring(region)] = -np.inf
-        made += 1
-    solver.transforms.assign(full)
-    solver.reseeded += made
-    return made
 
 
 def bone_centers(skinning: Skinning) -> np.ndarray:
