@@ -263,6 +263,15 @@ def join_clips(takes: "list[MeshAnimation]", names: "list[str] | None" = None) -
                 f"the takes differ: the rest pose is {gap:.3g} away from that of {first.source or first.name} "
                 f"(more than {REST_TOLERANCE:g} of its diagonal); give takes of one character", where,
             )  # fmt: skip
+        if [(q.path, q.vertex_count) for q in take.parts] != [(q.path, q.vertex_count) for q in first.parts] or [
+                q.path for q in take.rigid_parts] != [q.path for q in first.rigid_parts]:  # fmt: skip
+            raise InputError(
+                f"the takes differ: their meshes are not those of {first.source or first.name} "
+                f"({', '.join(q.path for q in first.parts + first.rigid_parts) or first.mesh_path})", where,
+            )  # fmt: skip
+        if take.space_path != first.space_path:
+            raise InputError(f"the takes differ: the meshes' common prim is {take.space_path}, not "
+                             f"{first.space_path}", where)  # fmt: skip
     labels = [identifier(n) for n in (names or [t.name for t in takes])]
     seen: dict[str, int] = {}
     unique = []
@@ -278,9 +287,12 @@ def join_clips(takes: "list[MeshAnimation]", names: "list[str] | None" = None) -
     moving = [t.to_world for t in takes]
     to_world = None if all(m is None for m in moving) else np.concatenate(
         [np.broadcast_to(np.eye(4), (t.frame_count, 4, 4)) if m is None else m for t, m in zip(takes, moving)])
+    # A rigid mesh moves in every take: its motion over every take's frames.
+    rigid = [replace(part, transforms=np.concatenate([t.rigid_parts[r].transforms for t in takes]))
+             for r, part in enumerate(first.rigid_parts)]  # fmt: skip
     return replace(first, frames=np.concatenate([t.frames for t in takes]),
                    time_codes=np.concatenate([t.time_codes for t in takes]), to_world=to_world,
-                   metadata=dict(first.metadata), clips=clips)  # fmt: skip
+                   metadata=dict(first.metadata), clips=clips, rigid_parts=rigid)  # fmt: skip
 
 
 def as_animation(anim: "MeshAnimation | list[MeshAnimation]") -> MeshAnimation:

@@ -121,7 +121,7 @@ class DecomposeJob:
         _check_beyond_options(job)
         if not 0.0 < job.fps < math.inf:
             raise InputError(f"`fps` must be a positive number, got {job.fps}")
-        if job.layer and not _is_usd(job.input):
+        if job.layer and not all(_is_usd(s) for s in job.inputs()):
             raise InputError("`layer` needs a USD stage as input (a layer over a mesh sequence cannot be made)",
                              job.input)  # fmt: skip
         return job
@@ -210,15 +210,15 @@ def decompose_file(
     from .problem import check_problem
     from .resources import address_space_limit
 
-    # A production stage keeps its layout; several takes, given rigs and corrective shapes are
-    # written as a plain rig (their writers do not know the source asset's layout yet).
-    production = len(sources) == 1 and _is_usd(sources[0]) and not rig and not job.correctives
+    # USD stages keep their layout (takes and corrective shapes too); a given rig is written as a
+    # plain rig (its writer does not know the source asset's layout yet).
+    production = all(_is_usd(s) for s in sources) and not rig
     if job.layer and not production:
-        raise InputError("`layer` writes over one USD stage: give one input, without a given rig or correctives")
+        raise InputError("`layer` writes over USD stages: give USD inputs, without a given rig")
     if job.layer:
         from .io.usd_production import relative_source_path
 
-        relative_source_path(job.input, out)  # no relative path: an error before any work
+        relative_source_path(sources[0], out)  # no relative path: an error before any work
 
     init_warp(job.device)
     # Capped: a damaged file that claims huge arrays fails with an error instead
@@ -226,13 +226,21 @@ def decompose_file(
     cap = address_space_limit() if exclusive else contextlib.nullcontext()
     with silenced_stderr(exclusive and quiet), cap:
         if production:
-            anim = load_animation(sources[0], mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps, scene=True)
-        else:
+            takes = [load_animation(s, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps, scene=True)
+                     for s in sources]  # fmt: skip
+            if len({_layout(t) for t in takes}) > 1:
+                if job.layer:
+                    raise InputError("`layer`: the takes hold their meshes at different prim paths; a layer "
+                                     "over the first one cannot carry the others", str(sources[1]))  # fmt: skip
+                production = False  # takes of one character from different assets: a plain rig, as before
+            else:
+                anim = takes[0] if len(takes) == 1 else join_clips(takes, [clip_name(s) for s in sources])
+        if not production:
             mesh = job.mesh[0] if job.mesh and len(job.mesh) == 1 else job.mesh
             takes = [load_animation(s, mesh=mesh, rest_frame=job.rest_frame, fps=job.fps) for s in sources]
             anim = takes[0] if len(takes) == 1 else join_clips(takes, [clip_name(s) for s in sources])
     if job.layer and not anim.parts:
-        raise InputError(f"`layer`: the mesh {anim.mesh_path} has no parent prim to become the SkelRoot", job.input)
+        raise InputError(f"`layer`: the mesh {anim.mesh_path} has no parent prim to become the SkelRoot", str(sources[0]))
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton_from or job.weights_from:
@@ -283,6 +291,8 @@ def world_report(result) -> Report:
     above it (``animation.to_world``, possibly scaling) apply after skinning,
     so the error is taken to world space frame by frame, on the world rest
     pose's diagonal, and the meshes are listed (``meshes``, ``rigid_meshes``).
+    Corrective shapes (``result.correctives``) are applied as UsdSkel applies
+    them: to the rest points, before skinning.
     """
     import numpy as np
 
@@ -292,9 +302,12 @@ def world_report(result) -> Report:
     rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
     squared = np.zeros(anim.frame_count)
     worst = 0.0
+    shapes = getattr(result, "correctives", None)
+    deltas = shapes.deltas() if shapes is not None else None  # corrective offsets, applied before skinning
     for f in range(anim.frame_count):
         blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][skinning.indices, :3, :])
-        error = np.einsum("nij,nj->ni", blended, rest_h) - anim.frames[f]
+        points = rest_h if deltas is None else np.concatenate([skinning.rest + deltas[f], rest_h[:, 3:]], axis=1)
+        error = np.einsum("nij,nj->ni", blended, points) - anim.frames[f]
         if anim.to_world is not None:
             error = error @ anim.to_world[f][:3, :3].T
         d2 = (error**2).sum(axis=1)
@@ -392,6 +405,11 @@ def _check_rig_options(job: DecomposeJob) -> None:
     for path in (job.skeleton_from, job.weights_from):
         if path and not Path(path).is_file():
             raise InputError(f"`{given}` is not a file", path)
+
+
+def _layout(anim) -> tuple:
+    """What a production output keeps of a take: its SkelRoot prim and its meshes' paths."""
+    return anim.space_path, tuple(p.path for p in anim.parts), tuple(p.path for p in anim.rigid_parts)
 
 
 def _is_usd(path: str) -> bool:

@@ -98,10 +98,18 @@ def author_clips(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
     return stage, mesh
 
 
+def _offers_takes(prim: Usd.Prim) -> bool:
+    """A SkelRoot with a ``clip`` variant set, or a prim warpskin gave one (its takes' order beside it:
+    in a production asset the set sits on the topmost ancestor whose transform differs between takes)."""
+    return prim.GetVariantSets().HasVariantSet(VARIANT_SET) and (
+        prim.IsA(UsdSkel.Root) or prim.GetCustomDataByKey(ORDER_KEY) is not None)
+
+
 def clip_names(stage: Usd.Stage) -> list[str]:
-    """The takes a stage offers (its SkelRoots' ``clip`` variants), in order; empty if none."""
+    """The takes a stage offers (the ``clip`` variants of its SkelRoots, or of the prim warpskin put
+    them on), in order; empty if none."""
     for prim in stage.Traverse():
-        if prim.IsA(UsdSkel.Root) and prim.GetVariantSets().HasVariantSet(VARIANT_SET):
+        if _offers_takes(prim):
             names = list(prim.GetVariantSet(VARIANT_SET).GetVariantNames())
             order = [str(n) for n in (prim.GetCustomDataByKey(ORDER_KEY) or []) if str(n) in names]
             return order + [n for n in names if n not in order]
@@ -109,10 +117,11 @@ def clip_names(stage: Usd.Stage) -> list[str]:
 
 
 def select_clip(stage: Usd.Stage, name: str) -> None:
-    """Select take ``name`` on every SkelRoot that offers it (in the stage's current edit target)."""
+    """Select take ``name`` on every prim that offers it (see :func:`clip_names`; in the stage's
+    current edit target)."""
     found = False
     for prim in stage.Traverse():
-        if prim.IsA(UsdSkel.Root) and prim.GetVariantSets().HasVariantSet(VARIANT_SET):
+        if _offers_takes(prim):
             variants = prim.GetVariantSet(VARIANT_SET)
             if name in variants.GetVariantNames():
                 variants.SetVariantSelection(name)

@@ -40,6 +40,7 @@ from ..animation import MeshAnimation
 from ..errors import InputError, SolveError
 from ..model import Decomposition, Skeleton, Skinning
 from .atomic import atomic_output, check_output_path, write_failed
+from .production_extras import author_production_correctives, author_takes
 from .usd_common import extent, float_array, int_array, tf_message, vec3f
 from .usd_read import open_stage
 from .usd_write import author_report, author_skeleton, report_figures
@@ -135,6 +136,12 @@ def author_production_layer(result: Decomposition, out: str | os.PathLike, relat
         for r, part in enumerate(anim.rigid_parts):
             prim = stage.GetPrimAtPath(part.path)
             _bind(prim, skel, animation, np.array([[bones + r]]), np.ones((1, 1)), 1, part.geom_bind, constant=True)
+    animations = [(animation, range(anim.frame_count))]
+    if anim.clips:
+        bound = [stage.GetPrimAtPath(p.path) for p in [*anim.parts, *anim.rigid_parts]]
+        animations = author_takes(stage, root, skel, animation, skinning, skeleton, anim, bound)
+    if getattr(result, "correctives", None) is not None:
+        author_production_correctives(stage, anim.parts, result.correctives, animations, anim.time_codes)
     author_report(root, report_figures(result.report))
     if relative is None:
         return stage.GetRootLayer()
