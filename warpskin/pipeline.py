@@ -210,11 +210,8 @@ def decompose_file(
     from .problem import check_problem
     from .resources import address_space_limit
 
-    # USD stages keep their layout (takes and corrective shapes too); a given rig is written as a
-    # plain rig (its writer does not know the source asset's layout yet).
-    production = all(_is_usd(s) for s in sources) and not rig
-    if job.layer and not production:
-        raise InputError("`layer` writes over USD stages: give USD inputs, without a given rig")
+    # USD stages keep their layout (takes, corrective shapes and given rigs too).
+    production = all(_is_usd(s) for s in sources)
     if job.layer:
         from .io.usd_production import relative_source_path
 

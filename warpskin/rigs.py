@@ -13,6 +13,11 @@ runs when the job names a RIG:
   joints' motion is solved for every frame of ANIM
   (:func:`warpskin.ssdr.given.fit_transforms`), joint-local in RIG's hierarchy.
 
+ANIM read as a production stage (``animation.parts``) is solved in its
+SkelRoot's space and written in the production layout
+(:func:`warpskin.io.usd_production.write_production`, ``--layer`` too), the
+Skeleton under the SkelRoot carrying RIG's placement relative to it.
+
 The solve runs in ANIM's world space; RIG's skeleton space reaches it through
 the Skeleton prim's transform (and the unit and axis change), which the
 output's Skeleton carries, so joint values stay RIG's own (see
@@ -81,6 +86,13 @@ def decompose_with_rig(job, anim, out, *, callback=None) -> RigReport:
     path = job.skeleton_from or job.weights_from
     rig = load_rig(path, anim.time_codes, parameter=parameter, motion=bool(job.skeleton_from),
                    mesh=bool(job.weights_from), up_axis=anim.up_axis, meters_per_unit=anim.meters_per_unit)  # fmt: skip
+    production = bool(anim.parts)
+    if production and anim.to_world is not None:
+        # A production stage is solved in its SkelRoot's space: RIG's skeleton is taken there too.
+        to_root = np.linalg.inv(anim.to_world)
+        rig.to_world = to_root @ rig.to_world
+        if rig.transforms is not None:
+            rig.transforms = to_root[:, None] @ rig.transforms
     skel = rig.skeleton
     b = skel.joint_count
     w0 = rig.to_world[0]
@@ -114,6 +126,15 @@ def decompose_with_rig(job, anim, out, *, callback=None) -> RigReport:
     skeleton = _with_helpers(skel, helper_parents, bone_centers(skinning))
     report = replace(report, rig=str(path), joints_unchanged=bool(kept.all()) if job.skeleton_from else False)
     result = Decomposition(replace(anim, rest=rest_skel), skinning, skeleton, report)
+    if production:
+        from .io.usd_production import write_production
+        from .pipeline import world_report
+
+        rest_root = anim.rest if job.skeleton_from else mesh.rest @ w0[:3, :3].T + w0[:3, 3]
+        in_root = Decomposition(anim, Skinning(rest_root, indices, weights, world), skeleton, report)
+        report = world_report(in_root)
+        write_production(replace(result, report=report), out, layer=job.layer, rig=rig, kept=kept)
+        return report
     write_rig(result, out, rig, kept=kept, mesh_points=mesh_points, bind_at=w0, keep_mesh=bool(job.weights_from))
     return report
 

@@ -185,41 +185,20 @@ def write_rig(result: Decomposition, path: str | os.PathLike, rig: GivenRig, *, 
     """
     out = check_output_path(path, inputs=(result.animation.source, rig.path))
     stage, mesh_prim = author_skinned_stage(result)
-    b = len(rig.joint_tokens)
-    skeleton = result.skeleton
-    helper_tokens = [f"{rig.joint_tokens[p]}/{skeleton.joint_names[j]}" if p >= 0 else skeleton.joint_names[j]
-                     for j, p in enumerate(skeleton.parents[b:], start=b)]  # fmt: skip
-    tokens = Vt.TokenArray([*(str(t) for t in rig.joint_tokens), *helper_tokens])
     root = stage.GetDefaultPrim()
     skel = UsdSkel.Skeleton(root.GetChild("Skeleton"))
-    skel.GetJointsAttr().Set(tokens)
     codes = result.animation.time_codes
     clips = result.animation.clips
     # One SkelAnimation, or one per take (io/clips.py), each over its own frames.
-    animations = [(skel.GetPrim().GetChild(c.name), c.start, c.stop) for c in clips] or [
-        (skel.GetPrim().GetChild("Animation"), 0, codes.size)]
-    for prim, first, stop in animations:
-        animation = UsdSkel.Animation(prim)
-        animation.GetJointsAttr().Set(tokens)
-        _copy_motion(animation, rig, codes[first:stop], np.asarray(kept, bool), first)
-    bind = list(rig.bind_raw) + list(skel.GetBindTransformsAttr().Get())[b:]
-    skel.GetBindTransformsAttr().Set(Vt.Matrix4dArray(bind))
-    if rig.rest_raw is not None:
-        rest = list(rig.rest_raw) + list(skel.GetRestTransformsAttr().Get())[b:]
-        skel.GetRestTransformsAttr().Set(Vt.Matrix4dArray(rest))
-    _place_skeleton(skel, rig.to_world, codes)
+    animations = [(UsdSkel.Animation(skel.GetPrim().GetChild(c.name)), range(c.start, c.stop)) for c in clips] or [
+        (UsdSkel.Animation(skel.GetPrim().GetChild("Animation")), range(codes.size))]
+    keep_rig_values(skel, animations, rig, result.skeleton, codes, kept)
+    place_skeleton(skel, rig.to_world, codes)
 
     mesh = UsdGeom.Mesh(mesh_prim)
     binding = UsdSkel.BindingAPI(mesh_prim)
     if keep_mesh and rig.mesh is not None:
-        for name, (value, meta) in rig.mesh.raw.items():
-            attr = mesh_prim.GetAttribute(name)
-            if not attr:
-                attr = mesh_prim.CreateAttribute(name, meta["typeName"], custom=False)
-            attr.Set(value)
-            for key in ("interpolation", "elementSize"):
-                if key in meta:
-                    attr.SetMetadata(key, meta[key])
+        copy_raw(mesh_prim, rig.mesh.raw)
     else:
         if mesh_points is not None:
             mesh.GetPointsAttr().Set(vec3f(mesh_points))
@@ -229,6 +208,54 @@ def write_rig(result: Decomposition, path: str | os.PathLike, rig: GivenRig, *, 
         _world_extent(root, result, rig.to_world)
     export_stage(stage, out)
     return out
+
+
+#: What a production output keeps verbatim of RIG's mesh (``weights_from``): its own points and
+#: geomBindTransform are the production asset's.
+WEIGHT_COPY = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:joints")
+
+
+def copy_raw(prim: Usd.Prim, raw: dict, names=None) -> None:
+    """Author RIG's mesh values (``RigMesh.raw``, or only ``names`` of them) on ``prim``, verbatim."""
+    for name, (value, meta) in raw.items():
+        if names is not None and name not in names:
+            continue
+        attr = prim.GetAttribute(name)
+        if not attr:
+            attr = prim.CreateAttribute(name, meta["typeName"], custom=False)
+        attr.Set(value)
+        for key in ("interpolation", "elementSize"):
+            if key in meta:
+                attr.SetMetadata(key, meta[key])
+
+
+def keep_rig_values(skel: UsdSkel.Skeleton, animations, rig: GivenRig, skeleton: Skeleton, codes: np.ndarray,
+                    kept: np.ndarray) -> None:  # fmt: skip
+    """RIG's own values on an authored Skeleton: its joint tokens (helpers and any joints after them
+    appended as ``<parent token>/<name>``, or ``<name>`` for roots), bind and rest transforms as
+    authored, and the kept joints' animation copied on every SkelAnimation.
+
+    Args:
+        skel: the Skeleton authored for ``skeleton`` (RIG's joints first).
+        animations: ``[(SkelAnimation, range of frames)]``, one per take.
+        codes: the time code of every frame.
+        kept: [B] bool, RIG joints whose animation is copied exactly.
+    """
+    b = len(rig.joint_tokens)
+    extra = []
+    for j, p in enumerate(skeleton.parents[b:], start=b):
+        name = skeleton.joint_names[j]
+        extra.append(name if p < 0 else f"{rig.joint_tokens[p] if p < b else extra[p - b]}/{name}")
+    tokens = Vt.TokenArray([*(str(t) for t in rig.joint_tokens), *extra])
+    skel.GetJointsAttr().Set(tokens)
+    for animation, frames in animations:
+        animation.GetJointsAttr().Set(tokens)
+        _copy_motion(animation, rig, codes[frames.start:frames.stop], np.asarray(kept, bool), frames.start)
+    bind = list(rig.bind_raw) + list(skel.GetBindTransformsAttr().Get())[b:]
+    skel.GetBindTransformsAttr().Set(Vt.Matrix4dArray(bind))
+    if rig.rest_raw is not None:
+        rest = list(rig.rest_raw) + list(skel.GetRestTransformsAttr().Get())[b:]
+        skel.GetRestTransformsAttr().Set(Vt.Matrix4dArray(rest))
 
 
 # ------------------------------------------------------------------- reading
@@ -361,8 +388,8 @@ def _copy_motion(animation, rig: GivenRig, codes, kept: np.ndarray, first: int =
             attr.Set(vt.FromNumpy(np.ascontiguousarray(current)), code)
 
 
-def _place_skeleton(skel: UsdSkel.Skeleton, to_world: np.ndarray, codes) -> None:
-    """RIG's skeleton-to-world as the output Skeleton's transform (none when identity)."""
+def place_skeleton(skel: UsdSkel.Skeleton, to_world: np.ndarray, codes) -> None:
+    """RIG's skeleton space to the output Skeleton's parent space ([T, 4, 4]) as its transform (none when identity)."""
     if np.allclose(to_world, np.eye(4), rtol=0.0, atol=1e-12):
         return
     op = UsdGeom.Xformable(skel.GetPrim()).AddTransformOp()

@@ -41,6 +41,7 @@ from ..errors import InputError, SolveError
 from ..model import Decomposition, Skeleton, Skinning
 from .atomic import atomic_output, check_output_path, write_failed
 from .production_extras import author_production_correctives, author_takes
+from .rigs import WEIGHT_COPY, copy_raw, keep_rig_values, place_skeleton
 from .usd_common import extent, float_array, int_array, tf_message, vec3f
 from .usd_read import open_stage
 from .usd_write import author_report, author_skeleton, report_figures
@@ -64,13 +65,20 @@ def relative_source_path(source: str | os.PathLike, out: str | os.PathLike) -> s
     return relative if relative.startswith("../") else f"./{relative}"
 
 
-def write_production(result: Decomposition, path: str | os.PathLike, *, layer: bool = False) -> Path:
+def write_production(result: Decomposition, path: str | os.PathLike, *, layer: bool = False, rig=None,
+                     kept: np.ndarray | None = None) -> Path:  # fmt: skip
     """Write a decomposition into its source asset (see the module docstring), atomically.
 
     Args:
         result: a decomposition of an animation from :func:`~warpskin.io.usd_scene.load_scene`.
         path: OUT (``.usd``, ``.usda``, ``.usdc``); never the input.
         layer: write a layer over IN instead of the whole asset.
+        rig: a :class:`~warpskin.io.rigs.GivenRig` whose joints the result uses
+            (``skeleton_from`` / ``weights_from``): ``result.skinning`` is then in
+            RIG's skeleton space and ``rig.to_world`` maps it to the SkelRoot's space
+            at each frame; the Skeleton carries that as its transform and keeps
+            RIG's joint tokens, bind and rest transforms (:func:`~warpskin.io.rigs.keep_rig_values`).
+        kept: with ``rig``, [B] bool: RIG joints whose animation is copied exactly.
 
     Returns:
         The path written.
@@ -83,7 +91,7 @@ def write_production(result: Decomposition, path: str | os.PathLike, *, layer: b
     anim = result.animation
     out = check_output_path(path, inputs=(anim.source,))
     relative = relative_source_path(anim.source, out) if layer else None
-    layer_out = author_production_layer(result, out, relative)
+    layer_out = author_production_layer(result, out, relative, rig=rig, kept=kept)
     with atomic_output(out) as tmp:
         try:
             ok = layer_out.Export(str(tmp))
@@ -94,18 +102,23 @@ def write_production(result: Decomposition, path: str | os.PathLike, *, layer: b
     return out
 
 
-def author_production_layer(result: Decomposition, out: str | os.PathLike, relative: str | None = None) -> Sdf.Layer:
+def author_production_layer(result: Decomposition, out: str | os.PathLike, relative: str | None = None, *,
+                            rig=None, kept: np.ndarray | None = None) -> Sdf.Layer:  # fmt: skip
     """The output in memory, one layer: the flattened asset (``relative`` None) or a layer over IN.
 
     Args:
         result: see :func:`write_production`.
         out: where it will be written (relative asset paths are made for it).
         relative: IN's path relative to OUT's folder: author a layer over IN.
+        rig, kept: see :func:`write_production`.
     """
     anim = result.animation
     if not anim.parts:
         raise ValueError("the animation has no parts: it was not read by load_scene")
-    skinning, skeleton = _with_rigid_joints(result)
+    # Skeleton space to the SkelRoot's, per frame and at bind time (identity without a given rig).
+    place = rig.to_world if rig is not None else None
+    bind_at = place[0] if place is not None else np.eye(4)
+    skinning, skeleton = _with_rigid_joints(result, place)
     source = open_stage(anim.source)
     if relative is None:
         flat = source.Flatten()
@@ -128,20 +141,29 @@ def author_production_layer(result: Decomposition, out: str | os.PathLike, relat
     with Sdf.ChangeBlock():
         for part in anim.parts:
             rows = part.vertices()
-            local = _to_local(skinning.rest[rows], part.geom_bind)
+            root_rest = skinning.rest[rows] @ bind_at[:3, :3].T + bind_at[:3, 3]
+            local = _to_local(root_rest, part.geom_bind)
             prim = stage.GetPrimAtPath(part.path)
             _rest_state(UsdGeom.Mesh(prim), local, rest_code, clear=relative is None)
-            _bind(prim, skel, animation, skinning.indices[rows], skinning.weights[rows], k, part.geom_bind)
+            _bind(prim, skel, animation, skinning.indices[rows], skinning.weights[rows], k,
+                  np.linalg.solve(bind_at, part.geom_bind))  # fmt: skip
         bones = result.skinning.bone_count
         for r, part in enumerate(anim.rigid_parts):
             prim = stage.GetPrimAtPath(part.path)
-            _bind(prim, skel, animation, np.array([[bones + r]]), np.ones((1, 1)), 1, part.geom_bind, constant=True)
+            _bind(prim, skel, animation, np.array([[bones + r]]), np.ones((1, 1)), 1,
+                  np.linalg.solve(bind_at, part.geom_bind), constant=True)  # fmt: skip
     animations = [(animation, range(anim.frame_count))]
     if anim.clips:
         bound = [stage.GetPrimAtPath(p.path) for p in [*anim.parts, *anim.rigid_parts]]
         animations = author_takes(stage, root, skel, animation, skinning, skeleton, anim, bound)
     if getattr(result, "correctives", None) is not None:
         author_production_correctives(stage, anim.parts, result.correctives, animations, anim.time_codes)
+    if rig is not None:
+        keep_rig_values(skel, animations, rig, skeleton, anim.time_codes,
+                        kept if kept is not None else np.zeros(len(rig.joint_tokens), bool))  # fmt: skip
+        place_skeleton(skel, place, anim.time_codes)
+        if rig.mesh is not None and len(anim.parts) == 1:  # weights_from: RIG's weights, verbatim
+            copy_raw(stage.GetPrimAtPath(anim.parts[0].path), rig.mesh.raw, WEIGHT_COPY)
     author_report(root, report_figures(result.report))
     if relative is None:
         return stage.GetRootLayer()
@@ -152,8 +174,12 @@ def author_production_layer(result: Decomposition, out: str | os.PathLike, relat
     return layer
 
 
-def _with_rigid_joints(result: Decomposition) -> tuple[Skinning, Skeleton]:
-    """The model with one more joint per rigid part (appended as roots), checked for NaN."""
+def _with_rigid_joints(result: Decomposition, place: np.ndarray | None = None) -> tuple[Skinning, Skeleton]:
+    """The model with one more joint per rigid part (appended as roots), checked for NaN.
+
+    ``place`` [T, 4, 4]: skeleton space to the SkelRoot's (a given rig's); the rigid parts' rest
+    points and motion, in the SkelRoot's space, are taken into skeleton space.
+    """
     anim, skinning, skeleton = result.animation, result.skinning, result.skeleton
     for name, values in (("weights", skinning.weights), ("bone transforms", skinning.transforms),
                          ("bind transforms", skeleton.bind_transforms)):  # fmt: skip
@@ -170,11 +196,16 @@ def _with_rigid_joints(result: Decomposition) -> tuple[Skinning, Skeleton]:
         while name in names:
             name, n = f"{base}_{n}", n + 1
         names.append(name)
+        rest, motion = part.rest, part.transforms
+        if place is not None:  # S(t) = inverse(place(t)) T(t) place(0), rest in skeleton space
+            inverse = np.linalg.inv(place[0])
+            rest = rest @ inverse[:3, :3].T + inverse[:3, 3]
+            motion = np.linalg.solve(place, motion) @ place[0]
         bind = np.eye(4)
-        bind[:3, 3] = part.rest.mean(axis=0)
+        bind[:3, 3] = rest.mean(axis=0)
         binds.append(bind[None])
-        motions.append(part.transforms[:, None])
-        rests.append(part.rest)
+        motions.append(motion[:, None])
+        rests.append(rest)
     extra = len(anim.rigid_parts)
     parents = np.concatenate([np.asarray(skeleton.parents, np.int32), np.full(extra, -1, np.int32)])
     combined = Skinning(np.concatenate(rests), indices, skinning.weights, np.concatenate(motions, axis=1))
