@@ -15,6 +15,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from warpskin import cli, synthetic
+from warpskin.errors import InputError
 from warpskin.io import bake_points, load_animation, validation_errors
 from warpskin.io.clips import clip_names, select_clip
 from warpskin.io.production_extras import CLIP_OP_SUFFIX
@@ -280,3 +281,36 @@ def test_changing_topology_is_one_error_line_and_nothing_written(creature, tmp_p
     err = capfd.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and message in err[0] and BODY in err[0], err
     assert not out.exists() and source.read_bytes() == before
+
+
+# ------------------------------------------- rigid meshes on their own skeleton
+
+
+@pytest.mark.parametrize("layer", [False, True])
+def test_rigid_skeletons_bind_the_crate_under_its_moving_parent(shot, tmp_path, layer):
+    out = (shot.parent if layer else tmp_path) / f"rigid_{layer}.usda"
+    report = decompose_file(DecomposeJob(str(shot), str(out), rigid_skeletons=True, layer=layer, **OPTIONS))
+    assert report.rigid_meshes == [CRATE]
+    stage = Usd.Stage.Open(str(out))
+    shared = UsdSkel.Skeleton(stage.GetPrimAtPath(ROOT + "/Skeleton"))
+    assert not any("rigid" in j for j in shared.GetJointsAttr().Get())
+    binding = UsdSkel.BindingAPI(stage.GetPrimAtPath(CRATE))
+    own = binding.GetSkeletonRel().GetTargets()
+    assert own == [Sdf.Path("/World/Char/Geo/Props/Skeleton")]
+    assert list(UsdSkel.Skeleton(stage.GetPrimAtPath(own[0])).GetJointsAttr().Get()) == ["rigid_crate"]
+    # The Props motion stays in Props (kept as authored); the crate's joint does not move.
+    animation = UsdSkel.Animation(stage.GetPrimAtPath(own[0].AppendChild("Animation")))
+    for t in (0.0, 5.0):
+        np.testing.assert_allclose(np.asarray(animation.GetRotationsAttr().Get(t))[0], [0, 0, 0, 1], atol=1e-6)
+    assert validation_errors(out) == []
+    assert baked_e_rms(shot, out, CRATE) < 1e-2
+    default = decompose_file(DecomposeJob(str(shot), str(tmp_path / "default.usda"), **OPTIONS))
+    assert report.e_rms == pytest.approx(default.e_rms, rel=1e-9)  # the solved meshes are unchanged
+    for mesh in (BODY, CLOTHES):
+        assert baked_e_rms(shot, out, mesh) == pytest.approx(baked_e_rms(shot, tmp_path / "default.usda", mesh),
+                                                              rel=1e-5)  # fmt: skip
+
+
+def test_rigid_skeletons_refuse_several_takes(takes, tmp_path):
+    with pytest.raises(InputError, match="`rigid_skeletons` cannot be used with several takes"):
+        DecomposeJob(tuple(str(t) for t in takes), str(tmp_path / "o.usda"), rigid_skeletons=True).resolved()

@@ -73,6 +73,10 @@ class DecomposeJob:
             ``scales``, see :mod:`warpskin.ssdr.bonemodels`).
         affine_bones: refused (UsdSkel joints hold translate/rotate/scale only); the
             Python API fits them.
+        rigid_skeletons: bind each rigidly moving mesh of a production stage to its own
+            one-joint Skeleton under its parent prim (its motion left in the transforms
+            above), not to a joint of the shared skeleton: the layout Blender's USD importer
+            plays right (docs/production_blender.md); one input only.
     """
 
     input: str | tuple[str, ...]
@@ -97,6 +101,7 @@ class DecomposeJob:
     correctives: int = 0
     scaled_bones: bool = False
     affine_bones: bool = False
+    rigid_skeletons: bool = False
 
     def resolved(self) -> "DecomposeJob":
         """The job with the defaults that depend on other options filled in (iterations
@@ -119,6 +124,9 @@ class DecomposeJob:
         if not job.tolerance >= 0.0:  # NaN fails too
             raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
         _check_beyond_options(job)
+        if job.rigid_skeletons and len(job.inputs()) > 1:
+            raise InputError("`rigid_skeletons` cannot be used with several takes: the rigid meshes' parents would "
+                             "keep the first take's motion")  # fmt: skip
         if not 0.0 < job.fps < math.inf:
             raise InputError(f"`fps` must be a positive number, got {job.fps}")
         if job.layer and not all(_is_usd(s) for s in job.inputs()):
@@ -132,7 +140,7 @@ class DecomposeJob:
 
     def solver_options(self) -> dict:
         """The options that decide the result (what a batch fingerprint records)."""
-        skip = {"input", "output", "report", "device", "layer"}
+        skip = {"input", "output", "report", "device", "layer", "rigid_skeletons"}
         options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         # The rig options only when used: fingerprints of jobs without a rig stay as they were.
         for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ()),
@@ -266,7 +274,7 @@ def decompose_file(
         from .io.usd_production import write_production
 
         result = replace(result, report=world_report(result))
-        write_production(result, out, layer=job.layer)
+        write_production(result, out, layer=job.layer, rigid_skeletons=job.rigid_skeletons)
     else:
         write_usd(result, out)
     report = result.report

@@ -133,7 +133,8 @@ def decompose_with_rig(job, anim, out, *, callback=None) -> RigReport:
         rest_root = anim.rest if job.skeleton_from else mesh.rest @ w0[:3, :3].T + w0[:3, 3]
         in_root = Decomposition(anim, Skinning(rest_root, indices, weights, world), skeleton, report)
         report = world_report(in_root)
-        write_production(replace(result, report=report), out, layer=job.layer, rig=rig, kept=kept)
+        write_production(replace(result, report=report), out, layer=job.layer, rig=rig, kept=kept,
+                         rigid_skeletons=job.rigid_skeletons)  # fmt: skip
         return report
     write_rig(result, out, rig, kept=kept, mesh_points=mesh_points, bind_at=w0, keep_mesh=bool(job.weights_from))
     return report

@@ -118,6 +118,12 @@ def register(sub) -> None:
         help="write OUT as a small layer over IN (IN sublayered by a relative path; IN is never written) "
         "instead of the whole asset",
     )
+    d.add_argument(
+        "--rigid-skeletons",
+        action="store_true",
+        help="bind each rigidly moving mesh (static points under an animated parent) to its own one-joint "
+        "Skeleton under its parent, not to a joint of the shared one: the layout Blender's USD importer plays right",
+    )
     d.add_argument("--rest-frame", type=int, help="use this frame (0-based) as rest pose instead of the mesh's default points")
     d.add_argument("--fps", type=float, default=24.0, help="frame rate of an OBJ/PLY/OFF sequence (default 24)")
     d.add_argument("--report", help="also write the figures of the run to this JSON file")
@@ -135,7 +141,7 @@ def run(args) -> int:
         mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device, layer=args.layer,
         skeleton_from=args.skeleton_from, weights_from=args.weights_from, add_bones=args.add_bones,
         lock_joints=tuple(args.lock_joints or ()), correctives=args.correctives, scaled_bones=args.scaled_bones,
-        affine_bones=args.affine_bones,
+        affine_bones=args.affine_bones, rigid_skeletons=args.rigid_skeletons,
     ).resolved()  # fmt: skip
     progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "rig" if (job.skeleton_from or job.weights_from) else "decompose")
     try:

@@ -40,7 +40,7 @@ from .blendshapes import SPARSE_FRACTION
 from .clips import ORDER_KEY, VARIANT_SET
 from .usd_common import vec3f
 from .usd_read import open_stage
-from .usd_write import joint_animation
+from .usd_write import author_skeleton, joint_animation
 
 #: The op that carries a take's own transform of a SkelRoot ancestor.
 CLIP_OP_SUFFIX = "warpskinClip"
@@ -190,3 +190,46 @@ def author_production_correctives(stage: Usd.Stage, parts, shapes: Correctives, 
         attr = animation.CreateBlendShapeWeightsAttr()
         for f in frames:
             attr.Set(Vt.FloatArray.FromNumpy(shapes.weights[f].astype(np.float32)), Usd.TimeCode(float(time_codes[f])))
+
+
+def author_rigid_skeleton(stage: Usd.Stage, prim: Usd.Prim, time_codes: np.ndarray, name: str) -> UsdSkel.Skeleton:
+    """A rigid mesh bound to its own one-joint Skeleton, a sibling under the mesh's parent prim.
+
+    The layout that Blender's importer plays as OpenUSD does (docs/production_blender.md):
+    nothing moves between this Skeleton and the mesh, so Blender's Armature modifier (which
+    works in the mesh's current object space) and UsdSkel (which uses the geomBindTransform)
+    agree. The motion above the parent stays in the transforms as authored; the joint plays
+    only the mesh's own transform ``L(t)``: ``S(t) = L(t) inverse(G)`` with ``G = L`` at rest
+    (the geomBindTransform), constant when the mesh's own ops are.
+
+    Args:
+        prim: the rigid mesh (its parent holds the Skeleton ``<parent>/<name>``, a free name).
+        time_codes: when to sample the joint.
+        name: the joint's name.
+    """
+    xformable = UsdGeom.Xformable(prim)
+
+    def local(time) -> np.ndarray:
+        return np.array(xformable.GetLocalTransformation(time), np.float64).T
+
+    geom_bind = local(Usd.TimeCode.Default() if not xformable.TransformMightBeTimeVarying()
+                      else Usd.TimeCode(float(time_codes[0])))  # fmt: skip
+    motion = np.stack([local(Usd.TimeCode(float(t))) for t in time_codes]) @ np.linalg.inv(geom_bind)
+    points = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(Usd.TimeCode.Default()), np.float64)
+    rest = points @ geom_bind[:3, :3].T + geom_bind[:3, 3]
+    bind = np.eye(4)
+    bind[:3, 3] = rest.mean(axis=0)
+    skinning = Skinning(rest, np.zeros((rest.shape[0], 1), np.int32), np.ones((rest.shape[0], 1)), motion[:, None])
+    path, n = prim.GetParent().GetPath().AppendChild("Skeleton"), 1
+    while stage.GetPrimAtPath(path):
+        path, n = prim.GetParent().GetPath().AppendChild(f"Skeleton_{n}"), n + 1
+    diagonal = float(np.linalg.norm(np.ptp(rest, axis=0))) or 1.0
+    skel, animation = author_skeleton(stage, path, skinning, Skeleton([name], np.array([-1], np.int32), bind[None]),
+                                      time_codes, diagonal)  # fmt: skip
+    binding = UsdSkel.BindingAPI.Apply(prim)
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+    binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
+    binding.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(*geom_bind.T.reshape(-1).tolist()))
+    return skel

@@ -31,6 +31,7 @@ Everything else the meshes carry stays as it was.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +41,7 @@ from ..animation import MeshAnimation
 from ..errors import InputError, SolveError
 from ..model import Decomposition, Skeleton, Skinning
 from .atomic import atomic_output, check_output_path, write_failed
-from .production_extras import author_production_correctives, author_takes
+from .production_extras import author_production_correctives, author_rigid_skeleton, author_takes
 from .rigs import WEIGHT_COPY, copy_raw, keep_rig_values, place_skeleton
 from .usd_common import extent, float_array, int_array, tf_message, vec3f
 from .usd_read import open_stage
@@ -66,7 +67,7 @@ def relative_source_path(source: str | os.PathLike, out: str | os.PathLike) -> s
 
 
 def write_production(result: Decomposition, path: str | os.PathLike, *, layer: bool = False, rig=None,
-                     kept: np.ndarray | None = None) -> Path:  # fmt: skip
+                     kept: np.ndarray | None = None, rigid_skeletons: bool = False) -> Path:  # fmt: skip
     """Write a decomposition into its source asset (see the module docstring), atomically.
 
     Args:
@@ -79,6 +80,9 @@ def write_production(result: Decomposition, path: str | os.PathLike, *, layer: b
             at each frame; the Skeleton carries that as its transform and keeps
             RIG's joint tokens, bind and rest transforms (:func:`~warpskin.io.rigs.keep_rig_values`).
         kept: with ``rig``, [B] bool: RIG joints whose animation is copied exactly.
+        rigid_skeletons: bind each rigid mesh to its own one-joint Skeleton under its
+            parent prim instead of a joint of the shared one
+            (:func:`~warpskin.io.production_extras.author_rigid_skeleton`: the layout Blender plays right).
 
     Returns:
         The path written.
@@ -91,7 +95,7 @@ def write_production(result: Decomposition, path: str | os.PathLike, *, layer: b
     anim = result.animation
     out = check_output_path(path, inputs=(anim.source,))
     relative = relative_source_path(anim.source, out) if layer else None
-    layer_out = author_production_layer(result, out, relative, rig=rig, kept=kept)
+    layer_out = author_production_layer(result, out, relative, rig=rig, kept=kept, rigid_skeletons=rigid_skeletons)
     with atomic_output(out) as tmp:
         try:
             ok = layer_out.Export(str(tmp))
@@ -103,14 +107,14 @@ def write_production(result: Decomposition, path: str | os.PathLike, *, layer: b
 
 
 def author_production_layer(result: Decomposition, out: str | os.PathLike, relative: str | None = None, *,
-                            rig=None, kept: np.ndarray | None = None) -> Sdf.Layer:  # fmt: skip
+                            rig=None, kept: np.ndarray | None = None, rigid_skeletons: bool = False) -> Sdf.Layer:  # fmt: skip
     """The output in memory, one layer: the flattened asset (``relative`` None) or a layer over IN.
 
     Args:
         result: see :func:`write_production`.
         out: where it will be written (relative asset paths are made for it).
         relative: IN's path relative to OUT's folder: author a layer over IN.
-        rig, kept: see :func:`write_production`.
+        rig, kept, rigid_skeletons: see :func:`write_production`.
     """
     anim = result.animation
     if not anim.parts:
@@ -118,7 +122,11 @@ def author_production_layer(result: Decomposition, out: str | os.PathLike, relat
     # Skeleton space to the SkelRoot's, per frame and at bind time (identity without a given rig).
     place = rig.to_world if rig is not None else None
     bind_at = place[0] if place is not None else np.eye(4)
-    skinning, skeleton = _with_rigid_joints(result, place)
+    if rigid_skeletons and anim.clips:
+        raise InputError("`rigid_skeletons` cannot be used with several takes: the rigid meshes' parents keep "
+                         "the first take's motion", anim.source)  # fmt: skip
+    rigid = [] if rigid_skeletons else anim.rigid_parts
+    skinning, skeleton = _with_rigid_joints(replace(result, animation=replace(anim, rigid_parts=rigid)), place)
     source = open_stage(anim.source)
     if relative is None:
         flat = source.Flatten()
@@ -148,10 +156,14 @@ def author_production_layer(result: Decomposition, out: str | os.PathLike, relat
             _bind(prim, skel, animation, skinning.indices[rows], skinning.weights[rows], k,
                   np.linalg.solve(bind_at, part.geom_bind))  # fmt: skip
         bones = result.skinning.bone_count
-        for r, part in enumerate(anim.rigid_parts):
+        for r, part in enumerate(rigid):
             prim = stage.GetPrimAtPath(part.path)
             _bind(prim, skel, animation, np.array([[bones + r]]), np.ones((1, 1)), 1,
                   np.linalg.solve(bind_at, part.geom_bind), constant=True)  # fmt: skip
+    if rigid_skeletons:
+        for part in anim.rigid_parts:
+            name = Tf.MakeValidIdentifier(f"rigid_{part.path.rsplit('/', 1)[-1]}")
+            author_rigid_skeleton(stage, stage.GetPrimAtPath(part.path), anim.time_codes, name)
     animations = [(animation, range(anim.frame_count))]
     if anim.clips:
         bound = [stage.GetPrimAtPath(p.path) for p in [*anim.parts, *anim.rigid_parts]]
