@@ -314,3 +314,25 @@ def test_rigid_skeletons_bind_the_crate_under_its_moving_parent(shot, tmp_path, 
 def test_rigid_skeletons_refuse_several_takes(takes, tmp_path):
     with pytest.raises(InputError, match="`rigid_skeletons` cannot be used with several takes"):
         DecomposeJob(tuple(str(t) for t in takes), str(tmp_path / "o.usda"), rigid_skeletons=True).resolved()
+
+
+@pytest.mark.parametrize("layer", [False, True])
+def test_an_instanced_animated_mesh_found_by_default_is_one_error_line(creature, tmp_path, capfd, layer):
+    path = tmp_path / "in.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.Xform.Define(stage, "/World")
+    mesh = UsdGeom.Mesh.Define(stage, "/Proto/body")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(creature.face_counts))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(creature.face_indices))
+    for t, frame in zip(creature.time_codes, creature.frames):
+        mesh.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(frame), float(t))
+    stage.GetPrimAtPath("/Proto").SetSpecifier(Sdf.SpecifierClass)  # only the instance is on the stage
+    instance = stage.DefinePrim("/World/Inst")
+    instance.GetReferences().AddInternalReference("/Proto")
+    instance.SetInstanceable(True)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "o.usda"
+    rc = cli.main(["decompose", str(path), "-o", str(out), "--bones", "4", *(["--layer"] if layer else [])])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "instanced mesh" in err[0] and "/World/Inst" in err[0], err
+    assert not out.exists()

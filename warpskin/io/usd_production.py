@@ -26,6 +26,13 @@ rigid mesh: one joint, weight 1, constant), ``primvars:skel:geomBindTransform``
 rest time: UsdSkel skins rest normals) whose time samples no longer show
 (cleared in the whole asset, hidden by the stronger default in a layer).
 Everything else the meshes carry stays as it was.
+
+Takes (``animation.clips``) and corrective shapes (``result.correctives``)
+are added by :mod:`warpskin.io.production_extras`; a given rig (``rig``)
+keeps its joints (:func:`~warpskin.io.rigs.keep_rig_values`) and places the
+Skeleton under the SkelRoot by RIG's own transform; ``rigid_skeletons``
+binds each rigid mesh to its own one-joint Skeleton under its parent (the
+layout Blender plays right: docs/production_blender.md).
 """
 
 from __future__ import annotations
