@@ -336,3 +336,18 @@ def test_an_instanced_animated_mesh_found_by_default_is_one_error_line(creature,
     err = capfd.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "instanced mesh" in err[0] and "/World/Inst" in err[0], err
     assert not out.exists()
+
+
+def test_weights_from_a_result_on_the_same_asset_reads_every_mesh_by_its_path(shot, tmp_path):
+    rig = tmp_path / "all_rig.usda"
+    decompose_file(DecomposeJob(str(shot), str(rig), mesh=(BODY, CLOTHES), **OPTIONS))
+    out = tmp_path / "all_weights.usda"
+    report = decompose_file(DecomposeJob(str(shot), str(out), mesh=(BODY, CLOTHES), weights_from=str(rig),
+                                         iterations=6))  # fmt: skip
+    a, b = Usd.Stage.Open(str(rig)), Usd.Stage.Open(str(out))
+    for mesh in (BODY, CLOTHES):
+        for name in ("primvars:skel:jointWeights", "primvars:skel:jointIndices"):
+            assert a.GetPrimAtPath(mesh).GetAttribute(name).Get() == b.GetPrimAtPath(mesh).GetAttribute(name).Get()
+    assert validation_errors(out) == []
+    errors = {m: baked_e_rms(shot, out, m) for m in (BODY, CLOTHES)}
+    assert combined(errors, shot) == pytest.approx(report.e_rms, rel=0.05)

@@ -78,14 +78,15 @@ def decompose_with_rig(job, anim, out, *, callback=None) -> RigReport:
             (``skeleton_from``), with another vertex count (``weights_from``), or a
             ``lock_joints`` pattern that matches nothing; nothing is written.
     """
-    from .io.rigs import load_rig, write_rig
+    from .io.rigs import load_rig, rig_mesh_paths, write_rig
     from .ssdr.given import fit_rig, fit_transforms
     from .ssdr.solver import bone_centers
 
     parameter = "skeleton_from" if job.skeleton_from else "weights_from"
     path = job.skeleton_from or job.weights_from
     rig = load_rig(path, anim.time_codes, parameter=parameter, motion=bool(job.skeleton_from),
-                   mesh=bool(job.weights_from), up_axis=anim.up_axis, meters_per_unit=anim.meters_per_unit)  # fmt: skip
+                   mesh=bool(job.weights_from), up_axis=anim.up_axis, meters_per_unit=anim.meters_per_unit,
+                   mesh_paths=rig_mesh_paths(path, anim) if job.weights_from else None)  # fmt: skip
     production = bool(anim.parts)
     if production and anim.to_world is not None:
         # A production stage is solved in its SkelRoot's space: RIG's skeleton is taken there too.

@@ -44,6 +44,8 @@ class RigMesh:
         indices, weights: influences in the Skeleton's joint order, [N, K] (rows sum to one).
         face_counts, face_indices: its faces.
         raw: attribute name -> (value, metadata) copied verbatim onto the output mesh.
+        raws: for several meshes read by prim path (``load_rig(mesh_paths=...)``), each
+            one's ``raw`` by its path; the arrays above are theirs concatenated in that order.
     """
 
     rest: np.ndarray
@@ -52,6 +54,7 @@ class RigMesh:
     face_counts: np.ndarray
     face_indices: np.ndarray
     raw: dict = field(default_factory=dict)
+    raws: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -103,6 +106,7 @@ def load_rig(
     mesh: bool = False,
     up_axis: str = "Y",
     meters_per_unit: float = 0.01,
+    mesh_paths: list[str] | None = None,
 ) -> GivenRig:
     """Read RIG's Skeleton (and its motion or its skinned mesh) for an animation.
 
@@ -114,6 +118,8 @@ def load_rig(
         motion: read the animation at ``time_codes`` (needs a SkelAnimation).
         mesh: read the skinned mesh (its weights, rest points and raw values).
         up_axis, meters_per_unit: ANIM's; RIG is brought into them.
+        mesh_paths: with ``mesh``, read these skinned meshes of RIG (the meshes of a
+            production ANIM, by their prim paths; one Skeleton), concatenated in order.
 
     Raises:
         InputError: no stage, no (or several) Skeletons, no SkelAnimation or one
@@ -127,8 +133,14 @@ def load_rig(
     if stage is None:
         raise InputError(f"`{parameter}` cannot be opened as a USD stage", where)
     codes = np.asarray(time_codes, dtype=np.float64).reshape(-1)
-    mesh_prim = None
-    if mesh:
+    mesh_prim, others = None, []
+    if mesh and mesh_paths:
+        prims = [stage.GetPrimAtPath(p) for p in mesh_paths]
+        missing = [p for p, prim in zip(mesh_paths, prims) if not prim or not prim.IsA(UsdGeom.Mesh)]
+        if missing:
+            raise InputError(f"`{parameter}` has no mesh at {missing[0]} (the animation's meshes must be there)", where)
+        mesh_prim, others = prims[0], prims[1:]
+    elif mesh:
         try:
             mesh_prim = skinned_mesh(stage, None, where)
         except InputError as exc:
@@ -161,7 +173,50 @@ def load_rig(
         _read_motion(rig, skel_query, codes, parameter, where)
     if mesh_prim is not None:
         rig.mesh = _read_mesh(mesh_prim, cache, skel_query, parameter, where)
+    if others:
+        meshes = [rig.mesh]
+        for prim in others:
+            bound = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+            if not bound or bound.GetPrim() != skel_prim:
+                raise InputError(f"`{parameter}`: the mesh {prim.GetPath()} is not bound to the Skeleton "
+                                 f"{skel_prim.GetPath()}", where)  # fmt: skip
+            meshes.append(_read_mesh(prim, cache, skel_query, parameter, where))
+        rig.mesh = _joined(meshes, [str(p) for p in mesh_paths])
     return rig
+
+
+def _joined(meshes: list[RigMesh], paths: list[str]) -> RigMesh:
+    """Several meshes of RIG as one (rows in order, faces offset), each one's raw values by path."""
+    k = max(m.indices.shape[1] for m in meshes)
+
+    def widen(a, fill):
+        return np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=fill)
+
+    starts = np.cumsum([0] + [m.rest.shape[0] for m in meshes[:-1]])
+    return RigMesh(
+        rest=np.concatenate([m.rest for m in meshes]),
+        indices=np.concatenate([widen(m.indices, 0) for m in meshes]).astype(np.int32),
+        weights=np.concatenate([widen(m.weights, 0.0) for m in meshes]),
+        face_counts=np.concatenate([m.face_counts for m in meshes]),
+        face_indices=np.concatenate([m.face_indices + s for m, s in zip(meshes, starts)]),
+        raws={p: m.raw for p, m in zip(paths, meshes)},
+    )  # fmt: skip
+
+
+def rig_mesh_paths(path: str | os.PathLike, anim) -> list[str] | None:
+    """A production ANIM's mesh paths when RIG has a skinned mesh at the first of them (RIG is a
+    result on the same asset: :func:`load_rig` reads its weights mesh by mesh), else ``None``
+    (RIG's only skinned mesh is read)."""
+    if not anim.parts:
+        return None
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException:
+        return None
+    prim = stage.GetPrimAtPath(anim.parts[0].path) if stage else None
+    if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
+        return None
+    return [p.path for p in anim.parts]
 
 
 def write_rig(result: Decomposition, path: str | os.PathLike, rig: GivenRig, *, kept: np.ndarray,

@@ -181,7 +181,10 @@ def author_production_layer(result: Decomposition, out: str | os.PathLike, relat
         keep_rig_values(skel, animations, rig, skeleton, anim.time_codes,
                         kept if kept is not None else np.zeros(len(rig.joint_tokens), bool))  # fmt: skip
         place_skeleton(skel, place, anim.time_codes)
-        if rig.mesh is not None and len(anim.parts) == 1:  # weights_from: RIG's weights, verbatim
+        if rig.mesh is not None and rig.mesh.raws:  # weights_from: RIG's weights, verbatim, mesh by mesh
+            for part in anim.parts:
+                copy_raw(stage.GetPrimAtPath(part.path), rig.mesh.raws[part.path], WEIGHT_COPY)
+        elif rig.mesh is not None and len(anim.parts) == 1:
             copy_raw(stage.GetPrimAtPath(anim.parts[0].path), rig.mesh.raw, WEIGHT_COPY)
     author_report(root, report_figures(result.report))
     if relative is None:
