@@ -12,6 +12,8 @@ under an animated ``Props`` Xform), decomposes it in three layouts:
 * ``shared joint, compensating op`` (an experiment): the default output with an op on the
   crate that cancels its parent's motion (Blender drops it: see :func:`compensate`);
 * ``--rigid-skeletons``: the crate bound to its own one-joint Skeleton under ``Props``;
+* ``two takes``: two stages of the asset (frames 0-4 and 5-9, other root motion) as takes,
+  compared on the default take (walk; its root motion in the ``clip`` variant);
 
 and, for every mesh of every output, measures (E_RMS, per mille of the rest
 diagonal) OpenUSD's skinning of OUT against IN's world points, and Blender's
@@ -28,6 +30,7 @@ import argparse
 import json
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +40,8 @@ from blender_check import blender_frames, similarity  # noqa: E402
 
 MESHES = ("/World/Char/Geo/body", "/World/Char/Geo/clothes", "/World/Char/Geo/Props/crate")
 LAYOUTS = {"shared joint": {}, "shared joint, --layer": {"layer": True},
-           "shared joint, compensating op": {"compensate": True}, "--rigid-skeletons": {"rigid_skeletons": True}}
+           "shared joint, compensating op": {"compensate": True}, "--rigid-skeletons": {"rigid_skeletons": True},
+           "two takes (walk, the default variant)": {"takes": True}}
 #: Blender plays a mesh right when its E_RMS against OpenUSD's skinning is below this.
 TOLERANCE = 0.01
 
@@ -103,12 +107,18 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         anim, _, _ = synthetic.creature(frames=10)
-        source = production_stage(anim, Path(tmp) / "shot.usda")
-        for layout, options in LAYOUTS.items():
-            out = Path(tmp) / f"{layout.replace(' ', '_').replace(',', '').replace('-', '')}.usda"
+        shot = production_stage(anim, Path(tmp) / "shot.usda")
+        walk = production_stage(replace(anim, frames=anim.frames[:5], time_codes=np.arange(5.0)),
+                                Path(tmp) / "walk.usda", root_motion=0.5)  # fmt: skip
+        run = production_stage(replace(anim, frames=anim.frames[5:], time_codes=np.arange(5.0)),
+                               Path(tmp) / "run.usda", root_motion=1.5)  # fmt: skip
+        for n, (layout, options) in enumerate(LAYOUTS.items()):
+            out = Path(tmp) / f"layout_{n}.usda"
             options = dict(options)
             edit = options.pop("compensate", False)
-            report = decompose_file(DecomposeJob(str(source), str(out), bones=args.bones, iterations=8, **options))
+            inputs = (str(walk), str(run)) if options.pop("takes", False) else str(shot)
+            source = walk if isinstance(inputs, tuple) else shot
+            report = decompose_file(DecomposeJob(inputs, str(out), bones=args.bones, iterations=8, **options))
             if edit:
                 compensate(out, MESHES[2])
             for mesh in MESHES:
