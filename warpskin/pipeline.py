@@ -73,6 +73,10 @@ class DecomposeJob:
             ``scales``, see :mod:`warpskin.ssdr.bonemodels`).
         affine_bones: refused (UsdSkel joints hold translate/rotate/scale only); the
             Python API fits them.
+        rigid_skeletons: bind each rigidly moving mesh of a production stage to its own
+            one-joint Skeleton under its parent prim (its motion left in the transforms
+            above), not to a joint of the shared skeleton: the layout Blender's USD importer
+            plays right (docs/production_blender.md); one input only.
     """
 
     input: str | tuple[str, ...]
@@ -97,6 +101,7 @@ class DecomposeJob:
     correctives: int = 0
     scaled_bones: bool = False
     affine_bones: bool = False
+    rigid_skeletons: bool = False
 
     def resolved(self) -> "DecomposeJob":
         """The job with the defaults that depend on other options filled in (iterations
@@ -119,9 +124,12 @@ class DecomposeJob:
         if not job.tolerance >= 0.0:  # NaN fails too
             raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
         _check_beyond_options(job)
+        if job.rigid_skeletons and len(job.inputs()) > 1:
+            raise InputError("`rigid_skeletons` cannot be used with several takes: the rigid meshes' parents would "
+                             "keep the first take's motion")  # fmt: skip
         if not 0.0 < job.fps < math.inf:
             raise InputError(f"`fps` must be a positive number, got {job.fps}")
-        if job.layer and not _is_usd(job.input):
+        if job.layer and not all(_is_usd(s) for s in job.inputs()):
             raise InputError("`layer` needs a USD stage as input (a layer over a mesh sequence cannot be made)",
                              job.input)  # fmt: skip
         return job
@@ -132,7 +140,7 @@ class DecomposeJob:
 
     def solver_options(self) -> dict:
         """The options that decide the result (what a batch fingerprint records)."""
-        skip = {"input", "output", "report", "device", "layer"}
+        skip = {"input", "output", "report", "device", "layer", "rigid_skeletons"}
         options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         # The rig options only when used: fingerprints of jobs without a rig stay as they were.
         for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ()),
@@ -210,15 +218,12 @@ def decompose_file(
     from .problem import check_problem
     from .resources import address_space_limit
 
-    # A production stage keeps its layout; several takes, given rigs and corrective shapes are
-    # written as a plain rig (their writers do not know the source asset's layout yet).
-    production = len(sources) == 1 and _is_usd(sources[0]) and not rig and not job.correctives
-    if job.layer and not production:
-        raise InputError("`layer` writes over one USD stage: give one input, without a given rig or correctives")
+    # USD stages keep their layout (takes, corrective shapes and given rigs too).
+    production = all(_is_usd(s) for s in sources)
     if job.layer:
         from .io.usd_production import relative_source_path
 
-        relative_source_path(job.input, out)  # no relative path: an error before any work
+        relative_source_path(sources[0], out)  # no relative path: an error before any work
 
     init_warp(job.device)
     # Capped: a damaged file that claims huge arrays fails with an error instead
@@ -226,13 +231,21 @@ def decompose_file(
     cap = address_space_limit() if exclusive else contextlib.nullcontext()
     with silenced_stderr(exclusive and quiet), cap:
         if production:
-            anim = load_animation(sources[0], mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps, scene=True)
-        else:
+            takes = [load_animation(s, mesh=job.mesh, rest_frame=job.rest_frame, fps=job.fps, scene=True)
+                     for s in sources]  # fmt: skip
+            if len({_layout(t) for t in takes}) > 1:
+                if job.layer:
+                    raise InputError("`layer`: the takes hold their meshes at different prim paths; a layer "
+                                     "over the first one cannot carry the others", str(sources[1]))  # fmt: skip
+                production = False  # takes of one character from different assets: a plain rig, as before
+            else:
+                anim = takes[0] if len(takes) == 1 else join_clips(takes, [clip_name(s) for s in sources])
+        if not production:
             mesh = job.mesh[0] if job.mesh and len(job.mesh) == 1 else job.mesh
             takes = [load_animation(s, mesh=mesh, rest_frame=job.rest_frame, fps=job.fps) for s in sources]
             anim = takes[0] if len(takes) == 1 else join_clips(takes, [clip_name(s) for s in sources])
     if job.layer and not anim.parts:
-        raise InputError(f"`layer`: the mesh {anim.mesh_path} has no parent prim to become the SkelRoot", job.input)
+        raise InputError(f"`layer`: the mesh {anim.mesh_path} has no parent prim to become the SkelRoot", str(sources[0]))
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton_from or job.weights_from:
@@ -261,7 +274,7 @@ def decompose_file(
         from .io.usd_production import write_production
 
         result = replace(result, report=world_report(result))
-        write_production(result, out, layer=job.layer)
+        write_production(result, out, layer=job.layer, rigid_skeletons=job.rigid_skeletons)
     else:
         write_usd(result, out)
     report = result.report
@@ -283,6 +296,8 @@ def world_report(result) -> Report:
     above it (``animation.to_world``, possibly scaling) apply after skinning,
     so the error is taken to world space frame by frame, on the world rest
     pose's diagonal, and the meshes are listed (``meshes``, ``rigid_meshes``).
+    Corrective shapes (``result.correctives``) are applied as UsdSkel applies
+    them: to the rest points, before skinning.
     """
     import numpy as np
 
@@ -292,9 +307,12 @@ def world_report(result) -> Report:
     rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
     squared = np.zeros(anim.frame_count)
     worst = 0.0
+    shapes = getattr(result, "correctives", None)
+    deltas = shapes.deltas() if shapes is not None else None  # corrective offsets, applied before skinning
     for f in range(anim.frame_count):
         blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][skinning.indices, :3, :])
-        error = np.einsum("nij,nj->ni", blended, rest_h) - anim.frames[f]
+        points = rest_h if deltas is None else np.concatenate([skinning.rest + deltas[f], rest_h[:, 3:]], axis=1)
+        error = np.einsum("nij,nj->ni", blended, points) - anim.frames[f]
         if anim.to_world is not None:
             error = error @ anim.to_world[f][:3, :3].T
         d2 = (error**2).sum(axis=1)
@@ -392,6 +410,11 @@ def _check_rig_options(job: DecomposeJob) -> None:
     for path in (job.skeleton_from, job.weights_from):
         if path and not Path(path).is_file():
             raise InputError(f"`{given}` is not a file", path)
+
+
+def _layout(anim) -> tuple:
+    """What a production output keeps of a take: its SkelRoot prim and its meshes' paths."""
+    return anim.space_path, tuple(p.path for p in anim.parts), tuple(p.path for p in anim.rigid_parts)
 
 
 def _is_usd(path: str) -> bool:
