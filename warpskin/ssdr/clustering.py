@@ -28,6 +28,7 @@ def cluster_bones(
     subspace: Subspace | None = None,
     screen_rank: int = 12,
     subspace_fits: bool = False,
+    split: str = "far",
 ):
     """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
 
@@ -41,10 +42,14 @@ def cluster_bones(
     (a coarse ranking is enough to assign clusters, and it is the costly step).
     ``subspace_fits`` also fits the clusters' motions to the subspace-projected
     frames (O(N r) per fit instead of O(N T): for long sequences).
+    ``split`` picks how a cluster is split: ``"far"`` as above, ``"patch"`` splits
+    off the rest-pose neighbourhood of its worst vertex (:func:`split_patches`).
 
     Returns:
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
     """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     d = data.device
     n = data.vertex_count
     fitter = fitter or TransformFitter(data, bone_count)
@@ -128,36 +133,14 @@ def cluster_bones(
         seeds = wp.zeros(nb, dtype=wp.int32, device=d)
         kc.jittered(errors, seed + 7919 * nb, scratch[0])
         kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
-        # Two passes of "farthest from" approximate the cluster's farthest pair.
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
-        seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seed_a)
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
-        seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.segment_argmax(scratch[1], segments.order, segments.offsets, active_d, seed_b)
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
-        new_label_of = np.full(nb, -1, np.int32)
-        a_host, b_host = seed_a.numpy(), seed_b.numpy()
-        dist_a = scratch[1].numpy()
-        full = transforms.numpy()
-        made = 0
-        for c in chosen:
-            if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
-                unsplittable.add(c)
-                continue
-            new_label_of[c] = nb + made
-            full[:, nb + made] = full[:, c]
-            made += 1
+        if split == "patch":
+            made = split_patches(data, labels, segments, seeds, chosen, nb, transforms, unsplittable, scratch[2],
+                                 max(3, n // (4 * bone_count)))  # fmt: skip
+        else:
+            made = split_far(data, subspace, labels, segments, seeds, active_d, chosen, nb, transforms, unsplittable,
+                             scratch)  # fmt: skip
         if made == 0:
             continue
-        transforms.assign(full)
-        kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
-        # The seed itself always starts the new cluster (ties keep the others home).
-        lab = labels.numpy()
-        for c in chosen:
-            if new_label_of[c] >= 0:
-                lab[b_host[c]] = new_label_of[c]
-        labels.assign(lab)
         nb += made
         for _ in range(rounds):
             fit(nb)
@@ -165,3 +148,122 @@ def cluster_bones(
             labels, spare = spare, labels
         fit(nb)
     raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
+
+
+def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, transforms, unsplittable, scratch) -> int:
+    """Split each chosen cluster between its two far-apart vertices in trajectory space; returns how many.
+
+    The new clusters take labels ``nb, nb + 1, ...`` and start from their parent's motion.
+    """
+    d = data.device
+    # Two passes of "farthest from" approximate the cluster's farthest pair.
+    kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
+    seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
+    kc.segment_argmax(scratch[0], segments.order, segments.offsets, active, seed_a)
+    kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
+    seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
+    kc.segment_argmax(scratch[1], segments.order, segments.offsets, active, seed_b)
+    kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
+    new_label_of = np.full(nb, -1, np.int32)
+    a_host, b_host = seed_a.numpy(), seed_b.numpy()
+    dist_a = scratch[1].numpy()
+    full = transforms.numpy()
+    made = 0
+    for c in chosen:
+        if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
+            unsplittable.add(c)
+            continue
+        new_label_of[c] = nb + made
+        full[:, nb + made] = full[:, c]
+        made += 1
+    if made == 0:
+        return 0
+    transforms.assign(full)
+    kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
+    # The seed itself always starts the new cluster (ties keep the others home).
+    lab = labels.numpy()
+    for c in chosen:
+        if new_label_of[c] >= 0:
+            lab[b_host[c]] = new_label_of[c]
+    labels.assign(lab)
+    return made
+
+
+def split_patches(data, labels, segments, seeds, chosen, nb, transforms, unsplittable, scratch, patch: int) -> int:
+    """Split off, from each chosen cluster, the ``patch`` rest-pose nearest vertices of its worst one; returns how many.
+
+    A motion hypothesis rather than a partition: the patch's own rigid motion
+    is fitted next, and the reassignment then gives it every vertex (of any
+    cluster, near or far) that this motion predicts better, so parts moved by
+    the same bones end up on the same bones.
+    """
+    kc.rest_distance(data.rest, labels, seeds, scratch)
+    dist = scratch.numpy()
+    order, offsets = segments.order.numpy(), segments.offsets.numpy()
+    lab = labels.numpy()
+    full = transforms.numpy()
+    made = 0
+    for c in chosen:
+        members = order[offsets[c] : offsets[c + 1]]
+        m = min(patch, members.size - 1)
+        near = np.partition(dist[members], m - 1)[m - 1] if m >= 1 else 0.0
+        if m < 1 or near <= 0.0:
+            unsplittable.add(c)
+            continue
+        lab[members[dist[members] <= near]] = nb + made
+        full[:, nb + made] = full[:, c]
+        made += 1
+    if made:
+        labels.assign(lab)
+        transforms.assign(full)
+    return made
+
+
+#: The split rules the candidates of :func:`best_clustering` alternate between.
+SPLITS = ("far", "patch")
+
+
+def candidate_starts(seed: int, count: int) -> list[tuple[str, int]]:
+    """The ``count`` (split, seed) pairs :func:`best_clustering` tries, the plain one first.
+
+    Far-pair splits at ``seed``, a patch split at ``seed``, a far-pair split at
+    ``seed + 1``, then both rules for each following seed: the far-pair rule is the
+    better start on most long sequences, the patch rule on few poses and on parts
+    that share bones, and the seed matters most where a far-pair split is unlucky.
+    """
+    starts = [("far", seed), ("patch", seed)]
+    k = 1
+    while len(starts) < count:
+        starts += [("far", seed + k), ("patch", seed + k)]
+        k += 1
+    return starts[: max(int(count), 1)]
+
+
+def best_clustering(data: DeviceAnimation, bone_count: int, score, *, seed: int = 0, candidates: int = 1, **options):
+    """Best of ``candidates`` clusterings (:func:`candidate_starts`) by ``score(labels, transforms)``, lowest wins.
+
+    ``options`` go to :func:`cluster_bones`. Ties keep the earlier candidate, so the
+    answer is deterministic for a ``seed``; one candidate is :func:`cluster_bones` alone
+    (``score`` is not called). A candidate that cannot make ``bone_count`` bones is
+    skipped; the first such error is raised when none can.
+
+    Returns:
+        (labels [N] int32, transforms [T, bone_count] mat44d, index of the winner).
+    """
+    best, failure = None, None
+    starts = candidate_starts(seed, candidates)
+    for k, (split, s) in enumerate(starts):
+        try:
+            labels, transforms = cluster_bones(data, bone_count, seed=s, split=split, **options)
+        except SolveError as error:
+            # A rule can fail where another does not (patches near one bone per vertex).
+            failure = failure or error
+            continue
+        if len(starts) == 1:
+            return labels, transforms, 0
+        value = float(score(labels, transforms))
+        if best is None or value < best[0]:
+            best = (value, labels, transforms, k)
+    if best is None:
+        raise failure
+    return best[1], best[2], best[3]

@@ -23,7 +23,7 @@ from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, to_world, upload
 from ..report import Report
 from .bonemodels import BONE_MODELS, BoneModelFitter
-from .clustering import cluster_bones
+from .clustering import best_clustering
 from .memory import check_decompose_memory
 from . import kernels_transforms as kt
 from .steps import TransformFitter, WeightStep
@@ -47,7 +47,7 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank, swap_passes, momentum: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum, init_seeds: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
     """
 
@@ -69,9 +69,13 @@ class SSDRSolver:
         reseed_every: int = 0,
         bone_model: str = "rigid",
         idle_fraction: float = 0.1,
+        init_seeds: int = 3,
     ):
         anim = as_animation(anim).validate()
         self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
+        if int(init_seeds) < 1:
+            raise InputError(f"`init_seeds` must be at least 1, got {init_seeds}")
+        self.init_seeds = int(init_seeds)
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -107,13 +111,24 @@ class SSDRSolver:
         self.history: list[float] = []
         self.history_seconds: list[float] = []
 
-    def initialize(self, *, seed: int = 0, rounds: int = 10) -> None:
-        """Clustering: every vertex on one of exactly B bones, their motions fitted."""
+    def initialize(self, *, seed: int = 0, rounds: int = 10, init_seeds: int | None = None) -> None:
+        """Clustering: every vertex on one of exactly B bones, their motions fitted.
+
+        ``init_seeds`` (default: the solver's) clusterings are made and the one whose
+        first weight solve fits best is kept (see :func:`~warpskin.ssdr.clustering.best_clustering`).
+        """
         mark = time.perf_counter()
+        count = self.init_seeds if init_seeds is None else int(init_seeds)
+
+        def score(labels, transforms) -> float:
+            # The alternation's own first step: K-sparse weights for these bones.
+            self.weights.start_from_labels(labels)
+            return self.weights.solve(transforms, screen=self.global_candidates > 0)
+
         with wp.ScopedDevice(self.device):
-            labels, self.transforms = cluster_bones(
-                self.data, self.bones, seed=seed, rounds=rounds, fitter=self.fitter, subspace=self.subspace,
-                screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
+            labels, self.transforms, self.init_winner = best_clustering(
+                self.data, self.bones, score, seed=seed, candidates=count, rounds=rounds, fitter=self.fitter,
+                subspace=self.subspace, screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
             )  # fmt: skip
             self.weights.start_from_labels(labels)
             if self.bone_model != "rigid":
@@ -239,6 +254,7 @@ def decompose(
     momentum: float = 0.5,
     callback: ProgressCallback | None = None,
     bone_model: str = "rigid",
+    init_seeds: int = 3,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -279,6 +295,10 @@ def decompose(
         callback: called as ``callback(iteration, e_rms)`` after every round.
         bone_model: ``"rigid"``; ``"scaled"`` (also a per-axis scale, exact in UsdSkel)
             or ``"affine"`` (flex bones, not writable): see :mod:`warpskin.ssdr.bonemodels`.
+        init_seeds: clusterings tried (far-pair and patch splits, ``seed`` then
+            ``seed + 1``: :func:`~warpskin.ssdr.clustering.candidate_starts`); the one
+            whose first weight solve fits best starts the alternation. 1: the far-pair
+            clustering at ``seed`` alone (the cheapest start).
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
@@ -289,7 +309,7 @@ def decompose(
     solver = SSDRSolver(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
-        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model,
+        swap_passes=swap_passes, momentum=momentum, bone_model=bone_model, init_seeds=init_seeds,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
