@@ -42,8 +42,8 @@ def cluster_bones(
     (a coarse ranking is enough to assign clusters, and it is the costly step).
     ``subspace_fits`` also fits the clusters' motions to the subspace-projected
     frames (O(N r) per fit instead of O(N T): for long sequences).
-    ``split`` picks how a cluster is split: ``"far"`` as above, ``"patch"`` splits
-    off the rest-pose neighbourhood of its worst vertex (:func:`split_patches`).
+    ``split`` picks how a cluster is split: ``"far"`` as above (:func:`split_far`),
+    ``"rest"`` in the rest pose around its worst vertex (:func:`split_rest`).
 
     Returns:
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
@@ -133,9 +133,8 @@ def cluster_bones(
         seeds = wp.zeros(nb, dtype=wp.int32, device=d)
         kc.jittered(errors, seed + 7919 * nb, scratch[0])
         kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
-        if split == "patch":
-            made = split_patches(data, labels, segments, seeds, chosen, nb, transforms, unsplittable, scratch[2],
-                                 max(3, n // (4 * bone_count)))  # fmt: skip
+        if split == "rest":
+            made = split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittable)
         else:
             made = split_far(data, subspace, labels, segments, seeds, active_d, chosen, nb, transforms, unsplittable,
                              scratch)  # fmt: skip
@@ -189,28 +188,30 @@ def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, trans
     return made
 
 
-def split_patches(data, labels, segments, seeds, chosen, nb, transforms, unsplittable, scratch, patch: int) -> int:
-    """Split off, from each chosen cluster, the ``patch`` rest-pose nearest vertices of its worst one; returns how many.
+def split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittable) -> int:
+    """Split each chosen cluster in the rest pose; returns how many.
 
-    A motion hypothesis rather than a partition: the patch's own rigid motion
-    is fitted next, and the reassignment then gives it every vertex (of any
-    cluster, near or far) that this motion predicts better, so parts moved by
-    the same bones end up on the same bones.
+    The vertices nearer (rest pose) the cluster's worst-explained vertex than its
+    centroid start the new cluster: a piece of the mesh at the
+    cluster's worst end, whatever the trajectories look like. The next fits and
+    reassignments then give its motion to every vertex (near or far) it predicts best.
     """
-    kc.rest_distance(data.rest, labels, seeds, scratch)
-    dist = scratch.numpy()
+    rest = data.rest.numpy()
     order, offsets = segments.order.numpy(), segments.offsets.numpy()
+    seed_host = seeds.numpy()
     lab = labels.numpy()
     full = transforms.numpy()
     made = 0
     for c in chosen:
         members = order[offsets[c] : offsets[c + 1]]
-        m = min(patch, members.size - 1)
-        near = np.partition(dist[members], m - 1)[m - 1] if m >= 1 else 0.0
-        if m < 1 or near <= 0.0:
+        p = rest[members]
+        to_seed = ((p - rest[seed_host[c]]) ** 2).sum(axis=1)
+        to_centre = ((p - p.mean(axis=0)) ** 2).sum(axis=1)
+        go = to_seed < to_centre
+        if not go.any() or go.all():
             unsplittable.add(c)
             continue
-        lab[members[dist[members] <= near]] = nb + made
+        lab[members[go]] = nb + made
         full[:, nb + made] = full[:, c]
         made += 1
     if made:
@@ -220,26 +221,36 @@ def split_patches(data, labels, segments, seeds, chosen, nb, transforms, unsplit
 
 
 #: The split rules the candidates of :func:`best_clustering` alternate between.
-SPLITS = ("far", "patch")
+SPLITS = ("far", "rest")
 
 
 def candidate_starts(seed: int, count: int) -> list[tuple[str, int]]:
     """The ``count`` (split, seed) pairs :func:`best_clustering` tries, the plain one first.
 
-    Far-pair splits at ``seed``, a patch split at ``seed``, a far-pair split at
-    ``seed + 1``, then both rules for each following seed: the far-pair rule is the
-    better start on most long sequences, the patch rule on few poses and on parts
-    that share bones, and the seed matters most where a far-pair split is unlucky.
+    Far-pair splits at ``seed``, rest-pose splits at ``seed``, far-pair splits at
+    ``seed + 1``, then both rules for each following seed. The far-pair rule is the
+    better start on most long sequences; the rest-pose rule on few poses (with a
+    short trajectory, far-apart vertices in trajectory space are often just far
+    apart on the mesh, and the motion cannot tell the parts apart yet) and where a
+    far-pair split is unlucky; the seed's jitter matters at many bones.
     """
-    starts = [("far", seed), ("patch", seed)]
+    starts = [("far", seed), ("rest", seed)]
     k = 1
     while len(starts) < count:
-        starts += [("far", seed + k), ("patch", seed + k)]
+        starts += [("far", seed + k), ("rest", seed + k)]
         k += 1
     return starts[: max(int(count), 1)]
 
 
-def best_clustering(data: DeviceAnimation, bone_count: int, score, *, seed: int = 0, candidates: int = 1, **options):
+def best_clustering(
+    data: DeviceAnimation,
+    bone_count: int,
+    score,
+    *,
+    seed: int = 0,
+    candidates: int = 1,
+    **options,
+):
     """Best of ``candidates`` clusterings (:func:`candidate_starts`) by ``score(labels, transforms)``, lowest wins.
 
     ``options`` go to :func:`cluster_bones`. Ties keep the earlier candidate, so the
@@ -248,19 +259,20 @@ def best_clustering(data: DeviceAnimation, bone_count: int, score, *, seed: int 
     skipped; the first such error is raised when none can.
 
     Returns:
-        (labels [N] int32, transforms [T, bone_count] mat44d, index of the winner).
+        (labels [N] int32, transforms [T, bone_count] mat44d, index of the winner in
+        :func:`candidate_starts`).
     """
-    best, failure = None, None
     starts = candidate_starts(seed, candidates)
+    if len(starts) == 1:
+        return (*cluster_bones(data, bone_count, seed=seed, **options), 0)
+    best, failure = None, None
     for k, (split, s) in enumerate(starts):
         try:
             labels, transforms = cluster_bones(data, bone_count, seed=s, split=split, **options)
         except SolveError as error:
-            # A rule can fail where another does not (patches near one bone per vertex).
+            # A rule can fail where another does not (near one bone per vertex).
             failure = failure or error
             continue
-        if len(starts) == 1:
-            return labels, transforms, 0
         value = float(score(labels, transforms))
         if best is None or value < best[0]:
             best = (value, labels, transforms, k)

@@ -131,23 +131,6 @@ def _split(
 
 
 @wp.kernel
-def _rest_distance(
-    rest: wp.array(dtype=wp.vec3d),
-    labels: wp.array(dtype=wp.int32),
-    seed_of_label: wp.array(dtype=wp.int32),
-    out: wp.array(dtype=wp.float64),
-):
-    # Squared rest-pose distance to the seed of the vertex's cluster; -1 where it has none.
-    i = wp.tid()
-    s = seed_of_label[labels[i]]
-    if s < 0:
-        out[i] = wp.float64(-1.0)
-        return
-    d = rest[i] - rest[s]
-    out[i] = wp.dot(d, d)
-
-
-@wp.kernel
 def _relabel(labels: wp.array(dtype=wp.int32), mapping: wp.array(dtype=wp.int32)):
     i = wp.tid()
     labels[i] = mapping[labels[i]]
@@ -197,11 +180,6 @@ def segment_sum(values, order, offsets, out, chunks: int | None = None):
 
 def split(dist_a, dist_b, new_label_of, labels):
     wp.launch(_split, dim=labels.shape[0], inputs=[dist_a, dist_b, new_label_of, labels], device=labels.device)
-
-
-def rest_distance(rest, labels, seed_of_label, out):
-    """Per vertex, squared rest-pose distance to its cluster's seed (-1 where the cluster has none)."""
-    wp.launch(_rest_distance, dim=rest.shape[0], inputs=[rest, labels, seed_of_label, out], device=rest.device)
 
 
 def relabel(labels, mapping):

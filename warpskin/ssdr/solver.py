@@ -69,7 +69,7 @@ class SSDRSolver:
         reseed_every: int = 0,
         bone_model: str = "rigid",
         idle_fraction: float = 0.1,
-        init_seeds: int = 3,
+        init_seeds: int = 2,
     ):
         anim = as_animation(anim).validate()
         self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
@@ -254,7 +254,7 @@ def decompose(
     momentum: float = 0.5,
     callback: ProgressCallback | None = None,
     bone_model: str = "rigid",
-    init_seeds: int = 3,
+    init_seeds: int = 2,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -295,10 +295,10 @@ def decompose(
         callback: called as ``callback(iteration, e_rms)`` after every round.
         bone_model: ``"rigid"``; ``"scaled"`` (also a per-axis scale, exact in UsdSkel)
             or ``"affine"`` (flex bones, not writable): see :mod:`warpskin.ssdr.bonemodels`.
-        init_seeds: clusterings tried (far-pair and patch splits, ``seed`` then
-            ``seed + 1``: :func:`~warpskin.ssdr.clustering.candidate_starts`); the one
-            whose first weight solve fits best starts the alternation. 1: the far-pair
-            clustering at ``seed`` alone (the cheapest start).
+        init_seeds: clusterings tried (far-pair split at ``seed``, rest-pose split at
+            ``seed``, far-pair at ``seed + 1``, ...: :func:`~warpskin.ssdr.clustering.candidate_starts`);
+            the one whose first weight solve fits best starts the alternation (each
+            costs one clustering). 1: the far-pair clustering at ``seed`` alone.
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
