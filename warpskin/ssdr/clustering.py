@@ -32,6 +32,29 @@ def cluster_bones(
 ):
     """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
 
+    The first clustering of :func:`cluster_states` (no merge-split moves); see there.
+
+    Returns:
+        (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
+    """
+    return cluster_states(data, bone_count, seed, rounds, fitter, subspace, screen_rank, subspace_fits, split)[0]
+
+
+def cluster_states(
+    data: DeviceAnimation,
+    bone_count: int,
+    seed: int = 0,
+    rounds: int = 10,
+    fitter: TransformFitter | None = None,
+    subspace: Subspace | None = None,
+    screen_rank: int = 12,
+    subspace_fits: bool = False,
+    split: str = "far",
+    merges: int = 0,
+    merge_fraction: float = 0.5,
+):
+    """Clusterings with every vertex on one of exactly ``bone_count`` bones.
+
     Starts from one cluster; at each level splits the clusters that explain
     their vertices worst (seeds: two far-apart vertices in trajectory space,
     the first chosen with a ``seed``-dependent jitter), then runs ``rounds``
@@ -45,7 +68,16 @@ def cluster_bones(
     ``split`` picks how a cluster is split: ``"far"`` as above (:func:`split_far`),
     ``"rest"`` in the rest pose around its worst vertex (:func:`split_rest`).
 
+    Then up to ``merges`` merge-split moves: the cluster whose vertices lose
+    least by moving to their next-best bones is emptied and the worst cluster
+    split in its place (with ``rounds`` k-means rounds), while that loss is below
+    ``merge_fraction`` of the worst cluster's error. Hierarchical splitting
+    leaves such clusters where two motions were cut apart early (a part split in
+    two that moves as one, tiny clusters beside a big one); few poses make them
+    common.
+
     Returns:
+        The clustering reached before any move, then after each move: a list of
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
     """
     if split not in SPLITS:
@@ -75,16 +107,41 @@ def cluster_bones(
             subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank
         )
 
+    alternative = wp.zeros(n, dtype=wp.int32, device=d)
+    states: list = []
+    merged = 0
     nb = 1
     drops = 0
     fit(nb)
     reassign(nb)
     for _level in range(4 * bone_count + 16):
         segments = build_segments(labels.reshape((n, 1)), ones, nb)
-        if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
-            return labels, transforms
         counts = np.diff(segments.offsets.numpy())
-        if (counts == 0).any() and drops < 3:
+        if nb == bone_count and (counts > 0).all():
+            states.append((wp.clone(labels), wp.clone(transforms)))
+            if merged >= merges or nb < 3:
+                return states
+            merged += 1
+            # Merge-split: empty the bone whose vertices lose least by going to their
+            # next-best bones; the empty-cluster path below drops it and splits the worst.
+            km.transform_gram(transforms, nb, out=gram_q, diagonal=True)
+            kss.bone_basis(subspace.basis, transforms, nb, out=basis)
+            kss.removal_costs(subspace.coeffs, data.rest, basis, gram_q, nb, labels, scratch[0], alternative,
+                              rank=screen_rank)  # fmt: skip
+            loss = wp.zeros(nb, dtype=wp.float64, device=d)
+            kc.segment_sum(scratch[0], segments.order, segments.offsets, loss)
+            cluster_err = wp.zeros(nb, dtype=wp.float64, device=d)
+            kc.segment_sum(errors, segments.order, segments.offsets, cluster_err)
+            loss_host, err_host = loss.numpy(), cluster_err.numpy()
+            gone, worst = int(np.argmin(loss_host)), int(np.argmax(err_host))
+            if gone == worst or loss_host[gone] >= merge_fraction * err_host[worst]:
+                return states
+            lab = labels.numpy()
+            moving = lab == gone
+            lab[moving] = alternative.numpy()[moving]
+            labels.assign(lab)
+            continue
+        if (counts == 0).any() and drops < 3 + merged:
             # Drop empty clusters; their slots are refilled by the next splits.
             drops += 1
             keep = np.flatnonzero(counts > 0)
@@ -109,6 +166,8 @@ def cluster_bones(
                 while head < donors.size and sizes[lab[donors[head]]] < 2:
                     head += 1
                 if head == donors.size:
+                    if states:  # a merge-split move that cannot be completed: keep what was reached
+                        return states
                     raise SolveError(f"cannot make {bone_count} distinct bones from {n} vertices")
                 i = donors[head]
                 head += 1
@@ -124,6 +183,8 @@ def cluster_bones(
         order = [int(c) for c in np.argsort(-err_host, kind="stable") if counts[c] >= 2 and int(c) not in unsplittable]
         chosen = order[: min(nb, bone_count - nb)]
         if not chosen:
+            if states:
+                return states
             raise SolveError(
                 f"cannot make {bone_count} distinct bones: only {nb} groups of vertices move differently"
             )
@@ -146,6 +207,8 @@ def cluster_bones(
             reassign(nb)
             labels, spare = spare, labels
         fit(nb)
+    if states:
+        return states
     raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
 
 
@@ -249,33 +312,39 @@ def best_clustering(
     *,
     seed: int = 0,
     candidates: int = 1,
+    merges: int = 2,
+    margin: float = 0.05,
     **options,
 ):
-    """Best of ``candidates`` clusterings (:func:`candidate_starts`) by ``score(labels, transforms)``, lowest wins.
+    """The clustering to start from: ``candidates`` runs (:func:`candidate_starts`) of
+    :func:`cluster_states` with up to ``merges`` merge-split moves each, judged by
+    ``score(labels, transforms)`` (lower is better: the first weight solve's error).
 
-    ``options`` go to :func:`cluster_bones`. Ties keep the earlier candidate, so the
-    answer is deterministic for a ``seed``; one candidate is :func:`cluster_bones` alone
-    (``score`` is not called). A candidate that cannot make ``bone_count`` bones is
-    skipped; the first such error is raised when none can.
+    The first run's first clustering (the plain far-pair one) is the incumbent;
+    another replaces it only when it scores more than ``margin`` lower (a fraction
+    of the squared error): the final fit does not follow the first solve's error
+    that closely, and gains of a few percent there are as likely to end worse as
+    better (dembones_bone at 30 bones: 4% lower, 5% worse at the end). Deterministic for a ``seed``.
+    ``options`` go to :func:`cluster_states`. A run that cannot make ``bone_count``
+    bones is skipped; the first such error is raised when none can.
 
     Returns:
-        (labels [N] int32, transforms [T, bone_count] mat44d, index of the winner in
-        :func:`candidate_starts`).
+        (labels [N] int32, transforms [T, bone_count] mat44d, index of the winning
+        run in :func:`candidate_starts`, index of its clustering in that run).
     """
-    starts = candidate_starts(seed, candidates)
-    if len(starts) == 1:
-        return (*cluster_bones(data, bone_count, seed=seed, **options), 0)
     best, failure = None, None
-    for k, (split, s) in enumerate(starts):
+    for k, (split, s) in enumerate(candidate_starts(seed, candidates)):
         try:
-            labels, transforms = cluster_bones(data, bone_count, seed=s, split=split, **options)
+            states = cluster_states(data, bone_count, seed=s, split=split, merges=merges, **options)
         except SolveError as error:
-            # A rule can fail where another does not (near one bone per vertex).
-            failure = failure or error
+            failure = failure or error  # a rule can fail where another does not (near one bone per vertex)
             continue
-        value = float(score(labels, transforms))
-        if best is None or value < best[0]:
-            best = (value, labels, transforms, k)
+        for m, (labels, transforms) in enumerate(states):
+            if best is None and len(states) == 1 and candidates == 1:
+                return labels, transforms, k, m  # nothing to compare
+            value = float(score(labels, transforms))
+            if best is None or value < (1.0 - margin) * best[0]:
+                best = (value, labels, transforms, k, m)
     if best is None:
         raise failure
-    return best[1], best[2], best[3]
+    return best[1:]

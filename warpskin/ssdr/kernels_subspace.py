@@ -124,6 +124,43 @@ def _reassign(
 
 
 @wp.kernel
+def _removal_costs(
+    offset: int,
+    coeffs: wp.array2d(dtype=wp.float32),
+    rest: wp.array(dtype=wp.vec3d),
+    bone_basis: wp.array2d(dtype=wp.vec4),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    bone_count: int,
+    rank: int,
+    labels: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float64),
+    alternative: wp.array(dtype=wp.int32),
+):
+    # What the vertex would lose if its bone went: the approximate error of the best
+    # other bone minus its own bone's (same screening measure as _reassign).
+    i = wp.tid() + offset
+    v = rest[i]
+    vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+    vh32 = wp.vec4(vh)
+    own = labels[i]
+    own_err = wp.float64(0.0)
+    best = int(-1)
+    best_err = wp.float64(0.0)
+    for b in range(bone_count):
+        acc = wp.vec4()
+        for k in range(rank):
+            acc += coeffs[i, k] * bone_basis[b, k]
+        e = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
+        if b == own:
+            own_err = e
+        elif best < 0 or e < best_err:
+            best = b
+            best_err = e
+    alternative[i] = best
+    cost[i] = wp.max(best_err - own_err, wp.float64(0.0))
+
+
+@wp.kernel
 def _subspace_moments(
     offset: int,
     coeffs: wp.array2d(dtype=wp.float32),
@@ -246,6 +283,17 @@ def reassign(
         _reassign,
         dim=rest.shape[0],
         inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, labels, traj_sq, out, errors],
+        device=rest.device,
+    )
+
+
+def removal_costs(coeffs, rest, bone_basis_, gram_q, bone_count: int, labels, cost, alternative, rank: int | None = None):
+    """Per vertex, the approximate error it gains if its own bone is removed, and the bone it would go to."""
+    rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
+    launch(
+        _removal_costs,
+        dim=rest.shape[0],
+        inputs=[coeffs, rest, bone_basis_, gram_q, bone_count, rank, labels, cost, alternative],
         device=rest.device,
     )
 

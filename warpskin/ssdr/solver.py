@@ -69,7 +69,7 @@ class SSDRSolver:
         reseed_every: int = 0,
         bone_model: str = "rigid",
         idle_fraction: float = 0.1,
-        init_seeds: int = 2,
+        init_seeds: int = 1,
     ):
         anim = as_animation(anim).validate()
         self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
@@ -126,7 +126,7 @@ class SSDRSolver:
             return self.weights.solve(transforms, screen=self.global_candidates > 0)
 
         with wp.ScopedDevice(self.device):
-            labels, self.transforms, self.init_winner = best_clustering(
+            labels, self.transforms, *self.init_winner = best_clustering(
                 self.data, self.bones, score, seed=seed, candidates=count, rounds=rounds, fitter=self.fitter,
                 subspace=self.subspace, screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
             )  # fmt: skip
@@ -254,7 +254,7 @@ def decompose(
     momentum: float = 0.5,
     callback: ProgressCallback | None = None,
     bone_model: str = "rigid",
-    init_seeds: int = 2,
+    init_seeds: int = 1,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
