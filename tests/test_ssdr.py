@@ -20,7 +20,7 @@ from warpskin.errors import InputError
 from warpskin.io import load_animation, write_usd
 from warpskin.io import validation_errors
 from warpskin.metrics import reconstruction_error
-from warpskin.ssdr.clustering import cluster_bones
+from warpskin.ssdr.clustering import best_clustering, candidate_starts, cluster_bones, cluster_states
 from warpskin.problem import upload
 from warpskin.ssdr import decompose
 
@@ -166,6 +166,65 @@ def test_cluster_bones_gives_exactly_b_nonempty_clusters(device, tube, bones):
     assert np.isfinite(transforms).all()
     np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-6)
     np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("split", ["far", "rest"])
+def test_every_clustering_of_a_run_has_exactly_b_nonempty_clusters(device, split):
+    # The merge-split moves empty a cluster and split another: each state must still have B.
+    anim, truth, _ = synthetic.creature(frames=4)
+    with wp.ScopedDevice(device):
+        data = upload(anim, device)
+        states = cluster_states(data, truth.bone_count, seed=0, split=split, merges=2)
+        first, _ = cluster_bones(data, truth.bone_count, seed=0, split=split)
+        first = first.numpy()
+    assert 1 <= len(states) <= 3
+    np.testing.assert_array_equal(states[0][0].numpy(), first)  # the plain clustering comes first
+    for labels, transforms in states:
+        np.testing.assert_array_equal(np.unique(labels.numpy()), np.arange(truth.bone_count))
+        assert np.isfinite(transforms.numpy()).all()
+
+
+def test_best_clustering_keeps_the_plain_start_unless_clearly_beaten(tube):
+    anim, _, _ = tube
+    data = upload(anim, wp.get_device("cpu"))
+    plain, _ = cluster_bones(data, 3, seed=0)
+    plain = plain.numpy()
+    for scores, winner in [([1.0, 0.97, 0.96], 0), ([1.0, 0.9, 0.5], 2), ([1.0, 0.9, 0.88], 1)]:
+        seen = []
+
+        def score(labels, transforms, scores=scores, seen=seen):
+            seen.append(labels.numpy())
+            return scores[len(seen) - 1]
+
+        labels, _, run, state = best_clustering(data, 3, score, seed=0, candidates=3, merges=0)
+        # Three runs of one clustering each (far, rest, far at seed + 1), scored in that order.
+        assert len(seen) == 3 and candidate_starts(0, 3) == [("far", 0), ("rest", 0), ("far", 1)]
+        assert (run, state) == (winner, 0)
+        np.testing.assert_array_equal(labels.numpy(), seen[winner])
+    np.testing.assert_array_equal(seen[0], plain)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_few_poses_rig_is_recovered_for_every_seed(seed):
+    # Four poses of the 14-bone creature: the plain hierarchical clustering ends in a
+    # local minimum at E_RMS ~0.2 for every seed; the merge-split moves recover the rig.
+    anim, truth, _ = synthetic.creature(frames=4)
+    result = decompose(anim, bones=truth.bone_count, iterations=30, seed=seed)
+    assert result.report.e_rms < 0.02
+    check_weights(result.skinning, truth.bone_count, 4)
+
+
+def test_more_init_seeds_are_deterministic_and_never_start_worse():
+    anim, truth, _ = synthetic.articulated(1200, 4, 8, seed=1)
+    runs = [decompose(anim, bones=8, iterations=6, seed=5, init_seeds=3) for _ in range(2)]
+    a, b = (r.skinning for r in runs)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    np.testing.assert_array_equal(a.transforms, b.transforms)
+    one = decompose(anim, bones=8, iterations=1, seed=5, init_seeds=1).report.e_rms
+    three = decompose(anim, bones=8, iterations=1, seed=5, init_seeds=3).report.e_rms
+    assert three <= one  # the first round is the score: more candidates can only lower it
+    with pytest.raises(InputError, match="`init_seeds`"):
+        decompose(anim, bones=8, init_seeds=0)
 
 
 def test_cluster_bones_on_the_true_count_separates_the_rigid_parts(tube):

@@ -53,6 +53,7 @@ class DecomposeJob:
         iterations: most solver rounds (default 30; 40 with ``skeleton``).
         tolerance: stop when a round lowers the squared error by less than this fraction.
         seed: seed of the initial clustering.
+        init_seeds: clustering runs tried for free bones (see :func:`warpskin.ssdr.decompose`).
         mesh: prim path(s) of the meshes to skin (a string or a sequence of them);
             default: every animated mesh of a USD stage, decomposed together.
         layer: write OUT as a small layer over IN (IN sublayered by a relative
@@ -85,6 +86,7 @@ class DecomposeJob:
     iterations: int | None = None
     tolerance: float = 1e-3
     seed: int = 0
+    init_seeds: int = 1
     mesh: str | tuple[str, ...] | None = None
     rest_frame: int | None = None
     fps: float = 24.0
@@ -252,7 +254,7 @@ def decompose_file(
         check_problem(anim, job.bones, job.max_influences)
         if job.scaled_bones:
             options["bone_model"] = "scaled"
-        result = decompose(anim, job.bones, **options)
+        result = decompose(anim, job.bones, init_seeds=job.init_seeds, **options)
     if job.correctives:
         from .ssdr.correctives import fit_correctives
 

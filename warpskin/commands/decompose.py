@@ -106,6 +106,14 @@ def register(sub) -> None:
     )
     d.add_argument("--seed", type=int, default=0, help="seed of the initial clustering (default 0)")
     d.add_argument(
+        "--init-seeds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="clustering runs to start from the best of (far-pair and rest-pose splits, then the next seed; "
+        "each costs one clustering; default 1)",
+    )
+    d.add_argument(
         "--mesh",
         nargs="+",
         action="extend",
@@ -132,7 +140,7 @@ def run(args) -> int:
         input=args.input[0] if len(args.input) == 1 else tuple(args.input), output=args.output, report=args.report, bones=args.bones, skeleton=args.skeleton,
         fixed_lengths=args.fixed_lengths,
         max_influences=args.max_influences, iterations=args.iterations, tolerance=args.tolerance, seed=args.seed,
-        mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device, layer=args.layer,
+        init_seeds=args.init_seeds, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device, layer=args.layer,
         skeleton_from=args.skeleton_from, weights_from=args.weights_from, add_bones=args.add_bones,
         lock_joints=tuple(args.lock_joints or ()), correctives=args.correctives, scaled_bones=args.scaled_bones,
         affine_bones=args.affine_bones,
