@@ -189,7 +189,7 @@ def test_best_clustering_keeps_the_plain_start_unless_clearly_beaten(tube):
     data = upload(anim, wp.get_device("cpu"))
     plain, _ = cluster_bones(data, 3, seed=0)
     plain = plain.numpy()
-    for scores, winner in [([1.0, 0.97, 0.96], 0), ([1.0, 0.9, 0.5], 2), ([1.0, 0.9, 0.88], 1)]:
+    for scores, winner in [([1.0, 0.92, 0.91], 0), ([1.0, 0.8, 0.4], 2), ([1.0, 0.85, 0.8], 1)]:  # 10% margin
         seen = []
 
         def score(labels, transforms, scores=scores, seen=seen):

@@ -313,7 +313,7 @@ def best_clustering(
     seed: int = 0,
     candidates: int = 1,
     merges: int = 2,
-    margin: float = 0.05,
+    margin: float = 0.10,
     **options,
 ):
     """The clustering to start from: ``candidates`` runs (:func:`candidate_starts`) of
@@ -323,8 +323,9 @@ def best_clustering(
     The first run's first clustering (the plain far-pair one) is the incumbent;
     another replaces it only when it scores more than ``margin`` lower (a fraction
     of the squared error): the final fit does not follow the first solve's error
-    that closely, and gains of a few percent there are as likely to end worse as
-    better (dembones_bone at 30 bones: 4% lower, 5% worse at the end). Deterministic for a ``seed``.
+    that closely, and gains below about 10% there are as likely to end worse as
+    better (on the benchmark sequences: 4% and 9% lower ended 5% and 2% worse,
+    8% lower 1% better; the gains kept were 15-60% lower). Deterministic for a ``seed``.
     ``options`` go to :func:`cluster_states`. A run that cannot make ``bone_count``
     bones is skipped; the first such error is raised when none can.
 
