@@ -227,6 +227,17 @@ def test_more_init_seeds_are_deterministic_and_never_start_worse():
         decompose(anim, bones=8, init_seeds=0)
 
 
+def test_no_merges_and_one_seed_start_from_the_plain_clustering():
+    from warpskin.ssdr import SSDRSolver
+
+    anim, truth, _ = synthetic.creature(frames=4)
+    solver = SSDRSolver(anim, truth.bone_count, init_seeds=1, init_merges=0)
+    solver.initialize(seed=2)
+    labels, transforms = cluster_bones(solver.data, truth.bone_count, seed=2, subspace=solver.subspace)
+    np.testing.assert_array_equal(solver.weights.indices.numpy()[:, 0], labels.numpy())
+    np.testing.assert_array_equal(solver.transforms.numpy(), transforms.numpy())
+
+
 def test_cluster_bones_on_the_true_count_separates_the_rigid_parts(tube):
     # Away from the joints the tube is rigid per bone: those vertices must share a cluster
     # with each other and with no vertex of another bone's rigid part.

@@ -47,7 +47,7 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank, swap_passes, momentum, init_seeds: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum, init_seeds, init_merges: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
     """
 
@@ -70,12 +70,13 @@ class SSDRSolver:
         bone_model: str = "rigid",
         idle_fraction: float = 0.1,
         init_seeds: int = 1,
+        init_merges: int = 2,
     ):
         anim = as_animation(anim).validate()
         self.reseed_every, self.idle_fraction = int(reseed_every), float(idle_fraction)
         if int(init_seeds) < 1:
             raise InputError(f"`init_seeds` must be at least 1, got {init_seeds}")
-        self.init_seeds = int(init_seeds)
+        self.init_seeds, self.init_merges = int(init_seeds), max(int(init_merges), 0)
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -127,7 +128,8 @@ class SSDRSolver:
 
         with wp.ScopedDevice(self.device):
             labels, self.transforms, *self.init_winner = best_clustering(
-                self.data, self.bones, score, seed=seed, candidates=count, rounds=rounds, fitter=self.fitter,
+                self.data, self.bones, score, seed=seed, candidates=count, merges=self.init_merges, rounds=rounds,
+                fitter=self.fitter,
                 subspace=self.subspace, screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
             )  # fmt: skip
             self.weights.start_from_labels(labels)
@@ -255,6 +257,7 @@ def decompose(
     callback: ProgressCallback | None = None,
     bone_model: str = "rigid",
     init_seeds: int = 1,
+    init_merges: int = 2,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -298,7 +301,10 @@ def decompose(
         init_seeds: clusterings tried (far-pair split at ``seed``, rest-pose split at
             ``seed``, far-pair at ``seed + 1``, ...: :func:`~warpskin.ssdr.clustering.candidate_starts`);
             the one whose first weight solve fits best starts the alternation (each
-            costs one clustering). 1: the far-pair clustering at ``seed`` alone.
+            costs one clustering). 1: the far-pair run at ``seed`` alone.
+        init_merges: merge-split moves after each run's hierarchical splits (each
+            state reached is a candidate; about +25% of the clustering's time each).
+            0 with ``init_seeds=1``: the plain far-pair clustering, as before these options.
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
@@ -310,6 +316,7 @@ def decompose(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
         swap_passes=swap_passes, momentum=momentum, bone_model=bone_model, init_seeds=init_seeds,
+        init_merges=init_merges,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
