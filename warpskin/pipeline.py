@@ -136,9 +136,9 @@ class DecomposeJob:
         """The options that decide the result (what a batch fingerprint records)."""
         skip = {"input", "output", "report", "device", "layer"}
         options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
-        # The rig options only when used: fingerprints of jobs without a rig stay as they were.
+        # The rig options (and init_seeds) only when used: fingerprints of jobs without them stay as they were.
         for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ()),
-                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False)):
+                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False), ("init_seeds", 1)):
             if options[name] == unset:
                 del options[name]
         return options
