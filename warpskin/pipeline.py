@@ -53,6 +53,7 @@ class DecomposeJob:
         iterations: most solver rounds (default 30; 40 with ``skeleton``).
         tolerance: stop when a round lowers the squared error by less than this fraction.
         seed: seed of the initial clustering.
+        init_seeds: clustering runs tried for free bones (see :func:`warpskin.ssdr.decompose`).
         mesh: prim path(s) of the meshes to skin (a string or a sequence of them);
             default: every animated mesh of a USD stage, decomposed together.
         layer: write OUT as a small layer over IN (IN sublayered by a relative
@@ -89,6 +90,7 @@ class DecomposeJob:
     iterations: int | None = None
     tolerance: float = 1e-3
     seed: int = 0
+    init_seeds: int = 1
     mesh: str | tuple[str, ...] | None = None
     rest_frame: int | None = None
     fps: float = 24.0
@@ -142,9 +144,9 @@ class DecomposeJob:
         """The options that decide the result (what a batch fingerprint records)."""
         skip = {"input", "output", "report", "device", "layer", "rigid_skeletons"}
         options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
-        # The rig options only when used: fingerprints of jobs without a rig stay as they were.
+        # The rig options (and init_seeds) only when used: fingerprints of jobs without them stay as they were.
         for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ()),
-                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False)):
+                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False), ("init_seeds", 1)):
             if options[name] == unset:
                 del options[name]
         return options
@@ -265,7 +267,7 @@ def decompose_file(
         check_problem(anim, job.bones, job.max_influences)
         if job.scaled_bones:
             options["bone_model"] = "scaled"
-        result = decompose(anim, job.bones, **options)
+        result = decompose(anim, job.bones, init_seeds=job.init_seeds, **options)
     if job.correctives:
         from .ssdr.correctives import fit_correctives
 

@@ -28,8 +28,32 @@ def cluster_bones(
     subspace: Subspace | None = None,
     screen_rank: int = 12,
     subspace_fits: bool = False,
+    split: str = "far",
 ):
     """Clustering initialisation: every vertex on one of exactly ``bone_count`` bones.
+
+    The first clustering of :func:`cluster_states` (no merge-split moves); see there.
+
+    Returns:
+        (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
+    """
+    return cluster_states(data, bone_count, seed, rounds, fitter, subspace, screen_rank, subspace_fits, split)[0]
+
+
+def cluster_states(
+    data: DeviceAnimation,
+    bone_count: int,
+    seed: int = 0,
+    rounds: int = 10,
+    fitter: TransformFitter | None = None,
+    subspace: Subspace | None = None,
+    screen_rank: int = 12,
+    subspace_fits: bool = False,
+    split: str = "far",
+    merges: int = 0,
+    merge_fraction: float = 0.5,
+):
+    """Clusterings with every vertex on one of exactly ``bone_count`` bones.
 
     Starts from one cluster; at each level splits the clusters that explain
     their vertices worst (seeds: two far-apart vertices in trajectory space,
@@ -41,10 +65,23 @@ def cluster_bones(
     (a coarse ranking is enough to assign clusters, and it is the costly step).
     ``subspace_fits`` also fits the clusters' motions to the subspace-projected
     frames (O(N r) per fit instead of O(N T): for long sequences).
+    ``split`` picks how a cluster is split: ``"far"`` as above (:func:`split_far`),
+    ``"rest"`` in the rest pose around its worst vertex (:func:`split_rest`).
+
+    Then up to ``merges`` merge-split moves: the cluster whose vertices lose
+    least by moving to their next-best bones is emptied and the worst cluster
+    split in its place (with ``rounds`` k-means rounds), while that loss is below
+    ``merge_fraction`` of the worst cluster's error. Hierarchical splitting
+    leaves such clusters where two motions were cut apart early (a part split in
+    two that moves as one, tiny clusters beside a big one); few poses make them
+    common.
 
     Returns:
+        The clustering reached before any move, then after each move: a list of
         (labels [N] int32 on the device, transforms [T, bone_count] mat44d).
     """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     d = data.device
     n = data.vertex_count
     fitter = fitter or TransformFitter(data, bone_count)
@@ -70,16 +107,41 @@ def cluster_bones(
             subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank
         )
 
+    alternative = wp.zeros(n, dtype=wp.int32, device=d)
+    states: list = []
+    merged = 0
     nb = 1
     drops = 0
     fit(nb)
     reassign(nb)
     for _level in range(4 * bone_count + 16):
         segments = build_segments(labels.reshape((n, 1)), ones, nb)
-        if nb == bone_count and (np.diff(segments.offsets.numpy()) > 0).all():
-            return labels, transforms
         counts = np.diff(segments.offsets.numpy())
-        if (counts == 0).any() and drops < 3:
+        if nb == bone_count and (counts > 0).all():
+            states.append((wp.clone(labels), wp.clone(transforms)))
+            if merged >= merges or nb < 3:
+                return states
+            merged += 1
+            # Merge-split: empty the bone whose vertices lose least by going to their
+            # next-best bones; the empty-cluster path below drops it and splits the worst.
+            km.transform_gram(transforms, nb, out=gram_q, diagonal=True)
+            kss.bone_basis(subspace.basis, transforms, nb, out=basis)
+            kss.removal_costs(subspace.coeffs, data.rest, basis, gram_q, nb, labels, scratch[0], alternative,
+                              rank=screen_rank)  # fmt: skip
+            loss = wp.zeros(nb, dtype=wp.float64, device=d)
+            kc.segment_sum(scratch[0], segments.order, segments.offsets, loss)
+            cluster_err = wp.zeros(nb, dtype=wp.float64, device=d)
+            kc.segment_sum(errors, segments.order, segments.offsets, cluster_err)
+            loss_host, err_host = loss.numpy(), cluster_err.numpy()
+            gone, worst = int(np.argmin(loss_host)), int(np.argmax(err_host))
+            if gone == worst or loss_host[gone] >= merge_fraction * err_host[worst]:
+                return states
+            lab = labels.numpy()
+            moving = lab == gone
+            lab[moving] = alternative.numpy()[moving]
+            labels.assign(lab)
+            continue
+        if (counts == 0).any() and drops < 3 + merged:
             # Drop empty clusters; their slots are refilled by the next splits.
             drops += 1
             keep = np.flatnonzero(counts > 0)
@@ -104,6 +166,8 @@ def cluster_bones(
                 while head < donors.size and sizes[lab[donors[head]]] < 2:
                     head += 1
                 if head == donors.size:
+                    if states:  # a merge-split move that cannot be completed: keep what was reached
+                        return states
                     raise SolveError(f"cannot make {bone_count} distinct bones from {n} vertices")
                 i = donors[head]
                 head += 1
@@ -119,6 +183,8 @@ def cluster_bones(
         order = [int(c) for c in np.argsort(-err_host, kind="stable") if counts[c] >= 2 and int(c) not in unsplittable]
         chosen = order[: min(nb, bone_count - nb)]
         if not chosen:
+            if states:
+                return states
             raise SolveError(
                 f"cannot make {bone_count} distinct bones: only {nb} groups of vertices move differently"
             )
@@ -128,40 +194,158 @@ def cluster_bones(
         seeds = wp.zeros(nb, dtype=wp.int32, device=d)
         kc.jittered(errors, seed + 7919 * nb, scratch[0])
         kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
-        # Two passes of "farthest from" approximate the cluster's farthest pair.
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
-        seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seed_a)
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
-        seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
-        kc.segment_argmax(scratch[1], segments.order, segments.offsets, active_d, seed_b)
-        kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
-        new_label_of = np.full(nb, -1, np.int32)
-        a_host, b_host = seed_a.numpy(), seed_b.numpy()
-        dist_a = scratch[1].numpy()
-        full = transforms.numpy()
-        made = 0
-        for c in chosen:
-            if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
-                unsplittable.add(c)
-                continue
-            new_label_of[c] = nb + made
-            full[:, nb + made] = full[:, c]
-            made += 1
+        if split == "rest":
+            made = split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittable)
+        else:
+            made = split_far(data, subspace, labels, segments, seeds, active_d, chosen, nb, transforms, unsplittable,
+                             scratch)  # fmt: skip
         if made == 0:
             continue
-        transforms.assign(full)
-        kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
-        # The seed itself always starts the new cluster (ties keep the others home).
-        lab = labels.numpy()
-        for c in chosen:
-            if new_label_of[c] >= 0:
-                lab[b_host[c]] = new_label_of[c]
-        labels.assign(lab)
         nb += made
         for _ in range(rounds):
             fit(nb)
             reassign(nb)
             labels, spare = spare, labels
         fit(nb)
+    if states:
+        return states
     raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
+
+
+def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, transforms, unsplittable, scratch) -> int:
+    """Split each chosen cluster between its two far-apart vertices in trajectory space; returns how many.
+
+    The new clusters take labels ``nb, nb + 1, ...`` and start from their parent's motion.
+    """
+    d = data.device
+    # Two passes of "farthest from" approximate the cluster's farthest pair.
+    kss.seed_distance(subspace.coeffs, data.rest, labels, seeds, scratch[0])
+    seed_a = wp.zeros(nb, dtype=wp.int32, device=d)
+    kc.segment_argmax(scratch[0], segments.order, segments.offsets, active, seed_a)
+    kss.seed_distance(subspace.coeffs, data.rest, labels, seed_a, scratch[1])
+    seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
+    kc.segment_argmax(scratch[1], segments.order, segments.offsets, active, seed_b)
+    kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
+    new_label_of = np.full(nb, -1, np.int32)
+    a_host, b_host = seed_a.numpy(), seed_b.numpy()
+    dist_a = scratch[1].numpy()
+    full = transforms.numpy()
+    made = 0
+    for c in chosen:
+        if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
+            unsplittable.add(c)
+            continue
+        new_label_of[c] = nb + made
+        full[:, nb + made] = full[:, c]
+        made += 1
+    if made == 0:
+        return 0
+    transforms.assign(full)
+    kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
+    # The seed itself always starts the new cluster (ties keep the others home).
+    lab = labels.numpy()
+    for c in chosen:
+        if new_label_of[c] >= 0:
+            lab[b_host[c]] = new_label_of[c]
+    labels.assign(lab)
+    return made
+
+
+def split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittable) -> int:
+    """Split each chosen cluster in the rest pose; returns how many.
+
+    The vertices nearer (rest pose) the cluster's worst-explained vertex than its
+    centroid start the new cluster: a piece of the mesh at the
+    cluster's worst end, whatever the trajectories look like. The next fits and
+    reassignments then give its motion to every vertex (near or far) it predicts best.
+    """
+    rest = data.rest.numpy()
+    order, offsets = segments.order.numpy(), segments.offsets.numpy()
+    seed_host = seeds.numpy()
+    lab = labels.numpy()
+    full = transforms.numpy()
+    made = 0
+    for c in chosen:
+        members = order[offsets[c] : offsets[c + 1]]
+        p = rest[members]
+        to_seed = ((p - rest[seed_host[c]]) ** 2).sum(axis=1)
+        to_centre = ((p - p.mean(axis=0)) ** 2).sum(axis=1)
+        go = to_seed < to_centre
+        if not go.any() or go.all():
+            unsplittable.add(c)
+            continue
+        lab[members[go]] = nb + made
+        full[:, nb + made] = full[:, c]
+        made += 1
+    if made:
+        labels.assign(lab)
+        transforms.assign(full)
+    return made
+
+
+#: The split rules the candidates of :func:`best_clustering` alternate between.
+SPLITS = ("far", "rest")
+
+
+def candidate_starts(seed: int, count: int) -> list[tuple[str, int]]:
+    """The ``count`` (split, seed) pairs :func:`best_clustering` tries, the plain one first.
+
+    Far-pair splits at ``seed``, rest-pose splits at ``seed``, far-pair splits at
+    ``seed + 1``, then both rules for each following seed. The far-pair rule is the
+    better start on most long sequences; the rest-pose rule on few poses (with a
+    short trajectory, far-apart vertices in trajectory space are often just far
+    apart on the mesh, and the motion cannot tell the parts apart yet) and where a
+    far-pair split is unlucky; the seed's jitter matters at many bones.
+    """
+    starts = [("far", seed), ("rest", seed)]
+    k = 1
+    while len(starts) < count:
+        starts += [("far", seed + k), ("rest", seed + k)]
+        k += 1
+    return starts[: max(int(count), 1)]
+
+
+def best_clustering(
+    data: DeviceAnimation,
+    bone_count: int,
+    score,
+    *,
+    seed: int = 0,
+    candidates: int = 1,
+    merges: int = 2,
+    margin: float = 0.10,
+    **options,
+):
+    """The clustering to start from: ``candidates`` runs (:func:`candidate_starts`) of
+    :func:`cluster_states` with up to ``merges`` merge-split moves each, judged by
+    ``score(labels, transforms)`` (lower is better: the first weight solve's error).
+
+    The first run's first clustering (the plain far-pair one) is the incumbent;
+    another replaces it only when it scores more than ``margin`` lower (a fraction
+    of the squared error): the final fit does not follow the first solve's error
+    that closely, and gains below about 10% there are as likely to end worse as
+    better (on the benchmark sequences: 4% and 9% lower ended 5% and 2% worse,
+    8% lower 1% better; the gains kept were 15-60% lower). Deterministic for a ``seed``.
+    ``options`` go to :func:`cluster_states`. A run that cannot make ``bone_count``
+    bones is skipped; the first such error is raised when none can.
+
+    Returns:
+        (labels [N] int32, transforms [T, bone_count] mat44d, index of the winning
+        run in :func:`candidate_starts`, index of its clustering in that run).
+    """
+    best, failure = None, None
+    for k, (split, s) in enumerate(candidate_starts(seed, candidates)):
+        try:
+            states = cluster_states(data, bone_count, seed=s, split=split, merges=merges, **options)
+        except SolveError as error:
+            failure = failure or error  # a rule can fail where another does not (near one bone per vertex)
+            continue
+        for m, (labels, transforms) in enumerate(states):
+            if best is None and len(states) == 1 and candidates == 1:
+                return labels, transforms, k, m  # nothing to compare
+            value = float(score(labels, transforms))
+            if best is None or value < (1.0 - margin) * best[0]:
+                best = (value, labels, transforms, k, m)
+    if best is None:
+        raise failure
+    return best[1:]

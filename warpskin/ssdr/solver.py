@@ -23,7 +23,7 @@ from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, to_world, upload
 from ..report import Report
 from .bonemodels import BONE_MODELS, BoneModelFitter
-from .clustering import cluster_bones
+from .clustering import best_clustering
 from .rebalance import apply_moves, plan_moves
 from .memory import check_decompose_memory
 from .rounds import RoundRunner
@@ -48,7 +48,8 @@ class SSDRSolver:
         max_influences: K, the most bones per vertex.
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
-            screen_rank, swap_passes, momentum, reseed_every, reseed_fraction: as in :func:`decompose`.
+            screen_rank, swap_passes, momentum, reseed_every, reseed_fraction, init_seeds,
+            init_merges: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
         graphs: run the rounds as replayed CUDA graphs (see :mod:`warpskin.ssdr.rounds`;
             default: ``WARPSKIN_GRAPHS`` if set, else on CUDA). Same results either way.
@@ -77,12 +78,17 @@ class SSDRSolver:
         reseed_idle: float = 0.5,
         bone_model: str = "rigid",
         graphs: bool | None = None,
+        init_seeds: int = 1,
+        init_merges: int = 2,
     ):
         anim = as_animation(anim).validate()
         # Moves start bones rigid: for rigid bones only (scaled/affine fitters keep per-bone state).
         self.reseed_every = int(reseed_every) if bone_model == "rigid" else 0
         self.reseed_fraction, self.reseed_trial, self.reseed_idle = float(reseed_fraction), int(reseed_trial), float(reseed_idle)
         self.graphs = graphs
+        if int(init_seeds) < 1:
+            raise InputError(f"`init_seeds` must be at least 1, got {init_seeds}")
+        self.init_seeds, self.init_merges = int(init_seeds), max(int(init_merges), 0)
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -118,13 +124,25 @@ class SSDRSolver:
         self.history: list[float] = []
         self.history_seconds: list[float] = []
 
-    def initialize(self, *, seed: int = 0, rounds: int = 10) -> None:
-        """Clustering: every vertex on one of exactly B bones, their motions fitted."""
+    def initialize(self, *, seed: int = 0, rounds: int = 10, init_seeds: int | None = None) -> None:
+        """Clustering: every vertex on one of exactly B bones, their motions fitted.
+
+        ``init_seeds`` (default: the solver's) clusterings are made and the one whose
+        first weight solve fits best is kept (see :func:`~warpskin.ssdr.clustering.best_clustering`).
+        """
         mark = time.perf_counter()
+        count = self.init_seeds if init_seeds is None else int(init_seeds)
+
+        def score(labels, transforms) -> float:
+            # The alternation's own first step: K-sparse weights for these bones.
+            self.weights.start_from_labels(labels)
+            return self.weights.solve(transforms, screen=self.global_candidates > 0)
+
         with wp.ScopedDevice(self.device):
-            labels, self.transforms = cluster_bones(
-                self.data, self.bones, seed=seed, rounds=rounds, fitter=self.fitter, subspace=self.subspace,
-                screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
+            labels, self.transforms, *self.init_winner = best_clustering(
+                self.data, self.bones, score, seed=seed, candidates=count, merges=self.init_merges, rounds=rounds,
+                fitter=self.fitter,
+                subspace=self.subspace, screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
             )  # fmt: skip
             self.weights.start_from_labels(labels)
             if self.bone_model != "rigid":
@@ -331,6 +349,8 @@ def decompose(
     bone_model: str = "rigid",
     reseed_every: int = 5,
     reseed_fraction: float = 0.2,
+    init_seeds: int = 1,
+    init_merges: int = 2,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -378,6 +398,13 @@ def decompose(
             vertices' error fell faster than the plain alternation's pace, else
             undone (the interval then doubles). 0: off.
         reseed_fraction: the most bones moved at a time, as a fraction of B.
+        init_seeds: clusterings tried (far-pair split at ``seed``, rest-pose split at
+            ``seed``, far-pair at ``seed + 1``, ...: :func:`~warpskin.ssdr.clustering.candidate_starts`);
+            the one whose first weight solve fits best starts the alternation (each
+            costs one clustering). 1: the far-pair run at ``seed`` alone.
+        init_merges: merge-split moves after each run's hierarchical splits (each
+            state reached is a candidate; about +25% of the clustering's time each).
+            0 with ``init_seeds=1``: the plain far-pair clustering, as before these options.
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
@@ -389,7 +416,7 @@ def decompose(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
         swap_passes=swap_passes, momentum=momentum, bone_model=bone_model, reseed_every=reseed_every,
-        reseed_fraction=reseed_fraction,
+        reseed_fraction=reseed_fraction, init_seeds=init_seeds, init_merges=init_merges,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
