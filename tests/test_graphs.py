@@ -185,7 +185,9 @@ def test_a_capture_allocates_nothing_and_reads_nothing_back(device, monkeypatch)
 
 def test_graphs_switch(device, monkeypatch):
     monkeypatch.delenv("WARPSKIN_GRAPHS", raising=False)
-    assert graphs_wanted(device) == (wp.get_device(device).is_cuda and wp.is_mempool_enabled(device))
+    assert graphs_wanted(device) is False  # opt-in until checked on a GPU
+    monkeypatch.setenv("WARPSKIN_GRAPHS", "1")
+    assert graphs_wanted(device) == (not wp.get_device(device).is_cuda or wp.is_mempool_enabled(device))
     assert graphs_wanted(device, False) is False
     monkeypatch.setenv("WARPSKIN_GRAPHS", "0")
     assert graphs_wanted(device) is False

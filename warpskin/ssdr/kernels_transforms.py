@@ -281,13 +281,14 @@ def use_levels(device, schedule: str | None = None) -> bool:
     """Whether the transform update runs over (frame, bone) pairs by levels.
 
     ``schedule``: ``"levels"``, ``"frames"`` (one thread a frame), or None: the
-    ``WARPSKIN_TRANSFORM_SCHEDULE`` variable if set, else levels on CUDA (48 frames
-    are 48 threads there) and frames on the CPU (whose cores the frames already fill).
+    ``WARPSKIN_TRANSFORM_SCHEDULE`` variable if set, else frames. Levels are meant
+    for CUDA (48 frames are 48 threads there; the CPU's cores the frames already
+    fill) and are off by default until a GPU run has checked them there.
     """
     if schedule is None:
         schedule = os.environ.get("WARPSKIN_TRANSFORM_SCHEDULE") or None
     if schedule is None:
-        return wp.get_device(device).is_cuda
+        return False
     if schedule not in ("levels", "frames"):
         raise ValueError(f"schedule must be 'levels' or 'frames', got {schedule!r}")
     return schedule == "levels"

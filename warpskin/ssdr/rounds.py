@@ -34,12 +34,16 @@ from .steps import TransformFitter, WeightStep
 
 def graphs_wanted(device, graphs: bool | None = None) -> bool:
     """Whether rounds run as graphs: ``graphs`` if given, else ``WARPSKIN_GRAPHS``
-    (``0``/``1``) if set, else on CUDA. CUDA graphs also need the device's memory
-    pool (the sum and sort of a round take their temporary memory from it)."""
+    (``0``/``1``) if set, else off. CUDA graphs also need the device's memory
+    pool (the sum and sort of a round take their temporary memory from it).
+
+    Off by default until a run on a GPU has checked them: they are bit for bit
+    the eager rounds on the CPU (``tests/test_graphs.py``), but have not yet run
+    on CUDA (``benchmarks/graphs.py --device cuda:0`` checks and times both)."""
     device = wp.get_device(device)
     if graphs is None:
         env = os.environ.get("WARPSKIN_GRAPHS", "").strip().lower()
-        graphs = env not in ("0", "false", "off", "no") if env else device.is_cuda
+        graphs = env not in ("0", "false", "off", "no") if env else False
     if graphs and device.is_cuda and not wp.is_mempool_enabled(device):
         return False
     return bool(graphs)

@@ -52,7 +52,7 @@ class SSDRSolver:
             init_merges: as in :func:`decompose`.
         momentum_max: the largest extrapolation fraction.
         graphs: run the rounds as replayed CUDA graphs (see :mod:`warpskin.ssdr.rounds`;
-            default: ``WARPSKIN_GRAPHS`` if set, else on CUDA). Same results either way.
+            default: ``WARPSKIN_GRAPHS`` if set, else off until checked on a GPU). Same results either way.
         reseed_trial: rounds a split/merge move runs before it is judged.
         reseed_idle: only bones under this fraction of the mean weight mass are moved.
     """
