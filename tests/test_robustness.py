@@ -903,12 +903,10 @@ def test_awkward_meshes_decompose_to_finite_valid_rigs(tmp_path, capfd, name):
     assert 1000 * rms / diag < max(2 * e_rms, 1e-2)
 
 
-@pytest.mark.xfail(strict=True, reason="clustering local minimum: clusters form per part, not per bone")
 def test_disconnected_parts_sharing_bones_are_recovered():
     # Two copies of the tube 30 units apart, both moved by the same 4 bones (exact LBS).
-    # With 4 bones decompose ends at E_RMS ~3.25 for every seed (8 bones: ~1e-4): the
-    # clustering's farthest-pair seeds split the parts first and never recovers. Valid
-    # and finite, but a poor fit; a solver-quality issue, not a robustness one.
+    # Far-pair splits in trajectory space cut the copies apart first (E_RMS ~3.23 for every
+    # seed); the patch-split candidate a mesh of several parts adds fits bones across both.
     anim, truth = _tube()
     result = ssdr.decompose(_two_parts(anim, truth, truth.transforms), bones=4, max_influences=2, iterations=30)
     assert result.report.e_rms < 0.1

@@ -20,7 +20,7 @@ from warpskin.errors import InputError
 from warpskin.io import load_animation, write_usd
 from warpskin.io import validation_errors
 from warpskin.metrics import reconstruction_error
-from warpskin.ssdr.clustering import best_clustering, candidate_starts, cluster_bones, cluster_states
+from warpskin.ssdr.clustering import best_clustering, candidate_starts, cluster_bones, cluster_states, several_parts
 from warpskin.problem import upload
 from warpskin.ssdr import decompose
 
@@ -199,6 +199,7 @@ def test_best_clustering_keeps_the_plain_start_unless_clearly_beaten(tube):
         labels, _, run, state = best_clustering(data, 3, score, seed=0, candidates=3, merges=0)
         # Three runs of one clustering each (far, rest, far at seed + 1), scored in that order.
         assert len(seen) == 3 and candidate_starts(0, 3) == [("far", 0), ("rest", 0), ("far", 1)]
+        assert candidate_starts(0, 1, parts=True) == [("far", 0), ("patch", 0)]
         assert (run, state) == (winner, 0)
         np.testing.assert_array_equal(labels.numpy(), seen[winner])
     np.testing.assert_array_equal(seen[0], plain)
@@ -232,6 +233,10 @@ def test_no_merges_and_one_seed_start_from_the_plain_clustering():
 
     anim, truth, _ = synthetic.creature(frames=4)
     solver = SSDRSolver(anim, truth.bone_count, init_seeds=1, init_merges=0)
+    if several_parts(solver.data):  # a mesh of parts also tries patch splits (test_robustness)
+        anim = dataclasses.replace(anim, face_counts=np.zeros(0, np.int32), face_indices=np.zeros(0, np.int32))
+        solver = SSDRSolver(anim, truth.bone_count, init_seeds=1, init_merges=0)
+    assert not several_parts(solver.data)
     solver.initialize(seed=2)
     labels, transforms = cluster_bones(solver.data, truth.bone_count, seed=2, subspace=solver.subspace)
     np.testing.assert_array_equal(solver.weights.indices.numpy()[:, 0], labels.numpy())

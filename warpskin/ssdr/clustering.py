@@ -66,7 +66,9 @@ def cluster_states(
     ``subspace_fits`` also fits the clusters' motions to the subspace-projected
     frames (O(N r) per fit instead of O(N T): for long sequences).
     ``split`` picks how a cluster is split: ``"far"`` as above (:func:`split_far`),
-    ``"rest"`` in the rest pose around its worst vertex (:func:`split_rest`).
+    ``"rest"`` in the rest pose around its worst vertex (:func:`split_rest`),
+    ``"patch"`` by the motions of rest-pose patches around the far pair
+    (:func:`split_far` with ``patches``).
 
     Then up to ``merges`` merge-split moves: the cluster whose vertices lose
     least by moving to their next-best bones is emptied and the worst cluster
@@ -194,14 +196,22 @@ def cluster_states(
         seeds = wp.zeros(nb, dtype=wp.int32, device=d)
         kc.jittered(errors, seed + 7919 * nb, scratch[0])
         kc.segment_argmax(scratch[0], segments.order, segments.offsets, active_d, seeds)
+        mask = None
         if split == "rest":
             made = split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittable)
         else:
             made = split_far(data, subspace, labels, segments, seeds, active_d, chosen, nb, transforms, unsplittable,
-                             scratch)  # fmt: skip
+                             scratch, patches=split == "patch")  # fmt: skip
+            if split == "patch" and made:
+                made, mask = made
         if made == 0:
             continue
         nb += made
+        if mask is not None:
+            fitter.fit(labels.reshape((n, 1)), mask, nb, transforms, sweeps=1,
+                       subspace=subspace if subspace_fits else None)  # fmt: skip
+            reassign(nb)
+            labels, spare = spare, labels
         for _ in range(rounds):
             fit(nb)
             reassign(nb)
@@ -212,10 +222,13 @@ def cluster_states(
     raise SolveError(f"the clustering could not settle on {bone_count} distinct bones (reached {nb})")
 
 
-def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, transforms, unsplittable, scratch) -> int:
+def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, transforms, unsplittable, scratch,
+              patches: bool = False):
     """Split each chosen cluster between its two far-apart vertices in trajectory space; returns how many.
 
     The new clusters take labels ``nb, nb + 1, ...`` and start from their parent's motion.
+    With ``patches``, returns (how many, fit weights [N, 1]): the next fit uses only the
+    rest-pose patches around the two seeds of each split cluster.
     """
     d = data.device
     # Two passes of "farthest from" approximate the cluster's farthest pair.
@@ -248,7 +261,32 @@ def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, trans
         if new_label_of[c] >= 0:
             lab[b_host[c]] = new_label_of[c]
     labels.assign(lab)
-    return made
+    if not patches:
+        return made
+    # Motion hypotheses: the rest-pose patches around the two seeds alone fit the
+    # two motions (weight 0 for the rest of the cluster); the reassignment then
+    # gives each motion every vertex it predicts best, in any cluster or part.
+    rest = data.rest.numpy()
+    order, offsets = segments.order.numpy(), segments.offsets.numpy()
+    mask = np.ones(rest.shape[0])
+    for c in chosen:
+        if new_label_of[c] < 0:
+            continue
+        members = order[offsets[c] : offsets[c + 1]]
+        m = max(min(members.size // 2, PATCH_MIN), members.size // PATCH_DIV)
+        mask[members] = 0.0
+        for seed, label in ((a_host[c], c), (b_host[c], new_label_of[c])):
+            near = members[np.argpartition(((rest[members] - rest[seed]) ** 2).sum(axis=1), m - 1)[:m]]
+            lab[near] = label
+            mask[near] = 1.0
+    labels.assign(lab)
+    return made, wp.array(mask.reshape(-1, 1), dtype=wp.float64, device=d)
+
+
+#: A patch (motion hypothesis) is the ``max(PATCH_MIN, size // PATCH_DIV)`` rest-pose nearest members of a seed.
+PATCH_MIN, PATCH_DIV = 8, 8
+#: Parts smaller than this fraction of the vertices (buttons, stray vertices) add no patch candidate.
+PART_FRACTION = 0.05
 
 
 def split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittable) -> int:
@@ -284,10 +322,10 @@ def split_rest(data, labels, segments, seeds, chosen, nb, transforms, unsplittab
 
 
 #: The split rules the candidates of :func:`best_clustering` alternate between.
-SPLITS = ("far", "rest")
+SPLITS = ("far", "rest", "patch")
 
 
-def candidate_starts(seed: int, count: int) -> list[tuple[str, int]]:
+def candidate_starts(seed: int, count: int, parts: bool = False) -> list[tuple[str, int]]:
     """The ``count`` (split, seed) pairs :func:`best_clustering` tries, the plain one first.
 
     Far-pair splits at ``seed``, rest-pose splits at ``seed``, far-pair splits at
@@ -296,13 +334,32 @@ def candidate_starts(seed: int, count: int) -> list[tuple[str, int]]:
     short trajectory, far-apart vertices in trajectory space are often just far
     apart on the mesh, and the motion cannot tell the parts apart yet) and where a
     far-pair split is unlucky; the seed's jitter matters at many bones.
+
+    ``parts`` (a mesh of several sizeable disconnected parts) adds patch splits at
+    ``seed`` second, beyond the ``count``: a trajectory holds its vertex's position,
+    so parts far apart are far apart in trajectory space even where the same bones
+    move them, and far-pair splits cut part from part first, never to recover
+    (:func:`split_far` with ``patches``: motions from rest-pose patches, which
+    reach every part they fit).
     """
     starts = [("far", seed), ("rest", seed)]
     k = 1
     while len(starts) < count:
         starts += [("far", seed + k), ("rest", seed + k)]
         k += 1
-    return starts[: max(int(count), 1)]
+    starts = starts[: max(int(count), 1)]
+    if parts:
+        starts.insert(1, ("patch", seed))
+    return starts
+
+
+def several_parts(data: DeviceAnimation) -> bool:
+    """Whether the mesh has two or more disconnected parts of at least ``PART_FRACTION`` of its vertices."""
+    n = data.vertex_count
+    if n < 2 * PATCH_MIN or data.adj.shape[0] < 2:
+        return False
+    sizes = np.bincount(kc.mesh_parts(data.adj_offsets, data.adj, n, data.device).numpy(), minlength=n)
+    return int((sizes >= max(PART_FRACTION * n, PATCH_MIN)).sum()) >= 2
 
 
 def best_clustering(
@@ -334,14 +391,15 @@ def best_clustering(
         run in :func:`candidate_starts`, index of its clustering in that run).
     """
     best, failure = None, None
-    for k, (split, s) in enumerate(candidate_starts(seed, candidates)):
+    starts = candidate_starts(seed, candidates, parts=several_parts(data))
+    for k, (split, s) in enumerate(starts):
         try:
             states = cluster_states(data, bone_count, seed=s, split=split, merges=merges, **options)
         except SolveError as error:
             failure = failure or error  # a rule can fail where another does not (near one bone per vertex)
             continue
         for m, (labels, transforms) in enumerate(states):
-            if best is None and len(states) == 1 and candidates == 1:
+            if best is None and len(states) == 1 and len(starts) == 1:
                 return labels, transforms, k, m  # nothing to compare
             value = float(score(labels, transforms))
             if best is None or value < (1.0 - margin) * best[0]:

@@ -8,6 +8,7 @@ to the neighbouring cluster that predicts them best.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from ..kernels.common import keep_best, sum_chunks, vec8d
@@ -184,3 +185,40 @@ def split(dist_a, dist_b, new_label_of, labels):
 
 def relabel(labels, mapping):
     wp.launch(_relabel, dim=labels.shape[0], inputs=[labels, mapping], device=labels.device)
+
+
+@wp.kernel
+def _hook(adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32), part: wp.array(dtype=wp.int32),
+          changed: wp.array(dtype=wp.int32)):  # fmt: skip
+    # Labels only decrease and always name a vertex of the same part: races cannot break the fixed point.
+    i = wp.tid()
+    own = part[i]
+    low = own
+    for e in range(adj_offsets[i], adj_offsets[i + 1]):
+        low = wp.min(low, part[adj[e]])
+    if low < own:
+        wp.atomic_min(part, own, low)  # hook the root too, so whole trees move at once
+        wp.atomic_min(part, i, low)
+        changed[0] = 1
+
+
+@wp.kernel
+def _jump(part: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    part[i] = part[part[i]]
+
+
+def mesh_parts(adj_offsets, adj, n: int, device):
+    """Per vertex, the lowest vertex index of its connected mesh part (int32 [N] on the device)."""
+    part = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=device)
+    changed = wp.zeros(1, dtype=wp.int32, device=device)
+    while True:
+        changed.zero_()
+        wp.launch(_hook, dim=n, inputs=[adj_offsets, adj, part, changed], device=device)
+        for _ in range(2):
+            wp.launch(_jump, dim=n, inputs=[part], device=device)
+        if int(changed.numpy()[0]) == 0:
+            break
+    for _ in range(32):  # finish the pointer chains (each jump halves them)
+        wp.launch(_jump, dim=n, inputs=[part], device=device)
+    return part
