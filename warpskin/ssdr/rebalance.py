@@ -21,31 +21,45 @@ import numpy as np
 def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Best rigid transform per frame taking rest points ``p`` [n, 3] to ``q`` [T, n, 3],
     weighted by ``w`` [n]; returns [T, 4, 4]."""
+    return _kabsch_t(p, np.ascontiguousarray(q.transpose(0, 2, 1)), w)
+
+
+def rigid_errors(m: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Per point, the squared error of one rigid bone ``m`` [T, 4, 4] over all frames, [n]."""
+    return _errors_t(m, p, np.ascontiguousarray(q.transpose(0, 2, 1)))
+
+
+# The two below take the frames as ``qt`` [T, 3, n]: every product over the frames is then one
+# matrix product ([T*3, n] against [n, 3] or [3, n]), not T small ones.
+
+
+def _kabsch_t(p: np.ndarray, qt: np.ndarray, w: np.ndarray) -> np.ndarray:
+    t, n = qt.shape[0], qt.shape[2]
     w = w / max(float(w.sum()), 1e-300)
+    flat = qt.reshape(t * 3, n)
     pc_mean = w @ p
-    qc_mean = np.matmul(w, q)
-    pc = p - pc_mean
-    qc = q - qc_mean[:, None, :]
-    h = np.matmul(qc.transpose(0, 2, 1), pc * w[:, None])
+    qc_mean = (flat @ w).reshape(t, 3)
+    # sum_i w_i (q_i - qbar)(p_i - pbar)^T = sum_i q_i (w_i (p_i - pbar))^T: the weighted p are centred.
+    h = (flat @ ((p - pc_mean) * w[:, None])).reshape(t, 3, 3)
     u, _, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(u @ vt))
     d[d == 0] = 1.0
     u[:, :, 2] *= d[:, None]
     r = u @ vt
-    out = np.zeros((q.shape[0], 4, 4))
+    out = np.zeros((t, 4, 4))
     out[:, :3, :3] = r
-    out[:, :3, 3] = qc_mean - np.einsum("tij,j->ti", r, pc_mean)
+    out[:, :3, 3] = qc_mean - r @ pc_mean
     out[:, 3, 3] = 1.0
     return out
 
 
-def rigid_errors(m: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Per point, the squared error of one rigid bone ``m`` [T, 4, 4] over all frames, [n]."""
-    d = np.matmul(p, m[:, :3, :3].transpose(0, 2, 1))
-    d += m[:, None, :3, 3]
-    d -= q
+def _errors_t(m: np.ndarray, p: np.ndarray, qt: np.ndarray) -> np.ndarray:
+    t = m.shape[0]
+    d = (np.ascontiguousarray(m[:, :3, :3]).reshape(t * 3, 3) @ p.T).reshape(t, 3, -1)
+    d += m[:, :3, 3, None]
+    d -= qt
     d *= d
-    return d.sum(axis=(0, 2))
+    return d.sum(axis=(0, 1))
 
 
 def split_cluster(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -55,22 +69,27 @@ def split_cluster(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4) 
     worst-fitted point, then alternates assignment (each point to the bone that
     fits its trajectory better) and Kabsch refits.
     """
+    return _split_t(m, p, np.ascontiguousarray(q.transpose(0, 2, 1)), rounds)
+
+
+def _split_t(m: np.ndarray, p: np.ndarray, qt: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
     n = p.shape[0]
-    e_old = rigid_errors(m, p, q)
+    e_old = _errors_t(m, p, qt)
     worst = int(np.argmax(e_old))
     near = np.argsort(((p - p[worst]) ** 2).sum(axis=1), kind="stable")[: max(4, n // 4)]
     group = np.zeros(n, bool)
     group[near] = True
     keep = m
-    new = kabsch(p[group], q[:, group], np.ones(int(group.sum())))
+    # A half is fitted as all points with 0/1 weights: no copy of its frames.
+    new = _kabsch_t(p, qt, group.astype(np.float64))
     for _ in range(rounds):
-        e_new = rigid_errors(new, p, q)
-        e_keep = rigid_errors(keep, p, q)
+        e_new = _errors_t(new, p, qt)
+        e_keep = _errors_t(keep, p, qt)
         group = e_new < e_keep
         if group.sum() < 3 or (~group).sum() < 3:
             break
-        new = kabsch(p[group], q[:, group], np.ones(int(group.sum())))
-        keep = kabsch(p[~group], q[:, ~group], np.ones(int((~group).sum())))
+        new = _kabsch_t(p, qt, group.astype(np.float64))
+        keep = _kabsch_t(p, qt, (~group).astype(np.float64))
     return keep, new
 
 
@@ -119,8 +138,8 @@ def apply_moves(
     for victim, target in pairs:
         members = np.flatnonzero(dominant == target)
         p = rest[members].astype(np.float64)
-        q = frames[:, members].astype(np.float64)
-        keep, new = split_cluster(out[:, target], p, q)
+        qt = frames[:, members].astype(np.float64).transpose(0, 2, 1).copy()
+        keep, new = _split_t(out[:, target], p, qt)
         out[:, target] = keep
         out[:, victim] = new
     return out

@@ -233,6 +233,8 @@ class SSDRSolver:
         kept when their error fell by more than their share of the plain
         alternation's pace. Moves not kept get their two bones' motions back,
         and the weights are solved once more; no move kept: everything restored.
+        When that pace is so fast that no region could beat it (``pace >= 1``),
+        the event is decided without the trial (the same rejection, at no cost).
         """
         step = self.weights
         moves = max(1, int(np.ceil(self.bones * self.reseed_fraction)))
@@ -241,12 +243,20 @@ class SSDRSolver:
         pairs = plan_moves(idx, w, err0, self.bones, moves, exclude=self._rejected, idle=self.reseed_idle)
         if not pairs:
             return False, rounds
-        if not hasattr(self, "_host"):
-            self._host = (self.data.rest.numpy(), self.data.frames.numpy())
-        rest, frames = self._host
+        sq0, beta0 = self._sq[-1], self._beta
+        pace = (self.reseed_trial + 1) * max(gain, 0.0) / max(sq0, 1e-300)
+        if pace >= 1.0:
+            # A move is kept when its region's error falls below (1 - pace) of what it was: below
+            # zero here, so none can be. Rejected untried, as the trial would have rejected it
+            # (same clusters barred, same state: the run goes on exactly as after the trial).
+            self._rejected.update(t for _, t in pairs)
+            return False, rounds
+        # Not kept between events: on the CPU these are views of the device buffers (no copy);
+        # on a GPU a copy for this event only, not a second [T, N, 3] held for the whole solve.
+        rest, frames = self.data.rest.numpy(), self.data.frames.numpy()
+        dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
         saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
         old = self.transforms.numpy().copy()
-        sq0, beta0 = self._sq[-1], self._beta
         moved = apply_moves(old, idx, w, rest, frames, pairs)
         self.transforms.assign(moved)
         self.moves_tried += len(pairs)
@@ -257,8 +267,6 @@ class SSDRSolver:
         for _ in range(self.reseed_trial):
             sq = self._round(first=False, screen=False)
         err = step.errors.numpy().copy()
-        dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
-        pace = (self.reseed_trial + 1) * max(gain, 0.0) / max(sq0, 1e-300)
         kept = []
         for victim, target in pairs:
             region = (dominant == victim) | (dominant == target)
