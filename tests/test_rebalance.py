@@ -13,7 +13,7 @@ import pytest
 
 from warpskin import synthetic
 from warpskin.ssdr import decompose
-from warpskin.ssdr.rebalance import kabsch, plan_moves, rigid_errors, split_cluster
+from warpskin.ssdr.rebalance import apply_moves, kabsch, plan_moves, rigid_errors, split_cluster
 from warpskin.ssdr.solver import SSDRSolver
 
 
@@ -55,6 +55,47 @@ def test_split_cluster_separates_two_rigid_parts():
     keep, new = split_cluster(whole, p, q)
     errors = np.minimum(rigid_errors(keep, p, q), rigid_errors(new, p, q))
     assert errors.max() < 1e-16
+
+
+def test_rigid_errors_match_the_per_frame_sum_on_a_non_rigid_motion():
+    rng = np.random.default_rng(4)
+    p = rng.normal(size=(30, 3))
+    m = random_motion(rng, 7)
+    m[:, :3, :3] *= rng.uniform(0.5, 1.5, size=(7, 1, 1))  # not a rotation: the residuals are not tiny
+    q = rng.normal(size=(7, 30, 3))
+    ref = ((np.einsum("tij,nj->tni", m[:, :3, :3], p) + m[:, None, :3, 3] - q) ** 2).sum(axis=(0, 2))
+    np.testing.assert_allclose(rigid_errors(m, p, q), ref, rtol=1e-12)
+
+
+def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
+    rng = np.random.default_rng(5)
+    p = rng.normal(size=(80, 3))
+    a, b = random_motion(rng, 6), random_motion(rng, 6)
+    q = np.where((p[:, 0] > 0)[None, :, None], moved(a, p), moved(b, p))
+    indices = np.zeros((80, 2), np.int32)
+    indices[:, 1] = 1
+    weights = np.zeros((80, 2))
+    weights[:, 0] = 1.0
+    transforms = np.stack([kabsch(p, q, np.ones(80)), np.tile(np.eye(4), (6, 1, 1))], axis=1)
+    asked = []
+
+    def frames_of(members):
+        asked.append(members)
+        return q[:, members]
+
+    ref = apply_moves(transforms, indices, weights, p, q, [(1, 0)])
+    got = apply_moves(transforms, indices, weights, p, frames_of, [(1, 0)])
+    np.testing.assert_array_equal(got, ref)
+    assert len(asked) == 1 and asked[0].tolist() == list(range(80))  # only the target cluster's vertices
+    errors = np.minimum(rigid_errors(ref[:, 0], p, q), rigid_errors(ref[:, 1], p, q))
+    assert errors.max() < 1e-20  # the freed bone took the other part's motion
+
+
+def test_solver_frames_for_the_moves_are_the_device_frames_bit_for_bit():
+    anim, _, _ = synthetic.articulated(200, 9, 3, seed=2, max_influences=2)
+    solver = SSDRSolver(anim, 3, max_influences=2)
+    members = np.arange(0, anim.vertex_count, 3)
+    np.testing.assert_array_equal(solver._frames_of(members), solver.data.frames.numpy()[:, members])
 
 
 def test_plan_moves_frees_idle_bones_for_the_worst_clusters():

@@ -15,6 +15,8 @@ run every few rounds: no per-vertex or per-frame Python loop.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 
@@ -129,16 +131,20 @@ def plan_moves(
 
 
 def apply_moves(
-    transforms: np.ndarray, indices: np.ndarray, weights: np.ndarray, rest: np.ndarray, frames: np.ndarray,
-    pairs: list[tuple[int, int]],
+    transforms: np.ndarray, indices: np.ndarray, weights: np.ndarray, rest: np.ndarray,
+    frames: np.ndarray | Callable[[np.ndarray], np.ndarray], pairs: list[tuple[int, int]],
 ) -> np.ndarray:  # fmt: skip
-    """``transforms`` [T, B, 4, 4] with each pair's freed bone on the split-off half of its target."""
+    """``transforms`` [T, B, 4, 4] with each pair's freed bone on the split-off half of its target.
+
+    ``frames``: the frames [T, N, 3], or a function giving those of some vertices (an index
+    array) as [T, n, 3], so that only the target clusters' frames need be on the host."""
     out = transforms.copy()
     dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
     for victim, target in pairs:
         members = np.flatnonzero(dominant == target)
         p = rest[members].astype(np.float64)
-        qt = frames[:, members].astype(np.float64).transpose(0, 2, 1).copy()
+        q = frames(members) if callable(frames) else frames[:, members]
+        qt = q.astype(np.float64).transpose(0, 2, 1).copy()
         keep, new = _split_t(out[:, target], p, qt)
         out[:, target] = keep
         out[:, victim] = new

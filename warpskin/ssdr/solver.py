@@ -251,13 +251,11 @@ class SSDRSolver:
             # (same clusters barred, same state: the run goes on exactly as after the trial).
             self._rejected.update(t for _, t in pairs)
             return False, rounds
-        # Not kept between events: on the CPU these are views of the device buffers (no copy);
-        # on a GPU a copy for this event only, not a second [T, N, 3] held for the whole solve.
-        rest, frames = self.data.rest.numpy(), self.data.frames.numpy()
+        rest = self.data.rest.numpy()
         dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
         saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
         old = self.transforms.numpy().copy()
-        moved = apply_moves(old, idx, w, rest, frames, pairs)
+        moved = apply_moves(old, idx, w, rest, self._frames_of, pairs)
         self.transforms.assign(moved)
         self.moves_tried += len(pairs)
         screen = self.global_candidates > 0
@@ -298,6 +296,13 @@ class SSDRSolver:
         self.transforms.assign(old)
         self._beta = beta0
         return False, rounds
+
+    def _frames_of(self, members: np.ndarray) -> np.ndarray:
+        """The normalised frames [T, n, 3] of vertices ``members``, from the host animation: no
+        copy of the device's [T, N, 3]. Bit for bit those on the device (the same float32
+        ``(p - center) * inv_scale`` as :func:`warpskin.problem.upload`)."""
+        center = np.asarray(self.data.center, np.float32)
+        return (np.asarray(self.anim.frames[:, members], np.float32) - center) * np.float32(1.0 / self.data.scale)
 
     def result(self, *, rounds: int, tolerance: float, seed: int, seconds: float) -> Decomposition:
         """The current model in world units, with its report."""
