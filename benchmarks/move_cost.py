@@ -7,7 +7,9 @@
 shared). Per (file, bones): both solvers are initialised with the same seed (the same clustering:
 checked), then each repeat restores that start and runs ``iterate`` with the baseline, this tree,
 and this tree with moves off (``reseed_every=0``), interleaved. Recorded: the min seconds of
-``iterate`` over the repeats, its rounds and its final E_RMS (the solver's history).
+``iterate`` over the repeats, its rounds and its final E_RMS (the solver's history), and the
+min over the repeats of the seconds spent in split/merge events (``_try_moves``, the part that
+differs; less noisy on a shared machine than the whole ``iterate``).
 """
 
 from __future__ import annotations
@@ -46,6 +48,22 @@ def load_baseline(tree: Path):
     return mod.SSDRSolver
 
 
+def timed_events(cls) -> list[float]:
+    """Wrap ``cls._try_moves`` to record each split/merge event's seconds (the part that differs)."""
+    spent: list[float] = []
+    inner = cls._try_moves
+
+    def wrapped(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return inner(self, *a, **k)
+        finally:
+            spent.append(time.perf_counter() - t)
+
+    cls._try_moves = wrapped
+    return spent
+
+
 def snapshot(s) -> list[np.ndarray]:
     st = s.weights
     return [a.numpy().copy() for a in (st.indices, st.weights, st.errors, st.extra, s.transforms)]
@@ -70,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     Base = load_baseline(Path(args.baseline).resolve())
+    spent = {"baseline": timed_events(Base), "this": timed_events(SSDRSolver)}
     rows = []
     for name in args.files:
         anim = warpskin.load_animation(str(Path(args.data) / f"{name}.usdc"))
@@ -85,26 +104,34 @@ def main(argv: list[str] | None = None) -> int:
                     s = solvers["baseline" if key == "baseline" else "this"]
                     restore(s, snaps["baseline" if key == "baseline" else "this"])
                     s.reseed_every = 0 if key == "this_no_moves" else 5
+                    events = spent["baseline" if key == "baseline" else "this"]
+                    events.clear()
                     t = time.perf_counter()
                     r = s.iterate()
-                    runs[key].append((time.perf_counter() - t, r, s.history[-1], getattr(s, "reseeded", 0)))
+                    t = time.perf_counter() - t
+                    runs[key].append((t, r, s.history[-1], getattr(s, "reseeded", 0), sum(events), len(events)))
             row = {"file": name, "bones": bones, "same_start": same}
             for key, v in runs.items():
                 row[key] = {"seconds": min(x[0] for x in v), "all_seconds": [round(x[0], 3) for x in v],
-                            "rounds": v[0][1], "e_rms": v[0][2], "reseeded": v[0][3]}
+                            "rounds": v[0][1], "e_rms": v[0][2], "reseeded": v[0][3],
+                            "event_seconds": min(x[4] for x in v), "events": v[0][5]}
             rows.append(row)
             print(json.dumps(row), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    cpu = platform.processor() or platform.machine()
+    machine = f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
     (out / "results.json").write_text(json.dumps({"machine": machine, "argv": sys.argv, "rows": rows}, indent=1))
+    head = ["file", "bones", "E_RMS baseline", "E_RMS this", "E_RMS no moves", "s baseline", "s this", "s no moves",
+            "this / baseline", "events s baseline", "events s this", "events"]  # fmt: skip
     lines = [f"### iterate seconds (min of {args.repeats}), baseline {args.baseline} vs this tree, cpu; {machine}", "",
-             "| file | bones | E_RMS baseline | E_RMS this | E_RMS no moves | s baseline | s this | s no moves | this / baseline |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
     for r in rows:
         b, t, n = r["baseline"], r["this"], r["this_no_moves"]
-        lines.append(f"| {r['file']} | {r['bones']} | {b['e_rms']:.4f} | {t['e_rms']:.4f} | {n['e_rms']:.4f} | "
-                     f"{b['seconds']:.2f} | {t['seconds']:.2f} | {n['seconds']:.2f} | {t['seconds'] / b['seconds']:.3f} |")
+        cells = [r["file"], r["bones"], *(f"{x['e_rms']:.4f}" for x in (b, t, n)),
+                 *(f"{x['seconds']:.2f}" for x in (b, t, n)), f"{t['seconds'] / b['seconds']:.3f}",
+                 f"{b['event_seconds']:.2f}", f"{t['event_seconds']:.2f}", f"{b['events']} / {t['events']}"]  # fmt: skip
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
