@@ -84,14 +84,18 @@ def _split_t(m: np.ndarray, p: np.ndarray, qt: np.ndarray, rounds: int = 4) -> t
     keep = m
     # A half is fitted as all points with 0/1 weights: no copy of its frames.
     new = _kabsch_t(p, qt, group.astype(np.float64))
+    fitted = None
     for _ in range(rounds):
         e_new = _errors_t(new, p, qt)
         e_keep = _errors_t(keep, p, qt)
         group = e_new < e_keep
         if group.sum() < 3 or (~group).sum() < 3:
             break
+        if fitted is not None and np.array_equal(group, fitted):
+            break  # the halves the two bones were fitted on: the refits, and all rounds after, are the same
         new = _kabsch_t(p, qt, group.astype(np.float64))
         keep = _kabsch_t(p, qt, (~group).astype(np.float64))
+        fitted = group
     return keep, new
 
 
