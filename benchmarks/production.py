@@ -113,7 +113,7 @@ def main(argv=None) -> int:
             args.repeat, lambda: write_production(scene_result, two.parent / "w_layer.usda", layer=True))
 
         # How much of the two-mesh gap is the clustering's start: the same solve, other seeds.
-        from warpskin.pipeline import world_report
+        from warpskin.metrics import world_report
 
         sweep = {"plain": {}, "two meshes": {}}
         for seed in args.seeds:

@@ -7,7 +7,7 @@ vertex distance on the same scale; ``frame_e_rms`` is E_RMS per frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -75,3 +75,35 @@ def reconstruction_error(reference: np.ndarray, reconstruction: np.ndarray, diag
 def e_rms(reference: np.ndarray, reconstruction: np.ndarray, diagonal: float) -> float:
     """E_RMS of a reconstruction (see module docstring)."""
     return reconstruction_error(reference, reconstruction, diagonal).e_rms
+
+
+def world_report(result):
+    """``result.report`` with its error figures measured in world space (what a viewer of OUT shows).
+
+    A production animation is solved in its SkelRoot's space; the transforms
+    above it (``animation.to_world``, possibly scaling) apply after skinning,
+    so the error is taken to world space frame by frame, on the world rest
+    pose's diagonal, and the meshes are listed (``meshes``, ``rigid_meshes``).
+    Corrective shapes (``result.correctives``) are applied as UsdSkel applies
+    them: to the rest points, before skinning.
+    """
+    anim, skinning = result.animation, result.skinning
+    rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
+    squared = np.zeros(anim.frame_count)
+    worst = 0.0
+    shapes = getattr(result, "correctives", None)
+    deltas = shapes.deltas() if shapes is not None else None  # corrective offsets, applied before skinning
+    for f in range(anim.frame_count):
+        blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][skinning.indices, :3, :])
+        points = rest_h if deltas is None else np.concatenate([skinning.rest + deltas[f], rest_h[:, 3:]], axis=1)
+        error = np.einsum("nij,nj->ni", blended, points) - anim.frames[f]
+        if anim.to_world is not None:
+            error = error @ anim.to_world[f][:3, :3].T
+        d2 = (error**2).sum(axis=1)
+        squared[f] = d2.sum()
+        worst = max(worst, float(np.sqrt(d2.max())))
+    rest = anim.world_rest()
+    stats = stats_from_sums(squared, worst, anim.vertex_count, float(np.linalg.norm(rest.max(0) - rest.min(0))))
+    return replace(result.report, e_rms=stats.e_rms, max_error=stats.max_error,
+                   frame_e_rms=[float(x) for x in stats.frame_e_rms], meshes=[p.path for p in anim.parts],
+                   rigid_meshes=[p.path for p in anim.rigid_parts])  # fmt: skip

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from .errors import InputError
+from .metrics import world_report
 from .report import Report
 from .stderr import silenced_stderr
 
@@ -289,42 +290,6 @@ def clip_name(source: str) -> str:
     """A take's name: its file's stem (a folder's name for a mesh sequence)."""
     path = Path(str(source).rstrip("/\\") or source)
     return path.name if path.is_dir() else path.stem
-
-
-def world_report(result) -> Report:
-    """The report with its error figures measured in world space (what a viewer of OUT shows).
-
-    A production animation is solved in its SkelRoot's space; the transforms
-    above it (``animation.to_world``, possibly scaling) apply after skinning,
-    so the error is taken to world space frame by frame, on the world rest
-    pose's diagonal, and the meshes are listed (``meshes``, ``rigid_meshes``).
-    Corrective shapes (``result.correctives``) are applied as UsdSkel applies
-    them: to the rest points, before skinning.
-    """
-    import numpy as np
-
-    from .metrics import stats_from_sums
-
-    anim, skinning = result.animation, result.skinning
-    rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
-    squared = np.zeros(anim.frame_count)
-    worst = 0.0
-    shapes = getattr(result, "correctives", None)
-    deltas = shapes.deltas() if shapes is not None else None  # corrective offsets, applied before skinning
-    for f in range(anim.frame_count):
-        blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][skinning.indices, :3, :])
-        points = rest_h if deltas is None else np.concatenate([skinning.rest + deltas[f], rest_h[:, 3:]], axis=1)
-        error = np.einsum("nij,nj->ni", blended, points) - anim.frames[f]
-        if anim.to_world is not None:
-            error = error @ anim.to_world[f][:3, :3].T
-        d2 = (error**2).sum(axis=1)
-        squared[f] = d2.sum()
-        worst = max(worst, float(np.sqrt(d2.max())))
-    rest = anim.world_rest()
-    stats = stats_from_sums(squared, worst, anim.vertex_count, float(np.linalg.norm(rest.max(0) - rest.min(0))))
-    return replace(result.report, e_rms=stats.e_rms, max_error=stats.max_error,
-                   frame_e_rms=[float(x) for x in stats.frame_e_rms], meshes=[p.path for p in anim.parts],
-                   rigid_meshes=[p.path for p in anim.rigid_parts])  # fmt: skip
 
 
 def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:

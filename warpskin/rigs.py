@@ -129,7 +129,7 @@ def decompose_with_rig(job, anim, out, *, callback=None) -> RigReport:
     result = Decomposition(replace(anim, rest=rest_skel), skinning, skeleton, report)
     if production:
         from .io.usd_production import write_production
-        from .pipeline import world_report
+        from .metrics import world_report
 
         rest_root = anim.rest if job.skeleton_from else mesh.rest @ w0[:3, :3].T + w0[:3, 3]
         in_root = Decomposition(anim, Skinning(rest_root, indices, weights, world), skeleton, report)
