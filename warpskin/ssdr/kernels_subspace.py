@@ -45,6 +45,24 @@ def _bone_basis(basis: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(dtype=w
     out[j, k] = wp.vec4(acc)
 
 
+@wp.func
+def single_bone_error(
+    coeffs: wp.array2d(dtype=wp.float32),
+    i: int,
+    bone_basis: wp.array2d(dtype=wp.vec4),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    b: int,
+    rank: int,
+    vh: wp.vec4d,
+):
+    """Vertex i's approximate error on bone b alone, |A_b v|^2 - 2 <f, A_b v>, from the
+    leading ``rank`` subspace coefficients (the |f|^2 term is the same for every bone)."""
+    acc = wp.vec4()
+    for k in range(rank):
+        acc += coeffs[i, k] * bone_basis[b, k]
+    return wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, wp.vec4(vh)))
+
+
 @wp.kernel
 def _screen_bones(
     offset: int,
@@ -62,7 +80,6 @@ def _screen_bones(
     i = wp.tid() + offset
     v = rest[i]
     vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-    vh32 = wp.vec4(vh)
     n_out = out.shape[1]
     for s in range(n_out):
         out[i, s] = -1
@@ -70,11 +87,7 @@ def _screen_bones(
     for b in range(bone_count):
         if alive[b] == 0:
             continue
-        acc = wp.vec4()
-        for k in range(rank):
-            acc += coeffs[i, k] * bone_basis[b, k]
-        e = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
-        errs = keep_best(out, i, errs, b, e)
+        errs = keep_best(out, i, errs, b, single_bone_error(coeffs, i, bone_basis, gram_q, b, rank, vh))
 
 
 
@@ -97,21 +110,16 @@ def _reassign(
     i = wp.tid() + offset
     v = rest[i]
     vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-    vh32 = wp.vec4(vh)
     own = labels[i]
     own_err = wp.float64(0.0)
     own_scale = wp.float64(0.0)
     best = int(-1)
     best_err = wp.float64(0.0)
     for b in range(bone_count):
-        acc = wp.vec4()
-        for k in range(rank):
-            acc += coeffs[i, k] * bone_basis[b, k]
-        qq = wp.dot(vh, gram_q[b, b] * vh)
-        e = qq - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
+        e = single_bone_error(coeffs, i, bone_basis, gram_q, b, rank, vh)
         if b == own:
             own_err = e
-            own_scale = qq
+            own_scale = wp.dot(vh, gram_q[b, b] * vh)
         if best < 0 or e < best_err:
             best = b
             best_err = e
@@ -141,16 +149,12 @@ def _removal_costs(
     i = wp.tid() + offset
     v = rest[i]
     vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-    vh32 = wp.vec4(vh)
     own = labels[i]
     own_err = wp.float64(0.0)
     best = int(-1)
     best_err = wp.float64(0.0)
     for b in range(bone_count):
-        acc = wp.vec4()
-        for k in range(rank):
-            acc += coeffs[i, k] * bone_basis[b, k]
-        e = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
+        e = single_bone_error(coeffs, i, bone_basis, gram_q, b, rank, vh)
         if b == own:
             own_err = e
         elif best < 0 or e < best_err:
