@@ -389,6 +389,19 @@ def test_api_errors_are_documented_types_with_exit_codes(tmp_path):
     assert listing(tmp_path) == set()
 
 
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_point_names_its_frame(bad):
+    # validate() finds non-finite frames by per-frame max and min, not a [T, N, 3] mask:
+    # each kind of non-finite value must still be caught, and at the right frame.
+    anim, _, _ = synthetic.tube(frames=6)
+    frames = anim.frames.copy()
+    frames[4, 7, 2] = bad
+    with pytest.raises(InputError, match="frame 4 "):
+        dataclasses.replace(anim, frames=frames).validate()
+    assert anim.validate() is anim
+
+
 # ---------------------------------------------------------------------- output
 
 
