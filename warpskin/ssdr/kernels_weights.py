@@ -36,6 +36,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
     swap_search = swap_search_func(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
+    mat_h = wp.types.matrix(shape=(S, 4), dtype=wp.float64)  # h_a, a row per picked bone
 
     @wp.func
     def add_unique(cand: ivec_c, n: int, b: int):
@@ -134,21 +135,26 @@ def _weight_kernel(solve_size: int, cand_size: int):
             n_pick += 1
 
         # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
-        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame into registers.
-        g_pick = vec_s()
+        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into
+        # registers. Frames outside, bones inside: each frame is read once for all S bones
+        # (S reads of the whole [T, N] array a solve otherwise; the same sums, in the same order).
+        pick_bone = ivec_s()
         for a in range(n_pick):
-            b = cand[pick[a]]
-            h = wp.vec4d()
-            for t in range(frames.shape[0]):
-                p = wp.vec3d(frames[t, i])
-                m = transforms[t, b]
-                h += wp.vec4d(
+            pick_bone[a] = cand[pick[a]]
+        h = mat_h()
+        for t in range(frames.shape[0]):
+            p = wp.vec3d(frames[t, i])
+            for a in range(n_pick):
+                m = transforms[t, pick_bone[a]]
+                h[a] = h[a] + wp.vec4d(
                     m[0, 0] * p[0] + m[1, 0] * p[1] + m[2, 0] * p[2],
                     m[0, 1] * p[0] + m[1, 1] * p[1] + m[2, 1] * p[2],
                     m[0, 2] * p[0] + m[1, 2] * p[1] + m[2, 2] * p[2],
                     m[0, 3] * p[0] + m[1, 3] * p[1] + m[2, 3] * p[2],
                 )
-            g_pick[a] = wp.dot(h, vh)
+        g_pick = vec_s()
+        for a in range(n_pick):
+            g_pick[a] = wp.dot(h[a], vh)
 
         gram = mat_s()
         rhs = vec_s()
