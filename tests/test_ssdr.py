@@ -228,6 +228,22 @@ def test_more_init_seeds_are_deterministic_and_never_start_worse():
         decompose(anim, bones=8, init_seeds=0)
 
 
+def test_merge_split_moves_run_by_default_only_for_few_poses():
+    # They pay where the trajectory subspace is tiny (few example poses); on long sequences they
+    # were never kept or ended no better, so there the default clustering skips them.
+    from warpskin.ssdr import SSDRSolver
+    from warpskin.ssdr.solver import FEW_POSES
+
+    few, _, _ = synthetic.tube(frames=FEW_POSES)
+    many, _, _ = synthetic.tube(frames=FEW_POSES + 1)
+    assert SSDRSolver(few, 3).init_merges == 2
+    assert SSDRSolver(many, 3).init_merges == 0
+    assert SSDRSolver(many, 3, init_merges=2).init_merges == 2
+    merged = decompose(many, bones=3, iterations=2, init_merges=0).skinning
+    default = decompose(many, bones=3, iterations=2).skinning
+    np.testing.assert_array_equal(merged.weights, default.weights)
+
+
 def test_no_merges_and_one_seed_start_from_the_plain_clustering():
     from warpskin.ssdr import SSDRSolver
 
