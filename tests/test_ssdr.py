@@ -231,16 +231,18 @@ def test_more_init_seeds_are_deterministic_and_never_start_worse():
 def test_merge_split_moves_run_by_default_only_for_few_poses():
     # They pay where the trajectory subspace is tiny (few example poses); on long sequences they
     # were never kept or ended no better, so there the default clustering skips them.
-    from warpskin.ssdr import SSDRSolver
-    from warpskin.ssdr.solver import FEW_POSES
+    from warpskin.ssdr.clustering import FEW_POSES, default_merges
 
-    few, _, _ = synthetic.tube(frames=FEW_POSES)
+    assert default_merges(FEW_POSES, parts=False) == 2
+    assert default_merges(FEW_POSES + 1, parts=False) == 0
+    assert default_merges(FEW_POSES + 1, parts=True) == 2  # several parts: they pay there too
     many, _, _ = synthetic.tube(frames=FEW_POSES + 1)
-    assert SSDRSolver(few, 3).init_merges == 2
-    assert SSDRSolver(many, 3).init_merges == 0
-    assert SSDRSolver(many, 3, init_merges=2).init_merges == 2
-    merged = decompose(many, bones=3, iterations=2, init_merges=0).skinning
+    plain = decompose(many, bones=3, iterations=2, init_merges=0).skinning
     default = decompose(many, bones=3, iterations=2).skinning
+    np.testing.assert_array_equal(plain.weights, default.weights)
+    few, _, _ = synthetic.tube(frames=FEW_POSES)
+    merged = decompose(few, bones=3, iterations=2, init_merges=2).skinning
+    default = decompose(few, bones=3, iterations=2).skinning
     np.testing.assert_array_equal(merged.weights, default.weights)
 
 

@@ -353,6 +353,21 @@ def candidate_starts(seed: int, count: int, parts: bool = False) -> list[tuple[s
     return starts
 
 
+#: Inputs of at most this many frames are "few poses" (scanned or sculpted examples).
+FEW_POSES = 15
+
+
+def default_merges(frame_count: int, parts: bool) -> int:
+    """Merge-split moves when none are asked for: 2 for few poses or a mesh of several parts, else 0.
+
+    They pay where the trajectory subspace is tiny (horse at 9 frames, 30 bones: 0.5428 -> 0.4999;
+    samba at 12: 1.4053 -> 1.3525) and on meshes of several parts (the two-mesh production stage:
+    0.6247 -> 0.5767). On the shared one-piece sequences of 48 to 400 frames, with split/merge in
+    the alternation, they were never kept or ended no better, at 0.2-1.2 s of clustering.
+    """
+    return 2 if frame_count <= FEW_POSES or parts else 0
+
+
 def several_parts(data: DeviceAnimation) -> bool:
     """Whether the mesh has two or more disconnected parts of at least ``PART_FRACTION`` of its vertices."""
     n = data.vertex_count
@@ -369,7 +384,7 @@ def best_clustering(
     *,
     seed: int = 0,
     candidates: int = 1,
-    merges: int = 2,
+    merges: int | None = None,
     margin: float = 0.10,
     **options,
 ):
@@ -391,7 +406,9 @@ def best_clustering(
         run in :func:`candidate_starts`, index of its clustering in that run).
     """
     best, failure = None, None
-    starts = candidate_starts(seed, candidates, parts=several_parts(data))
+    parts = several_parts(data)
+    merges = default_merges(data.frames.shape[0], parts) if merges is None else merges
+    starts = candidate_starts(seed, candidates, parts=parts)
     for k, (split, s) in enumerate(starts):
         try:
             states = cluster_states(data, bone_count, seed=s, split=split, merges=merges, **options)

@@ -33,17 +33,6 @@ from .subspace import build_subspace
 #: ``callback(iteration, e_rms)`` after every round.
 ProgressCallback = Callable[[int, float], None]
 
-#: Inputs of at most this many frames are "few poses" (scanned or sculpted examples), where
-#: the clustering's merge-split moves pay. On the shared full sequences (48 to 400 frames)
-#: they were never kept or ended no better, so by default they run only for few poses.
-FEW_POSES = 15
-
-
-def default_merges(frame_count: int) -> int:
-    """Merge-split moves of the clustering when ``init_merges`` is not given: 2 for few poses, else 0."""
-    return 2 if frame_count <= FEW_POSES else 0
-
-
 class SSDRSolver:
     """SSDR on one device: owns the problem on the device and both steps' buffers.
 
@@ -98,8 +87,8 @@ class SSDRSolver:
         self.graphs = graphs
         if int(init_seeds) < 1:
             raise InputError(f"`init_seeds` must be at least 1, got {init_seeds}")
-        merges = default_merges(anim.frame_count) if init_merges is None else init_merges
-        self.init_seeds, self.init_merges = int(init_seeds), max(int(merges), 0)
+        self.init_seeds = int(init_seeds)
+        self.init_merges = None if init_merges is None else max(int(init_merges), 0)
         if bone_model != "rigid" and bone_model not in BONE_MODELS:
             raise InputError(f"`bone_model` must be 'rigid', 'scaled' or 'affine', got {bone_model!r}")
         self.bone_model = bone_model
@@ -428,7 +417,8 @@ def decompose(
             costs one clustering). 1: the far-pair run at ``seed`` alone.
         init_merges: merge-split moves after each run's hierarchical splits (each
             state reached is a candidate; about +25% of the clustering's time each).
-            Default: 2 for inputs of at most ``FEW_POSES`` (15) frames, where they pay, else 0.
+            Default (None): 2 for few poses (at most 15 frames) or a mesh of several
+            parts, where they pay, else 0 (:func:`~warpskin.ssdr.clustering.default_merges`).
             0 with ``init_seeds=1``: the plain far-pair clustering, as before these options.
 
     Returns:
