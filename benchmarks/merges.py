@@ -17,14 +17,13 @@ import argparse
 import json
 import sys
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import compare  # noqa: E402
+from quality import sequence  # noqa: E402
 
 DEFAULT_ROWS = ["horse_gallop:20", "horse_gallop:30", "samba:30", "dembones_bone:30", "horse_gallop@9:30",
                 "horse_gallop@15:30", "horse_gallop@24:30", "samba@12:30", "dembones_bone@10:30",
@@ -40,12 +39,7 @@ def animation(name: str, data: Path, workdir: Path):
 
         stage = production_stage(warpskin.load_animation(str(data / "horse_gallop.usdc")), workdir / "two.usda")
         return warpskin.load_animation(str(stage), scene=True)
-    base, _, frames = name.partition("@")
-    anim = warpskin.load_animation(str(data / f"{base}.usdc"))
-    if frames:
-        pick = np.unique(np.linspace(0, anim.frame_count - 1, int(frames)).round().astype(int))
-        anim = replace(anim, frames=anim.frames[pick], time_codes=anim.time_codes[pick])
-    return anim
+    return warpskin.load_animation(str(sequence(name, data, workdir)))  # NAME@F as quality.py makes it
 
 
 def main(argv=None) -> None:
