@@ -362,7 +362,7 @@ def default_merges(frame_count: int, parts: bool) -> int:
 
     They pay where the trajectory subspace is tiny (horse at 9 frames, 30 bones: 0.5428 -> 0.4999;
     samba at 12: 1.4053 -> 1.3525) and on meshes of several parts (the two-mesh production stage:
-    0.6247 -> 0.5767). On the shared one-piece sequences of 48 to 400 frames, with split/merge in
+    0.5931 -> 0.5519; ``benchmarks/merges.py``). On the shared one-piece sequences of 48 to 400 frames, with split/merge in
     the alternation, they were never kept or ended no better, at 0.2-1.2 s of clustering.
     """
     return 2 if frame_count <= FEW_POSES or parts else 0

@@ -135,9 +135,10 @@ def _weight_kernel(solve_size: int, cand_size: int):
             n_pick += 1
 
         # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
-        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into
-        # registers. Frames outside, bones inside: each frame is read once for all S bones
-        # (S reads of the whole [T, N] array a solve otherwise; the same sums, in the same order).
+        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into a
+        # local [S, 4] table. Frames outside, bones inside: each frame is read once for all S
+        # bones (S reads of the whole [T, N] array a solve otherwise; the same sums, in the
+        # same order).
         pick_bone = ivec_s()
         for a in range(n_pick):
             pick_bone[a] = cand[pick[a]]

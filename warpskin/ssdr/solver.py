@@ -33,6 +33,7 @@ from .subspace import build_subspace
 #: ``callback(iteration, e_rms)`` after every round.
 ProgressCallback = Callable[[int, float], None]
 
+
 class SSDRSolver:
     """SSDR on one device: owns the problem on the device and both steps' buffers.
 
