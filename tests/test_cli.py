@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import warp as wp
 from pxr import Usd, UsdSkel
@@ -58,6 +59,28 @@ def test_decompose_writes_a_valid_stage_and_report(tmp_path, capfd):
     assert 1 <= data["iterations"] <= 4 and data["device"] == "cpu"
     assert 0.0 <= data["e_rms"] < 0.5 and data["max_error"] >= data["e_rms"]
     assert data["output"] == str(out) and data["input"] == str(TUBE)
+
+
+def test_keep_rest_writes_the_input_rest_points_and_the_default_fits_them(tmp_path, capfd):
+    from pxr import UsdGeom
+
+    from warpskin.io import load_animation
+
+    rest = load_animation(TUBE).rest
+    points = {}
+    for flags in ([], ["--keep-rest"]):
+        out, report = tmp_path / f"rig{len(flags)}.usdc", tmp_path / f"report{len(flags)}.json"
+        argv = ["decompose", str(TUBE), "-o", str(out), "--bones", "3", "--max-influences", "2", "--iterations", "6"]
+        assert cli.main([*argv, *flags, "--report", str(report), "--quiet"]) == 0, capfd.readouterr().err
+        stage = Usd.Stage.Open(str(out))
+        mesh = next(UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+        points[bool(flags)] = (np.asarray(mesh.GetPointsAttr().Get(), np.float64), json.loads(report.read_text()))
+    kept, kept_report = points[True]
+    fitted, fitted_report = points[False]
+    np.testing.assert_array_equal(kept, rest.astype(np.float32))
+    assert "rest_shift" not in kept_report and fitted_report["rest_shift"] > 0.0
+    assert fitted_report["e_rms"] < kept_report["e_rms"]  # too few bones: the fitted rest takes up some slack
+    assert not np.array_equal(fitted, kept)
 
 
 def test_summary_line_by_default_and_json_with_json(tmp_path, capfd):

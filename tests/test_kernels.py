@@ -175,6 +175,50 @@ def test_skin_errors_of_exact_model_are_float32_round_off(device):
     assert (sq_sum < 40 * 1e-12).all() and (sq_max < 1e-12).all()
 
 
+@pytest.mark.parametrize("pull", [0.0, 0.05])
+def test_fit_rest_solves_the_normal_equations(device, pull):
+    from warpskin.ssdr import kernels_correctives as kc
+
+    rng = np.random.default_rng(11)
+    n, t, b, k = 60, 6, 5, 3
+    truth = rng.normal(size=(n, 3))
+    indices, weights = sparse_weights(n, b, k, rng)
+    transforms = rigid_transforms(t, b, rng)
+    frames = (Skinning(truth, indices, weights, transforms).skin() + 0.01 * rng.normal(size=(t, n, 3))).astype(np.float32)
+    prior = truth + 0.1 * rng.normal(size=(n, 3))
+    # numpy: A_t = sum_s w_s R_ts, b_t = sum_s w_s T_ts; (sum A^T A + lam I) p = sum A^T (v - b) + lam prior.
+    m = transforms[:, indices]  # [T, N, K, 4, 4]
+    a = np.einsum("nk,tnkij->tnij", weights, m[..., :3, :3])
+    c = np.einsum("nk,tnki->tni", weights, m[..., :3, 3])
+    lam = pull * t
+    lhs = np.einsum("tnji,tnjk->nik", a, a) + lam * np.eye(3)
+    rhs = np.einsum("tnji,tnj->ni", a, frames.astype(np.float64) - c) + lam * prior
+    expected = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    rest = wp_vec3d(np.zeros((n, 3)), device)
+    kc.fit_rest(wp_vec3(frames, device), wp_vec3d(prior, device), wp_i32(indices, device), wp_f64(weights, device),
+                wp_mat44d(transforms, device), rest, pull=pull)  # fmt: skip
+    np.testing.assert_allclose(rest.numpy(), expected, rtol=1e-9, atol=1e-12)
+    # Fitting never does worse than the prior at the same weights and transforms (pull 0: least squares).
+    def sq(points):
+        return ((Skinning(points, indices, weights, transforms).skin() - frames) ** 2).sum()
+    if pull == 0.0:
+        assert sq(rest.numpy()) <= sq(truth) and sq(rest.numpy()) < 0.5 * sq(prior)
+
+
+def test_fit_rest_of_an_exact_model_is_its_rest(device):
+    from warpskin.ssdr import kernels_correctives as kc
+
+    rng = np.random.default_rng(12)
+    truth = rng.normal(size=(30, 3))
+    indices, weights = sparse_weights(30, 4, 2, rng)
+    transforms = rigid_transforms(4, 4, rng)
+    frames = Skinning(truth, indices, weights, transforms).skin().astype(np.float32)
+    rest = wp_vec3d(np.zeros((30, 3)), device)
+    kc.fit_rest(wp_vec3(frames, device), wp_vec3d(truth + 0.2, device), wp_i32(indices, device),
+                wp_f64(weights, device), wp_mat44d(transforms, device), rest, pull=0.0)  # fmt: skip
+    np.testing.assert_allclose(rest.numpy(), truth, atol=1e-5)  # float32 frames
+
+
 def test_skin_errors_with_no_vertices_are_zero(device):
     transforms = np.tile(np.eye(4), (3, 2, 1, 1))
     sq_sum, sq_max = ks.skin_errors(

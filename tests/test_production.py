@@ -195,7 +195,9 @@ def test_the_whole_asset_comes_back_with_the_meshes_skinned_in_place(asset, crea
     assert Usd.ModelAPI(char).GetKind() == "component" and char.GetAssetInfo()["version"] == "1.0"
     # Rest points, rest normals, no time samples left on them.
     assert mesh.GetPointsAttr().GetNumTimeSamples() == 0 and mesh.GetNormalsAttr().GetNumTimeSamples() == 0
-    np.testing.assert_allclose(np.asarray(mesh.GetPointsAttr().Get()), creature.rest, atol=1e-3)
+    # The rest points are fitted with the bones: close to the input's, not equal to them.
+    shift = np.linalg.norm(np.asarray(mesh.GetPointsAttr().Get()) - creature.rest, axis=1) / creature.bbox_diagonal()
+    assert report.rest_shift > 0.0 and shift.mean() < 0.003 and shift.max() < 0.03
     np.testing.assert_allclose(np.asarray(mesh.GetNormalsAttr().Get()),
                                vertex_normals(creature.rest, creature.face_counts, creature.face_indices), atol=1e-6)
     # Materials copied, bindings (with strength) kept, the subset's too.

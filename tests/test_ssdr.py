@@ -82,7 +82,29 @@ def test_tube_rig_is_recovered(device, tube):
     check_weights(result.skinning, truth.bone_count, 2)
     check_report(result, anim, truth.bone_count, 2)
     assert result.skeleton.joint_count == truth.bone_count
-    np.testing.assert_array_equal(result.skinning.rest, anim.rest)
+    # An exact rig's rest is already the best one: the fitted rest stays on it.
+    assert result.report.rest_shift_max < 0.05
+
+
+def test_a_wrong_rest_pose_is_fitted_back_and_kept_when_asked(device, tube):
+    anim, truth, _ = tube
+    diagonal = anim.bbox_diagonal()
+    noise = 0.003 * diagonal * np.random.default_rng(0).normal(size=anim.rest.shape)
+    wrong = dataclasses.replace(anim, rest=anim.rest + noise)
+    options = dict(bones=truth.bone_count, max_influences=2, iterations=30, device=str(device))
+    kept = decompose(wrong, fit_rest=False, **options)
+    fitted = decompose(wrong, **options)
+    np.testing.assert_array_equal(kept.skinning.rest, wrong.rest)
+    assert kept.report.rest_shift is None and "rest_shift" not in kept.report.to_dict()
+    # Rigid bones cannot absorb per-vertex rest noise; fitting the rest removes most of the error
+    # and moves the rest points most of the way back to the true ones.
+    assert fitted.report.e_rms < 0.1 * kept.report.e_rms
+    distance = np.linalg.norm(fitted.skinning.rest - anim.rest, axis=1).mean()
+    assert distance < 0.3 * np.linalg.norm(noise, axis=1).mean()
+    shift = np.linalg.norm(fitted.skinning.rest - wrong.rest, axis=1) * 1000.0 / wrong.bbox_diagonal()
+    assert fitted.report.rest_shift == pytest.approx(shift.mean(), rel=1e-6)
+    assert fitted.report.rest_shift_max == pytest.approx(shift.max(), rel=1e-6)
+    check_report(fitted, wrong, truth.bone_count, 2)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -79,6 +79,8 @@ class DecomposeJob:
             one-joint Skeleton under its parent prim (its motion left in the transforms
             above), not to a joint of the shared skeleton: the layout Blender's USD importer
             plays right (docs/production_blender.md); one input only.
+        keep_rest: free bones keep the input's rest points exactly (default: they are
+            fitted too, see :func:`warpskin.ssdr.decompose`'s ``fit_rest``).
     """
 
     input: str | tuple[str, ...]
@@ -105,6 +107,7 @@ class DecomposeJob:
     scaled_bones: bool = False
     affine_bones: bool = False
     rigid_skeletons: bool = False
+    keep_rest: bool = False
 
     def resolved(self) -> "DecomposeJob":
         """The job with the defaults that depend on other options filled in (iterations
@@ -147,7 +150,8 @@ class DecomposeJob:
         options = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         # The rig options (and init_seeds) only when used: fingerprints of jobs without them stay as they were.
         for name, unset in (("skeleton_from", None), ("weights_from", None), ("add_bones", 0), ("lock_joints", ()),
-                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False), ("init_seeds", 1)):
+                            ("correctives", 0), ("scaled_bones", False), ("affine_bones", False), ("init_seeds", 1),
+                            ("keep_rest", False)):
             if options[name] == unset:
                 del options[name]
         return options
@@ -268,7 +272,7 @@ def decompose_file(
         check_problem(anim, job.bones, job.max_influences)
         if job.scaled_bones:
             options["bone_model"] = "scaled"
-        result = decompose(anim, job.bones, init_seeds=job.init_seeds, **options)
+        result = decompose(anim, job.bones, init_seeds=job.init_seeds, fit_rest=not job.keep_rest, **options)
     if job.correctives:
         from .ssdr.correctives import fit_correctives
 

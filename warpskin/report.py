@@ -41,6 +41,8 @@ class Report:
             ``e_rms_lbs`` / ``max_error_lbs`` are the skinning's alone.
         corrective_floats: the shapes' stored floats (nonzero offsets x 3, plus
             one weight per shape and frame).
+        rest_shift, rest_shift_max: mean and largest distance of the fitted rest
+            points from the input's, on the E_RMS scale (unset: the input's kept).
     """
 
     e_rms: float
@@ -71,6 +73,8 @@ class Report:
     corrective_floats: int | None = None
     e_rms_lbs: float | None = None
     max_error_lbs: float | None = None
+    rest_shift: float | None = None
+    rest_shift_max: float | None = None
 
     def to_dict(self) -> dict:
         """The figures as a JSON-ready dict; fields that were not set are left out."""

@@ -43,6 +43,7 @@ OPTION_TYPES: dict[str, type] = {
     "mesh": str,
     "rest_frame": int,
     "fps": float,
+    "keep_rest": bool,
 }
 
 _TRUE, _FALSE = {"1", "true", "yes", "y", "on"}, {"0", "false", "no", "n", "off"}

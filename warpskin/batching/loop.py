@@ -58,6 +58,7 @@ def batch(
     mesh: str | None = None,
     rest_frame: int | None = None,
     fps: float | None = None,
+    keep_rest: bool | None = None,
     output_format: str = ".usda",
     force: bool = False,
     threads: int = 1,
@@ -83,7 +84,7 @@ def batch(
             GPU (or the one card), each pinned to its card.
         gpus: with ``device="cuda"``: which cards (``[0, 2]``), default all.
         bones, max_influences, iterations, tolerance, seed, skeleton, fixed_lengths, mesh,
-            rest_frame, fps: ``warpskin decompose``'s options for every item
+            rest_frame, fps, keep_rest: ``warpskin decompose``'s options for every item
             (``None``: those of :class:`~warpskin.pipeline.DecomposeJob`); an
             item's manifest entry overrides them.
         output_format: ``".usda"`` (default), ``".usdc"`` or ``".usd"``.
@@ -133,6 +134,7 @@ def batch(
         {
             "bones": bones, "max_influences": max_influences, "iterations": iterations, "tolerance": tolerance,
             "seed": seed, "skeleton": skeleton, "fixed_lengths": fixed_lengths, "mesh": mesh, "rest_frame": rest_frame, "fps": fps,
+            "keep_rest": keep_rest,
         }  # fmt: skip
     )
     items = collect_inputs(inputs)

@@ -61,6 +61,7 @@ def register(sub) -> None:
     g.add_argument("--mesh", help="prim path of the mesh in stages with several animated meshes")
     g.add_argument("--rest-frame", type=int, help="frame (0-based) to use as rest pose")
     g.add_argument("--fps", type=float, help="frame rate of OBJ/PLY/OFF sequences (default 24)")
+    g.add_argument("--keep-rest", action="store_true", default=None, help="write the input's rest points exactly")
     b.add_argument("--format", choices=("usda", "usdc", "usd"), default="usda", help="output stage format (default usda)")
     b.add_argument("--force", action="store_true", help="redo items already done")
     b.add_argument("--threads", type=int, default=1, help="Warp CPU threads per item (default 1: one item per core)")
@@ -114,6 +115,7 @@ def run(args) -> int:
             mesh=args.mesh,
             rest_frame=args.rest_frame,
             fps=args.fps,
+            keep_rest=args.keep_rest,
             output_format=f".{args.format}",
             force=args.force,
             threads=args.threads,

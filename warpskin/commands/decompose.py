@@ -133,6 +133,12 @@ def register(sub) -> None:
         "Skeleton under its parent, not to a joint of the shared one: the layout Blender's USD importer plays right",
     )
     d.add_argument("--rest-frame", type=int, help="use this frame (0-based) as rest pose instead of the mesh's default points")
+    d.add_argument(
+        "--keep-rest",
+        action="store_true",
+        help="write the input's rest points exactly; by default free bones also fit them (each moves about "
+        "0.1%% of the mesh's diagonal, the report's rest_shift), which lowers the error by 10-30%%",
+    )
     d.add_argument("--fps", type=float, default=24.0, help="frame rate of an OBJ/PLY/OFF sequence (default 24)")
     d.add_argument("--report", help="also write the figures of the run to this JSON file")
     add_common(d)
@@ -149,7 +155,7 @@ def run(args) -> int:
         init_seeds=args.init_seeds, mesh=args.mesh, rest_frame=args.rest_frame, fps=args.fps, device=args.device, layer=args.layer,
         skeleton_from=args.skeleton_from, weights_from=args.weights_from, add_bones=args.add_bones,
         lock_joints=tuple(args.lock_joints or ()), correctives=args.correctives, scaled_bones=args.scaled_bones,
-        affine_bones=args.affine_bones, rigid_skeletons=args.rigid_skeletons,
+        affine_bones=args.affine_bones, rigid_skeletons=args.rigid_skeletons, keep_rest=args.keep_rest,
     ).resolved()  # fmt: skip
     progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "rig" if (job.skeleton_from or job.weights_from) else "decompose")
     try:

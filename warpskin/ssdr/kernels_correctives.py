@@ -1,4 +1,4 @@
-"""Corrective blend shapes: residuals pulled back to rest space, corrected skinning.
+"""Rest-space offsets: corrective blend shapes, and the fitted rest pose.
 
 UsdSkel applies blend shape offsets to the rest points before skinning, so a
 rest-space offset ``delta`` of vertex i moves its skinned point by
@@ -7,6 +7,11 @@ rest-space offset ``delta`` of vertex i moves its skinned point by
 ``r_ti = v'_ti - LBS_ti`` and the rest-space offset that removes it,
 ``e_ti = A_ti^-1 r_ti``; :func:`corrected_errors` gives the squared error of
 the skinning with per-frame rest offsets. One thread per (frame, vertex).
+
+:func:`fit_rest` is the one offset shared by every frame: the rest point that
+the vertex's blended bones carry closest to its trajectory, ``min_p sum_t
+|A_ti p + b_ti - v'_ti|^2`` (``b_ti`` the blended translation), pulled gently
+towards the input's rest point. One thread per vertex, over its frames.
 """
 
 from __future__ import annotations
@@ -81,6 +86,48 @@ def _corrected_errors(
             p += w * wp.transform_point(transforms[t, indices[i, s]], v)
     d = wp.vec3d(frames[t, i]) - p
     squared[t, i] = wp.dot(d, d)
+
+
+@wp.kernel
+def _fit_rest(
+    offset: int,
+    frames: wp.array2d(dtype=wp.vec3),
+    prior: wp.array(dtype=wp.vec3d),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float64),
+    transforms: wp.array2d(dtype=wp.mat44d),
+    pull: wp.float64,
+    rest: wp.array(dtype=wp.vec3d),
+):
+    i = wp.tid() + offset
+    t_count = frames.shape[0]
+    ata = wp.mat33d()
+    atr = wp.vec3d()
+    for t in range(t_count):
+        a = wp.mat33d()
+        b = wp.vec3d()
+        for s in range(indices.shape[1]):
+            w = weights[i, s]
+            if w != wp.float64(0.0):
+                m = transforms[t, indices[i, s]]
+                a += w * wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+                b += w * wp.vec3d(m[0, 3], m[1, 3], m[2, 3])
+        at = wp.transpose(a)
+        ata += at * a
+        atr += at * (wp.vec3d(frames[t, i]) - b)
+    # The pull (a fraction of the frames' own weight, as A^T A ~ I per frame for rigid
+    # bones) pins the one motion the data cannot see, all bones and the rest moving together,
+    # and keeps a vertex whose blended bones collapse (A ~ 0) where it was.
+    lam = pull * wp.float64(t_count)
+    rest[i] = wp.inverse(ata + lam * wp.identity(n=3, dtype=wp.float64)) * (atr + lam * prior[i])
+
+
+def fit_rest(frames, prior, indices, weights, transforms, rest, pull: float = 1e-2):
+    """Rest points [N] vec3d (written to ``rest``) that best fit the frames for these weights and
+    transforms, pulled towards ``prior`` by ``pull`` (a fraction of the frames' weight)."""
+    launch(_fit_rest, dim=rest.shape[0], inputs=[frames, prior, indices, weights, transforms, float(pull), rest],
+           device=rest.device)  # fmt: skip
+    return rest
 
 
 def pull_back(frames, rest, indices, weights, transforms, ridge: float = 1e-6):

@@ -22,6 +22,7 @@ from ..metrics import e_rms_from_sum, stats_from_sums
 from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, to_world, upload
 from ..report import Report
+from . import kernels_correctives as kc
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import best_clustering
 from .rebalance import apply_moves, plan_moves
@@ -49,7 +50,9 @@ class SSDRSolver:
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         transform_sweeps, global_candidates, global_every, fast_init,
             screen_rank, swap_passes, momentum, reseed_every, reseed_fraction, init_seeds,
-            init_merges: as in :func:`decompose`.
+            init_merges, fit_rest, rest_pull: as in :func:`decompose`.
+        rest_from: the round the rest fit starts at (default: two thirds of the
+            iterations; it also starts when the tolerance is first reached).
         momentum_max: the largest extrapolation fraction.
         graphs: run the rounds as replayed CUDA graphs (see :mod:`warpskin.ssdr.rounds`;
             default: ``WARPSKIN_GRAPHS`` if set, else off until checked on a GPU). Same results either way.
@@ -80,6 +83,9 @@ class SSDRSolver:
         graphs: bool | None = None,
         init_seeds: int = 1,
         init_merges: int | None = None,
+        fit_rest: bool = True,
+        rest_pull: float = 1e-2,
+        rest_from: int | None = None,
     ):
         anim = as_animation(anim).validate()
         # Moves start bones rigid: for rigid bones only (scaled/affine fitters keep per-bone state).
@@ -109,9 +115,13 @@ class SSDRSolver:
         self.device = init_warp(device)
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         self.phases: dict[str, float] = {}
+        self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
+        self.rest_from = None if rest_from is None else int(rest_from)
         mark = time.perf_counter()
         with wp.ScopedDevice(self.device):
             self.data = upload(anim, self.device)
+            # The input's rest points: what the fitted rest is pulled towards.
+            self.prior_rest = wp.clone(self.data.rest) if self.fit_rest else self.data.rest
             self.fitter = TransformFitter(self.data, self.bones)
             self.subspace_fits = fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7
             # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
@@ -177,8 +187,14 @@ class SSDRSolver:
             self._runner = RoundRunner(self, self.graphs)
             rounds = 0
             last_event, interval = 0, self.reseed_every
+            resting = False
+            rest_from = (2 * cap) // 3 if self.rest_from is None else self.rest_from
             while rounds < cap:
                 screen = self.global_candidates > 0 and rounds % self.global_every == 0
+                resting = resting or (self.fit_rest and rounds >= rest_from)
+                if resting:
+                    kc.fit_rest(data.frames, self.prior_rest, self.weights.indices, self.weights.weights,
+                                self.transforms, data.rest, pull=self.rest_pull)  # fmt: skip
                 sq = self._round(first=rounds == 0, screen=screen)
                 rounds += 1
                 self._record(sq, rounds, start, callback)
@@ -196,6 +212,9 @@ class SSDRSolver:
                         continue
                     interval *= 2  # moves that do not pay: try less often
                 if converged:
+                    if self.fit_rest and not resting:
+                        resting = True
+                        continue
                     break
             self._runner.close()
             wp.synchronize_device(self.device)
@@ -310,8 +329,10 @@ class SSDRSolver:
         data, step = self.data, self.weights
         with wp.ScopedDevice(self.device):
             sq_sum, sq_max = skin_errors(data.frames, data.rest, step.indices, step.weights, self.transforms)
+            # The fitted rest back in world units (the input's exactly when it was not fitted).
+            rest = data.rest.numpy() * data.scale + np.asarray(data.center) if self.fit_rest else self.anim.rest.copy()
             skinning = Skinning(
-                rest=self.anim.rest.copy(),
+                rest=rest,
                 indices=step.indices.numpy(),
                 weights=step.weights.numpy(),
                 transforms=to_world(self.transforms.numpy(), data.center, data.scale),
@@ -323,7 +344,7 @@ class SSDRSolver:
             vertices=self.anim.vertex_count, frames=self.anim.frame_count, bones=self.bones,
             max_influences=self.max_influences, iterations=rounds, tolerance=tolerance, seed=seed,
             device=str(self.device), seconds=seconds, bone_model=None if self.bone_model == "rigid" else self.bone_model,
-            **self.phases,
+            **rest_shift(rest, self.anim.rest, data.scale) if self.fit_rest else {}, **self.phases,
         )  # fmt: skip
         skeleton = Skeleton.free_bones(bone_centers(skinning))
         axes = getattr(self.fitter, "axes", None)
@@ -365,6 +386,8 @@ def decompose(
     reseed_fraction: float = 0.2,
     init_seeds: int = 1,
     init_merges: int | None = None,
+    fit_rest: bool = True,
+    rest_pull: float = 1e-2,
 ) -> Decomposition:
     """SSDR: rigid bones and K-sparse skinning weights that reproduce ``anim``.
 
@@ -421,6 +444,16 @@ def decompose(
             Default (None): 2 for few poses (at most 15 frames) or a mesh of several
             parts, where they pay, else 0 (:func:`~warpskin.ssdr.clustering.default_merges`).
             0 with ``init_seeds=1``: the plain far-pair clustering, as before these options.
+        fit_rest: also fit the rest points, from two thirds of ``iterations`` (or
+            when the tolerance is first reached): before each round, each vertex's
+            rest point becomes the one its blended bones carry closest to its
+            trajectory (pulled towards the input's by ``rest_pull``). The result's
+            ``skinning.rest`` (the written mesh's points) then differs from
+            ``anim.rest`` by about 0.1% of the diagonal (``report.rest_shift``).
+            False: the input's rest points are kept exactly.
+        rest_pull: how strongly the fitted rest is held to the input's, as a
+            fraction of the frames' own weight (it pins the one motion the data
+            cannot see: all bones and the rest moving together).
 
     Returns:
         A :class:`~warpskin.model.Decomposition` with free (unparented) bones;
@@ -432,10 +465,18 @@ def decompose(
         anim, bones, max_influences=max_influences, device=device, transform_sweeps=transform_sweeps,
         global_candidates=global_candidates, global_every=global_every, fast_init=fast_init, screen_rank=screen_rank,
         swap_passes=swap_passes, momentum=momentum, bone_model=bone_model, reseed_every=reseed_every,
-        reseed_fraction=reseed_fraction, init_seeds=init_seeds, init_merges=init_merges,
+        reseed_fraction=reseed_fraction, init_seeds=init_seeds, init_merges=init_merges, fit_rest=fit_rest,
+        rest_pull=rest_pull,
     )  # fmt: skip
     return solver.solve(iterations=iterations, tolerance=tolerance, seed=seed, init_rounds=init_rounds,
                         callback=callback, started=started)  # fmt: skip
+
+
+def rest_shift(rest: np.ndarray, given: np.ndarray, diagonal: float) -> dict:
+    """How far the fitted rest points are from the given ones: mean and largest
+    vertex distance, 1000 x distance / diagonal (the E_RMS scale)."""
+    distance = np.linalg.norm(rest - given, axis=1) * (1000.0 / diagonal) if len(rest) else np.zeros(1)
+    return {"rest_shift": float(distance.mean()), "rest_shift_max": float(distance.max())}
 
 
 def bone_centers(skinning: Skinning) -> np.ndarray:
