@@ -20,6 +20,7 @@ import warp as wp
 
 from ..kernels.common import skin_point
 from ..kernels.launch import launch
+from .kernels_moments import transform_gram
 
 wp.set_module_options({"enable_backward": False})
 
@@ -96,36 +97,52 @@ def _fit_rest(
     indices: wp.array2d(dtype=wp.int32),
     weights: wp.array2d(dtype=wp.float64),
     transforms: wp.array2d(dtype=wp.mat44d),
+    gram: wp.array2d(dtype=wp.mat44d),
     pull: wp.float64,
     rest: wp.array(dtype=wp.vec3d),
 ):
     i = wp.tid() + offset
-    t_count = frames.shape[0]
+    k_count = indices.shape[1]
+    # sum_t A^T A and sum_t A^T b from the transform Gram (Q_jk = sum_t M_tj^T M_tk): only
+    # sum_t A^T v' needs the frames, 9 multiply-adds a frame and bone.
     ata = wp.mat33d()
-    atr = wp.vec3d()
-    for t in range(t_count):
-        a = wp.mat33d()
-        b = wp.vec3d()
-        for s in range(indices.shape[1]):
-            w = weights[i, s]
-            if w != wp.float64(0.0):
+    atb = wp.vec3d()
+    for s in range(k_count):
+        ws = weights[i, s]
+        if ws != wp.float64(0.0):
+            for u in range(k_count):
+                wu = weights[i, u]
+                if wu != wp.float64(0.0):
+                    q = gram[indices[i, s], indices[i, u]]
+                    c = ws * wu
+                    ata += c * wp.mat33d(q[0, 0], q[0, 1], q[0, 2], q[1, 0], q[1, 1], q[1, 2], q[2, 0], q[2, 1], q[2, 2])
+                    atb += c * wp.vec3d(q[0, 3], q[1, 3], q[2, 3])
+    atv = wp.vec3d()
+    for t in range(frames.shape[0]):
+        v = wp.vec3d(frames[t, i])
+        for s in range(k_count):
+            ws = weights[i, s]
+            if ws != wp.float64(0.0):
                 m = transforms[t, indices[i, s]]
-                a += w * wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
-                b += w * wp.vec3d(m[0, 3], m[1, 3], m[2, 3])
-        at = wp.transpose(a)
-        ata += at * a
-        atr += at * (wp.vec3d(frames[t, i]) - b)
+                atv += ws * wp.vec3d(
+                    m[0, 0] * v[0] + m[1, 0] * v[1] + m[2, 0] * v[2],
+                    m[0, 1] * v[0] + m[1, 1] * v[1] + m[2, 1] * v[2],
+                    m[0, 2] * v[0] + m[1, 2] * v[1] + m[2, 2] * v[2],
+                )
     # The pull (a fraction of the frames' own weight, as A^T A ~ I per frame for rigid
     # bones) pins the one motion the data cannot see, all bones and the rest moving together,
     # and keeps a vertex whose blended bones collapse (A ~ 0) where it was.
-    lam = pull * wp.float64(t_count)
-    rest[i] = wp.inverse(ata + lam * wp.identity(n=3, dtype=wp.float64)) * (atr + lam * prior[i])
+    lam = pull * wp.float64(frames.shape[0])
+    rest[i] = wp.inverse(ata + lam * wp.identity(n=3, dtype=wp.float64)) * (atv - atb + lam * prior[i])
 
 
-def fit_rest(frames, prior, indices, weights, transforms, rest, pull: float = 1e-2):
+def fit_rest(frames, prior, indices, weights, transforms, rest, pull: float = 1e-2, gram=None):
     """Rest points [N] vec3d (written to ``rest``) that best fit the frames for these weights and
-    transforms, pulled towards ``prior`` by ``pull`` (a fraction of the frames' weight)."""
-    launch(_fit_rest, dim=rest.shape[0], inputs=[frames, prior, indices, weights, transforms, float(pull), rest],
+    transforms, pulled towards ``prior`` by ``pull`` (a fraction of the frames' weight).
+
+    ``gram``: a [B, B] mat44d buffer for the transform Gram (made if None)."""
+    gram = transform_gram(transforms, out=gram)
+    launch(_fit_rest, dim=rest.shape[0], inputs=[frames, prior, indices, weights, transforms, gram, float(pull), rest],
            device=rest.device)  # fmt: skip
     return rest
 

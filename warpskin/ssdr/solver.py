@@ -188,13 +188,14 @@ class SSDRSolver:
             rounds = 0
             last_event, interval = 0, self.reseed_every
             resting = False
+            gram = wp.empty((self.bones, self.bones), dtype=wp.mat44d) if self.fit_rest else None
             rest_from = (2 * cap) // 3 if self.rest_from is None else self.rest_from
             while rounds < cap:
                 screen = self.global_candidates > 0 and rounds % self.global_every == 0
                 resting = resting or (self.fit_rest and rounds >= rest_from)
                 if resting:
                     kc.fit_rest(data.frames, self.prior_rest, self.weights.indices, self.weights.weights,
-                                self.transforms, data.rest, pull=self.rest_pull)  # fmt: skip
+                                self.transforms, data.rest, pull=self.rest_pull, gram=gram)  # fmt: skip
                 sq = self._round(first=rounds == 0, screen=screen)
                 rounds += 1
                 self._record(sq, rounds, start, callback)
