@@ -200,9 +200,9 @@ def test_joins_an_existing_cluster_by_its_address(samples, client, tmp_path, cap
 def test_per_item_options_from_a_manifest_through_the_cli(samples, tmp_path, capfd):
     manifest = tmp_path / "shots.csv"
     manifest.write_text(
-        "input,name,bones,max_influences\n"
-        f"{samples / 'tube_s0.usdc'},first,3,\n"
-        "samples/tube_s1.usdc,,,1\n"  # relative to the manifest's folder
+        "input,name,bones,max_influences,keep_rest\n"
+        f"{samples / 'tube_s0.usdc'},first,3,,\n"
+        "samples/tube_s1.usdc,,,1,yes\n"  # relative to the manifest's folder
     )
     (tmp_path / "samples").symlink_to(samples)
     out = tmp_path / "out"
@@ -214,6 +214,7 @@ def test_per_item_options_from_a_manifest_through_the_cli(samples, tmp_path, cap
     first, second = json.loads((out / "first.json").read_text()), json.loads((out / "tube_s1.json").read_text())
     assert (first["bones"], first["max_influences"]) == (3, 2)  # the manifest's bones, the command's K
     assert (second["bones"], second["max_influences"]) == (4, 1)
+    assert "rest_shift" in first and "rest_shift" not in second  # the second keeps its rest points
     assert validation_errors(out / "first.usdc") == [] and (out / "tube_s1.usdc").exists()
 
     rc = cli.main(["batch", str(manifest), "-o", str(out), "--local", "1", *FAST, "--format", "usdc", "--json"])
