@@ -333,6 +333,7 @@ def test_result_does_not_depend_on_the_cpu_thread_count(monkeypatch):
     np.testing.assert_array_equal(a.indices, b.indices)
     np.testing.assert_array_equal(a.weights, b.weights)
     np.testing.assert_array_equal(a.transforms, b.transforms)
+    np.testing.assert_array_equal(a.rest, b.rest)  # the fitted rest too (from round 2 of 4)
 
 
 # ---------------------------------------------------------------------- errors
@@ -345,6 +346,8 @@ def test_result_does_not_depend_on_the_cpu_thread_count(monkeypatch):
         (dict(bones=0), "`bones` must be at least 1"),
         (dict(bones=-3), "`bones` must be at least 1"),
         (dict(bones=4, max_influences=0), "`max_influences` must be at least 1"),
+        (dict(bones=4, rest_pull=0.0), "`rest_pull` must be a positive number"),
+        (dict(bones=4, rest_pull=float("nan")), "`rest_pull` must be a positive number"),
     ],
 )
 def test_bad_counts_raise_input_error(options, message):

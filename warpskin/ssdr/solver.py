@@ -116,6 +116,8 @@ class SSDRSolver:
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
+        if not 0.0 < self.rest_pull < np.inf:  # at 0 a vertex whose blended bones collapse has no solution
+            raise InputError(f"`rest_pull` must be a positive number, got {rest_pull}")
         self.rest_from = None if rest_from is None else int(rest_from)
         mark = time.perf_counter()
         with wp.ScopedDevice(self.device):
