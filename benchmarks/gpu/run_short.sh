@@ -1,11 +1,6 @@
 # Short GPU call: CUDA tests (default, then graphs+levels on), graphs A/B on the horse, the 1M case, cold start.
 cd "$(dirname "$0")/../.."
-. benchmarks/gpu/install.sh
-R=/tmp/res; mkdir -p $R
-pack() { tar -czf $OUT/results.tgz -C $R . ; }
-T() { awk "BEGIN{print $2-$1}"; }
-D=/tmp/data; H=$D/horse_gallop.usdc
-{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; nproc; lscpu | grep "Model name"; python3 -c "import warp; print('warp', warp.__version__)"; } > $R/machine.txt 2>&1; cat $R/machine.txt
+. benchmarks/gpu/common.sh
 timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py -k cuda 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
 WARPSKIN_GRAPHS=1 WARPSKIN_TRANSFORM_SCHEDULE=levels timeout 50 python3 -m pytest -q -p no:cacheprovider tests/test_graphs.py tests/test_rebalance.py tests/test_ssdr.py -k cuda 2>&1 | tail -15 > $R/cuda_tests_on.txt; tail -2 $R/cuda_tests_on.txt; pack
 timeout 50 python3 benchmarks/graphs.py --device cuda:0 --data $D --files horse_gallop --repeats 3 --out $R/graphs 2>&1 | tail -12 | tee $R/graphs_log.txt; pack
