@@ -21,6 +21,7 @@ import warp as wp
 from ..kernels.common import skin_point
 from ..kernels.launch import launch
 from .kernels_moments import transform_gram
+from .kernels_transforms import linear_part
 
 wp.set_module_options({"enable_backward": False})
 
@@ -35,8 +36,7 @@ def blended_linear(
     for s in range(indices.shape[1]):
         w = weights[i, s]
         if w != wp.float64(0.0):
-            m = transforms[t, indices[i, s]]
-            a += w * wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+            a += w * linear_part(transforms[t, indices[i, s]])
     return a
 
 
@@ -115,7 +115,7 @@ def _fit_rest(
                 if wu != wp.float64(0.0):
                     q = gram[indices[i, s], indices[i, u]]
                     c = ws * wu
-                    ata += c * wp.mat33d(q[0, 0], q[0, 1], q[0, 2], q[1, 0], q[1, 1], q[1, 2], q[2, 0], q[2, 1], q[2, 2])
+                    ata += c * linear_part(q)
                     atb += c * wp.vec3d(q[0, 3], q[1, 3], q[2, 3])
     atv = wp.vec3d()
     for t in range(frames.shape[0]):
