@@ -8,6 +8,7 @@ status (2 for usage and input errors, 1 for failures during the run);
 
 from __future__ import annotations
 
+import logging
 import os
 
 # Before numpy loads: its BLAS would start a thread per core for the few small dense
@@ -108,8 +109,18 @@ def _catch_sigterm():
 
 
 def entry() -> None:
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point: runs :func:`main`, then leaves without the interpreter's teardown."""
+    code = main()
+    # Freeing every module of Warp and OpenUSD at exit takes ~0.4 s of a run on a small
+    # machine, after the work is done. Every output is written and closed by now, so only the
+    # standard streams and logging are flushed before leaving at once.
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`| head`): nothing more to say there
+            code = code or 1
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -201,6 +201,10 @@ def _weight_kernel(solve_size: int, cand_size: int):
         elif nnz > k_count:
             # Sparseness: keep the K bones contributing most, solve again on them.
             keep = ivec_s()
+            useful = ivec_s()  # the bones the unconstrained optimum uses: where swaps come from
+            for a in range(S):
+                if w[a] > wp.float64(0.0):
+                    useful[a] = 1
             for r in range(k_count):
                 best = int(-1)
                 best_val = wp.float64(0.0)
@@ -214,7 +218,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
             w = simplex_qp(gram, rhs, keep, ridge, tol)
             # The truncation is a start: swap bones in and out while that lowers the error.
             if swaps > 0:
-                w = swap_search(gram, rhs, keep, allowed, w, ridge, tol, swaps, S)
+                w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S)
             # Never end worse than the old support.
             if n_own > 0:
                 w_own = simplex_qp(gram, rhs, own, ridge, tol)

@@ -172,7 +172,8 @@ class SSDRSolver:
         no longer pays), or when nothing is left to fit. Every ``reseed_every``
         rounds, bones that earn least are moved onto the worst clusters
         (:mod:`warpskin.ssdr.rebalance`), kept only when the error after
-        ``reseed_trial`` rounds beats the plain alternation's pace.
+        ``reseed_trial`` rounds beats the plain alternation's pace; after the
+        first event whose moves are all undone, none are tried again.
         """
         if self.transforms is None:
             raise RuntimeError("initialize() first")
@@ -188,7 +189,9 @@ class SSDRSolver:
         with wp.ScopedDevice(self.device):
             self._runner = RoundRunner(self, self.graphs)
             rounds = 0
-            last_event, interval = 0, self.reseed_every
+            # Split/merge every reseed_every rounds (and at the tolerance) until moves tried keep
+            # nothing: on the shared sequences no later event paid (each costs ~3 rounds).
+            last_event, interval, moving = 0, self.reseed_every, self.reseed_every > 0
             resting = False
             gram = wp.empty((self.bones, self.bones), dtype=wp.mat44d) if self.fit_rest else None
             rest_from = (2 * cap) // 3 if self.rest_from is None else self.rest_from
@@ -206,14 +209,17 @@ class SSDRSolver:
                     break  # an exact rig: E_RMS ~ 1e-4 is float32 round-off
                 gain = self._sq[-2] - sq if len(self._sq) > 1 else np.inf
                 converged = gain <= tolerance * self._sq[-2] if len(self._sq) > 1 else False
-                due = self.reseed_every > 0 and rounds - last_event >= interval
+                due = moving and rounds - last_event >= interval
                 room = cap - rounds >= self.reseed_trial + 2
-                if (due or converged) and room and self.reseed_every > 0:
+                if (due or (moving and converged)) and room:
                     last_event = rounds
-                    kept, rounds = self._try_moves(rounds, gain, start, callback)
-                    if kept:
+                    outcome, rounds = self._try_moves(rounds, gain, start, callback)
+                    if outcome == "kept":
                         continue
-                    interval *= 2  # moves that do not pay: try less often
+                    if outcome == "rejected":
+                        moving = False
+                    else:
+                        interval *= 2  # nothing to move, or too early to judge: look again later
                 if converged:
                     if self.fit_rest and not resting:
                         resting = True
@@ -248,8 +254,10 @@ class SSDRSolver:
             self._beta = self.momentum * 0.5
         return sq
 
-    def _try_moves(self, rounds: int, gain: float, start: float, callback) -> tuple[bool, int]:
-        """One split/merge event after a weight solve; returns (any move kept, rounds now).
+    def _try_moves(self, rounds: int, gain: float, start: float, callback) -> tuple[str, int]:
+        """One split/merge event after a weight solve; returns (outcome, rounds now), the
+        outcome ``"kept"`` (some move kept), ``"rejected"`` (moves tried, none kept) or
+        ``"skipped"`` (nothing to move, or the alternation's pace too fast to judge one).
 
         All planned moves run together for ``reseed_trial`` rounds; each is then
         judged on its own vertices (its target's and its freed bone's clusters):
@@ -265,7 +273,7 @@ class SSDRSolver:
         idx, w, err0 = step.indices.numpy().copy(), step.weights.numpy().copy(), step.errors.numpy().copy()
         pairs = plan_moves(idx, w, err0, self.bones, moves, exclude=self._rejected, idle=self.reseed_idle)
         if not pairs:
-            return False, rounds
+            return "skipped", rounds
         sq0, beta0 = self._sq[-1], self._beta
         pace = (self.reseed_trial + 1) * max(gain, 0.0) / max(sq0, 1e-300)
         if pace >= 1.0:
@@ -273,7 +281,7 @@ class SSDRSolver:
             # zero here, so none can be. Rejected untried, as the trial would have rejected it
             # (same clusters barred, same state: the run goes on exactly as after the trial).
             self._rejected.update(t for _, t in pairs)
-            return False, rounds
+            return "skipped", rounds
         rest = self.data.rest.numpy()
         dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
         saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
@@ -312,13 +320,13 @@ class SSDRSolver:
                 self._record(sq, rounds, start, callback)
             self._beta = self.momentum
             self.reseeded += len(kept)
-            return True, rounds
+            return "kept", rounds
         # Nothing kept: all back as it was; the trial's rounds are not counted (only their time).
         for a, b in zip((step.indices, step.weights, step.errors, step.extra), saved):
             wp.copy(a, b)
         self.transforms.assign(old)
         self._beta = beta0
-        return False, rounds
+        return "rejected", rounds
 
     def _frames_of(self, members: np.ndarray) -> np.ndarray:
         """The normalised frames [T, n, 3] of vertices ``members``, from the host animation: no
@@ -423,7 +431,8 @@ def decompose(
             for a vertex (rankings only: every kept fit is exact).
         swap_passes: when a vertex's best weights use more than K bones, its K
             bones are chosen by truncation, then by this many sweeps of a swap
-            search (one bone out, one in, kept when the error drops; 0: truncation only).
+            search (one bone out, one in among those the vertex's unconstrained optimum
+            uses, kept when the error drops; 0: truncation only).
         momentum: from the third round, the weights are solved for the fitted
             transforms extrapolated by this fraction of their last step (rotations
             kept rigid); kept when the error drops (the fraction then grows, up to
@@ -436,7 +445,8 @@ def decompose(
             (under half the mean) are moved onto the worse-fitted half of the
             clusters of largest error, each kept only when, after two rounds, its
             vertices' error fell faster than the plain alternation's pace, else
-            undone (the interval then doubles). 0: off.
+            undone; once an event's moves are all undone, no more events (one with
+            nothing to move, or too early to judge, doubles the interval). 0: off.
         reseed_fraction: the most bones moved at a time, as a fraction of B.
         init_seeds: clusterings tried (far-pair split at ``seed``, rest-pose split at
             ``seed``, far-pair at ``seed + 1``, ...: :func:`~warpskin.ssdr.clustering.candidate_starts`);
