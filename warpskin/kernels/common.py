@@ -335,6 +335,55 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return x
 
     @wp.func(module=module)
+    def simplex_qp_from(gram: mat_s, rhs: vec_s, allowed: ivec_s, x: vec_s, ridge: wp.float64,
+                        tol: wp.float64) -> vec_s:  # fmt: skip
+        # The same active set from a feasible x (x >= 0, sum 1, 0 where not allowed): first
+        # the optimum on x's support, then the entering steps. From last round's weights a
+        # vertex's support rarely changes, so this takes one or two solves, not one per bone.
+        passive = ivec_s()
+        for c in range(S):
+            if x[c] > wp.float64(0.0):
+                passive[c] = 1
+        for outer in range(2 * S + 2):
+            for inner in range(S + 1):
+                z = equality_solve(gram, rhs, passive, ridge)
+                feasible = int(1)
+                alpha = wp.float64(1.0)
+                for c in range(S):
+                    if passive[c] != 0 and z[c] <= wp.float64(0.0):
+                        feasible = 0
+                        alpha = wp.min(alpha, x[c] / (x[c] - z[c]))
+                if feasible != 0:
+                    x = z
+                    break
+                for c in range(S):
+                    if passive[c] != 0:
+                        x[c] = x[c] + alpha * (z[c] - x[c])
+                        if x[c] <= wp.float64(1e-14):
+                            x[c] = wp.float64(0.0)
+                            passive[c] = 0
+            grad = gram * x - rhs
+            lam = wp.float64(0.0)
+            n_passive = wp.float64(0.0)
+            for c in range(S):
+                if passive[c] != 0:
+                    lam -= grad[c]
+                    n_passive += wp.float64(1.0)
+            lam = lam / n_passive
+            enter = int(-1)
+            worst = -tol
+            for c in range(S):
+                if allowed[c] != 0 and passive[c] == 0:
+                    mu = grad[c] + lam
+                    if mu < worst:
+                        worst = mu
+                        enter = c
+            if enter < 0:
+                break
+            passive[enter] = 1
+        return x
+
+    @wp.func(module=module)
     def objective(gram: mat_s, rhs: vec_s, x: vec_s) -> wp.float64:
         return wp.dot(x, gram * x) - wp.float64(2.0) * wp.dot(rhs, x)
 
@@ -377,10 +426,23 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return x
 
     _SWAP_SEARCH[(S, module)] = swap_search
+    _WARM_START[(S, module)] = simplex_qp_from
     return simplex_qp, objective, vec_s, ivec_s, mat_s
 
 
 _SWAP_SEARCH: dict = {}
+
+
+_WARM_START: dict = {}
+
+
+def simplex_qp_from_func(solve_size: int, module: str | None = None):
+    """``simplex_qp_from(gram, rhs, allowed, x, ridge, tol) -> x``: :func:`simplex_funcs`'
+    ``simplex_qp`` started from a feasible ``x`` (``x >= 0``, ``sum x = 1``, 0 where not
+    ``allowed``) instead of the best single unknown; the same optimum, in fewer steps
+    when ``x``'s support is close to the optimum's."""
+    simplex_funcs(solve_size, module)
+    return _WARM_START[(solve_size, module)]
 
 
 def swap_search_func(solve_size: int, module: str | None = None):

@@ -21,7 +21,7 @@ import functools
 
 import warp as wp
 
-from ..kernels.common import simplex_funcs, swap_search_func
+from ..kernels.common import simplex_funcs, simplex_qp_from_func, swap_search_func
 from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
@@ -34,6 +34,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
     C = cand_size
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
     swap_search = swap_search_func(S, "unique")
+    simplex_qp_from = simplex_qp_from_func(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
     mat_h = wp.types.matrix(shape=(S, 4), dtype=wp.float64)  # h_a, a row per picked bone
@@ -185,7 +186,21 @@ def _weight_kernel(solve_size: int, cand_size: int):
         ridge = ridge_rel * scale + wp.float64(1e-300)
         tol = wp.float64(1e-12) * scale
 
-        w = simplex_qp(gram, rhs, allowed, ridge, tol)
+        # Start from the vertex's current weights (its own bones are the first unknowns).
+        start = vec_s()
+        start_sum = wp.float64(0.0)
+        for s in range(k_count):
+            b = old_indices[i, s]
+            if old_weights[i, s] > wp.float64(0.0) and alive[b] != 0:
+                for a in range(n_own):
+                    if bones[a] == b:
+                        start[a] = start[a] + old_weights[i, s]
+                        start_sum += old_weights[i, s]
+        if start_sum > wp.float64(0.0):
+            start = start / start_sum
+            w = simplex_qp_from(gram, rhs, allowed, start, ridge, tol)
+        else:
+            w = simplex_qp(gram, rhs, allowed, ridge, tol)
         nnz = int(0)
         for a in range(S):
             if w[a] > wp.float64(0.0):
@@ -215,13 +230,19 @@ def _weight_kernel(solve_size: int, cand_size: int):
                             best = a
                             best_val = val
                 keep[best] = 1
-            w = simplex_qp(gram, rhs, keep, ridge, tol)
+            kept = vec_s()
+            kept_sum = wp.float64(0.0)
+            for a in range(S):
+                if keep[a] != 0:
+                    kept[a] = w[a]
+                    kept_sum += w[a]
+            w = simplex_qp_from(gram, rhs, keep, kept / kept_sum, ridge, tol)
             # The truncation is a start: swap bones in and out while that lowers the error.
             if swaps > 0:
                 w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S)
             # Never end worse than the old support.
             if n_own > 0:
-                w_own = simplex_qp(gram, rhs, own, ridge, tol)
+                w_own = simplex_qp_from(gram, rhs, own, start, ridge, tol) if start_sum > wp.float64(0.0) else simplex_qp(gram, rhs, own, ridge, tol)
                 if objective(gram, rhs, w_own) < objective(gram, rhs, w):
                     w = w_own
 
