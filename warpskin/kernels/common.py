@@ -414,7 +414,11 @@ def simplex_funcs(solve_size: int, module: str | None = None):
                             trial[c] = 1
                             z = equality_solve(gram, rhs, trial, ridge)
                             if objective(gram, rhs, z) < best - margin:
-                                y = simplex_qp(gram, rhs, trial, ridge, tol)
+                                # From x with a's weight handed to c: feasible on the trial support.
+                                y0 = x
+                                y0[c] = x[a]
+                                y0[a] = wp.float64(0.0)
+                                y = simplex_qp_from(gram, rhs, trial, y0, ridge, tol)
                                 val = objective(gram, rhs, y)
                                 if val < best - margin:
                                     best = val
