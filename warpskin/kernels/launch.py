@@ -17,7 +17,7 @@ import warp as wp
 
 _pool: ThreadPoolExecutor | None = None
 _loaded: set = set()
-_MIN_CHUNK = 256
+_MIN_CHUNK = 64
 
 
 def cpu_threads() -> int:

@@ -458,6 +458,7 @@ def _parents_first(parents: np.ndarray) -> np.ndarray:
 
 @wp.kernel
 def _extrapolate_rigid(
+    offset: int,
     fitted: wp.array2d(dtype=wp.mat44d),
     old: wp.array2d(dtype=wp.mat44d),
     beta: wp.float64,
@@ -465,6 +466,7 @@ def _extrapolate_rigid(
 ):
     # fitted + beta (fitted - old), its rotation block projected back onto SO(3).
     t, j = wp.tid()
+    t += offset
     a = fitted[t, j]
     m = a + beta * (a - old[t, j])
     out[t, j] = compose(closest_rotation(linear_part(m)), wp.vec3d(m[0, 3], m[1, 3], m[2, 3]))
@@ -473,12 +475,14 @@ def _extrapolate_rigid(
 def extrapolate_rigid(fitted, old, beta: float, out):
     """``out = fitted + beta (fitted - old)`` per frame and bone, rotations kept rigid (the
     alternation's momentum step); all [T, B] mat44d."""
-    wp.launch(_extrapolate_rigid, dim=out.shape, inputs=[fitted, old, float(beta), out], device=out.device)
+    # An SVD per frame and bone: 40k of them on a long sequence, worth every core.
+    launch(_extrapolate_rigid, dim=out.shape, inputs=[fitted, old, float(beta), out], device=out.device, min_chunk=1)
     return out
 
 
 @wp.kernel
 def _extrapolate_rigid_by(
+    offset: int,
     fitted: wp.array2d(dtype=wp.mat44d),
     old: wp.array2d(dtype=wp.mat44d),
     beta: wp.array(dtype=wp.float64),
@@ -486,6 +490,7 @@ def _extrapolate_rigid_by(
 ):
     # As _extrapolate_rigid, the fraction read from the device (a graph replays it).
     t, j = wp.tid()
+    t += offset
     a = fitted[t, j]
     m = a + beta[0] * (a - old[t, j])
     out[t, j] = compose(closest_rotation(linear_part(m)), wp.vec3d(m[0, 3], m[1, 3], m[2, 3]))
@@ -494,5 +499,5 @@ def _extrapolate_rigid_by(
 def extrapolate_rigid_by(fitted, old, beta: wp.array, out):
     """:func:`extrapolate_rigid` with the fraction in ``beta`` ([1] float64 on the device),
     so that a captured graph takes a new fraction each time it is replayed."""
-    wp.launch(_extrapolate_rigid_by, dim=out.shape, inputs=[fitted, old, beta, out], device=out.device)
+    launch(_extrapolate_rigid_by, dim=out.shape, inputs=[fitted, old, beta, out], device=out.device, min_chunk=1)
     return out
