@@ -198,6 +198,12 @@ def test_fit_rest_solves_the_normal_equations(device, pull):
     kc.fit_rest(wp_vec3(frames, device), wp_vec3d(prior, device), wp_i32(indices, device), wp_f64(weights, device),
                 wp_mat44d(transforms, device), rest, pull=pull)  # fmt: skip
     np.testing.assert_allclose(rest.numpy(), expected, rtol=1e-9, atol=1e-12)
+    # The same with sum_t A^T v' given (as the weight solve leaves it) instead of read from the frames.
+    given = wp_vec3d(np.einsum("tnji,tnj->ni", a, frames.astype(np.float64)), device)
+    again = wp_vec3d(np.zeros((n, 3)), device)
+    kc.fit_rest(wp_vec3(frames, device), wp_vec3d(prior, device), wp_i32(indices, device), wp_f64(weights, device),
+                wp_mat44d(transforms, device), again, pull=pull, rhs=given)  # fmt: skip
+    np.testing.assert_allclose(again.numpy(), expected, rtol=1e-9, atol=1e-12)
     # Fitting never does worse than the prior at the same weights and transforms (pull 0: least squares).
     def sq(points):
         return ((Skinning(points, indices, weights, transforms).skin() - frames) ** 2).sum()

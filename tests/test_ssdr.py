@@ -86,6 +86,29 @@ def test_tube_rig_is_recovered(device, tube):
     assert result.report.rest_shift_max < 0.05
 
 
+def test_the_weight_solve_leaves_what_the_rest_fit_reads(device):
+    # sum_t A_t^T v'_t (A_t = sum_s w_s R_t,s) for the solved weights and the transforms they
+    # were solved for, against numpy; setting or undoing weights drops it.
+    from warpskin.ssdr.solver import SSDRSolver
+
+    anim, _, _ = synthetic.articulated(300, 10, 4, seed=5, max_influences=3)
+    solver = SSDRSolver(anim, 4, max_influences=3, device=str(device))
+    solver.initialize(seed=0)
+    assert solver.weights.rest_rhs is None  # the clustering's labels: set, not solved
+    solver.iterate(iterations=4, tolerance=0.0)
+    step = solver.weights
+    sq = step.solve(solver.transforms, screen=False)
+    assert np.isfinite(sq)
+    idx, w = step.indices.numpy(), step.weights.numpy()
+    m = solver.transforms.numpy()[:, idx]  # [T, N, K, 4, 4]
+    a = np.einsum("nk,tnkij->tnij", w, m[..., :3, :3])
+    frames = solver.data.frames.numpy().astype(np.float64)
+    expected = np.einsum("tnji,tnj->ni", a, frames)
+    np.testing.assert_allclose(step.rest_rhs.numpy(), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    step.undo()
+    assert step.rest_rhs is None
+
+
 def test_a_wrong_rest_pose_is_fitted_back_and_kept_when_asked(device, tube):
     anim, truth, _ = tube
     diagonal = anim.bbox_diagonal()

@@ -99,12 +99,14 @@ def _fit_rest(
     transforms: wp.array2d(dtype=wp.mat44d),
     gram: wp.array2d(dtype=wp.mat44d),
     pull: wp.float64,
+    rhs: wp.array(dtype=wp.vec3d),
+    use_rhs: int,
     rest: wp.array(dtype=wp.vec3d),
 ):
     i = wp.tid() + offset
     k_count = indices.shape[1]
     # sum_t A^T A and sum_t A^T b from the transform Gram (Q_jk = sum_t M_tj^T M_tk): only
-    # sum_t A^T v' needs the frames, 9 multiply-adds a frame and bone.
+    # sum_t A^T v' needs the frames, 9 multiply-adds a frame and bone (or comes as ``rhs``).
     ata = wp.mat33d()
     atb = wp.vec3d()
     for s in range(k_count):
@@ -118,7 +120,11 @@ def _fit_rest(
                     ata += c * linear_part(q)
                     atb += c * wp.vec3d(q[0, 3], q[1, 3], q[2, 3])
     atv = wp.vec3d()
-    for t in range(frames.shape[0]):
+    frame_count = frames.shape[0]
+    if use_rhs != 0:
+        atv = rhs[i]
+        frame_count = 0
+    for t in range(frame_count):
         v = wp.vec3d(frames[t, i])
         for s in range(k_count):
             ws = weights[i, s]
@@ -136,14 +142,19 @@ def _fit_rest(
     rest[i] = wp.inverse(ata + lam * wp.identity(n=3, dtype=wp.float64)) * (atv - atb + lam * prior[i])
 
 
-def fit_rest(frames, prior, indices, weights, transforms, rest, pull: float = 1e-2, gram=None):
+def fit_rest(frames, prior, indices, weights, transforms, rest, pull: float = 1e-2, gram=None, rhs=None):
     """Rest points [N] vec3d (written to ``rest``) that best fit the frames for these weights and
     transforms, pulled towards ``prior`` by ``pull`` (a fraction of the frames' weight).
 
-    ``gram``: a [B, B] mat44d buffer for the transform Gram (made if None)."""
+    ``gram``: a [B, B] mat44d buffer for the transform Gram (made if None).
+    ``rhs``: [N] vec3d ``sum_t A_t^T v'_t`` for these weights and transforms, as the weight
+    solve that made them leaves it (:class:`~warpskin.ssdr.steps.WeightStep`); None: summed
+    here from the frames."""
     gram = transform_gram(transforms, out=gram)
-    launch(_fit_rest, dim=rest.shape[0], inputs=[frames, prior, indices, weights, transforms, gram, float(pull), rest],
-           device=rest.device)  # fmt: skip
+    use_rhs = rhs is not None
+    rhs = rhs if use_rhs else prior  # any [N] vec3d: not read
+    launch(_fit_rest, dim=rest.shape[0], inputs=[frames, prior, indices, weights, transforms, gram, float(pull), rhs,
+                                                  int(use_rhs), rest], device=rest.device)  # fmt: skip
     return rest
 
 

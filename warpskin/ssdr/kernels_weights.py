@@ -73,6 +73,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         new_indices: wp.array2d(dtype=wp.int32),
         new_weights: wp.array2d(dtype=wp.float64),
         errors: wp.array(dtype=wp.float64),
+        rest_rhs: wp.array(dtype=wp.vec3d),
     ):
         i = wp.tid() + offset
         k_count = old_indices.shape[1]
@@ -251,6 +252,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
         for a in range(S):
             total += w[a]
         used = ivec_s()
+        rhs_i = wp.vec3d()
         for s in range(k_count):
             best = int(-1)
             for a in range(S):
@@ -261,12 +263,16 @@ def _weight_kernel(solve_size: int, cand_size: int):
                 used[best] = 1
                 new_indices[i, s] = bones[best]
                 new_weights[i, s] = w[best] / total
+                rhs_i += (w[best] / total) * wp.vec3d(h[best][0], h[best][1], h[best][2])
             else:
                 new_indices[i, s] = bones[0]
                 new_weights[i, s] = wp.float64(0.0)
         # The fit error alone, without the smoothness term.
         err = objective(gram, rhs, w) - lap * wp.dot(w, w) + wp.float64(2.0) * wp.dot(tgt, w) + traj_sq[i]
         errors[i] = wp.max(err, wp.float64(0.0))
+        # sum_t A_t^T v'_t for the new weights (A_t = sum_s w_s R_t,s): all the rest fit
+        # needs from the frames (kernels_correctives.fit_rest), left here by the same pass.
+        rest_rhs[i] = rhs_i
 
     return solve_weights
 
@@ -293,6 +299,7 @@ def solve_weights(
     new_indices,
     new_weights,
     errors,
+    rest_rhs=None,
     ridge_rel: float = 1e-10,
     cand_size: int = 24,
     rank: int | None = None,
@@ -304,10 +311,14 @@ def solve_weights(
     ``alive`` (int32 [B], optional): bones with 0 are never candidates (pruned bones).
     ``swaps``: passes of the swap search that improves the K-subset after the
     truncation (0: truncate and re-solve only).
+    ``rest_rhs`` ([N] vec3d, optional): gets ``sum_t A_t^T v'_t`` for the new weights,
+    what :func:`~warpskin.ssdr.kernels_correctives.fit_rest` reads instead of the frames.
     """
     kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
     if alive is None:
         alive = wp.ones(transforms.shape[1], dtype=wp.int32, device=rest.device)
+    if rest_rhs is None:
+        rest_rhs = wp.empty(rest.shape[0], dtype=wp.vec3d, device=rest.device)
     launch(
         kernel,
         dim=rest.shape[0],
@@ -315,7 +326,7 @@ def solve_weights(
             frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
             old_indices, old_weights, adj_weights, alive,
             coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1]), ridge_rel, int(swaps),
-            new_indices, new_weights, errors,
+            new_indices, new_weights, errors, rest_rhs,
         ],
         device=rest.device,
     )

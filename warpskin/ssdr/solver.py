@@ -200,7 +200,8 @@ class SSDRSolver:
                 resting = resting or (self.fit_rest and rounds >= rest_from)
                 if resting:
                     kc.fit_rest(data.frames, self.prior_rest, self.weights.indices, self.weights.weights,
-                                self.transforms, data.rest, pull=self.rest_pull, gram=gram)  # fmt: skip
+                                self.transforms, data.rest, pull=self.rest_pull, gram=gram,
+                                rhs=self.weights.rest_rhs)  # fmt: skip
                 sq = self._round(first=rounds == 0, screen=screen)
                 rounds += 1
                 self._record(sq, rounds, start, callback)
@@ -284,7 +285,9 @@ class SSDRSolver:
             return "skipped", rounds
         rest = self.data.rest.numpy()
         dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
+        kept_rhs = step.rest_rhs
         saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
+        saved_rhs = wp.clone(kept_rhs) if kept_rhs is not None else None
         old = self.transforms.numpy().copy()
         moved = apply_moves(old, idx, w, rest, self._frames_of, pairs)
         self.transforms.assign(moved)
@@ -324,6 +327,9 @@ class SSDRSolver:
         # Nothing kept: all back as it was; the trial's rounds are not counted (only their time).
         for a, b in zip((step.indices, step.weights, step.errors, step.extra), saved):
             wp.copy(a, b)
+        if saved_rhs is not None:
+            wp.copy(kept_rhs, saved_rhs)
+        step.rest_rhs = kept_rhs
         self.transforms.assign(old)
         self._beta = beta0
         return "rejected", rounds

@@ -149,6 +149,10 @@ class WeightStep:
         self._next_indices = wp.empty_like(self.indices)
         self._next_weights = wp.empty_like(self.weights)
         self.errors = wp.zeros(n, dtype=wp.float64, device=d)
+        # sum_t A_t^T v'_t for the current weights and the transforms they were solved for
+        # (what the rest fit reads); None when the weights were set, not solved.
+        self._rest_rhs = wp.zeros(n, dtype=wp.vec3d, device=d)
+        self.rest_rhs: wp.array | None = None
         self._total = wp.zeros(1, dtype=wp.float64, device=d)
         self.extra = wp.full((n, max(int(extra_candidates), 1)), -1, dtype=wp.int32, device=d)
         self.neighbour_weights = wp.zeros(max(data.adj.shape[0], 1), dtype=wp.float64, device=d)
@@ -165,11 +169,13 @@ class WeightStep:
         w[:, 0] = 1.0
         self.indices.assign(idx)
         self.weights.assign(w)
+        self.rest_rhs = None
 
     def start_from(self, indices: np.ndarray, weights: np.ndarray) -> None:
         """Given sparse weights [N, K] as the starting point."""
         self.indices.assign(np.ascontiguousarray(indices, dtype=np.int32))
         self.weights.assign(np.ascontiguousarray(weights, dtype=np.float64))
+        self.rest_rhs = None
 
     def solve(self, transforms: wp.array, *, screen: bool, alive: wp.array | None = None) -> float:
         """New weights for ``transforms`` [T, B]; returns the total squared fit error.
@@ -214,12 +220,14 @@ class WeightStep:
         kw.solve_weights(
             data.frames, data.rest, transforms, self.gram_q, sub.coeffs, self._basis, data.traj_sq,
             data.adj_offsets, data.adj, self.extra, self.indices, self.weights, self.neighbour_weights,
-            self._next_indices, self._next_weights, self.errors, rank=self.screen_rank, alive=alive,
-            swaps=self.swap_passes,
+            self._next_indices, self._next_weights, self.errors, rest_rhs=self._rest_rhs, rank=self.screen_rank,
+            alive=alive, swaps=self.swap_passes,
         )  # fmt: skip
+        self.rest_rhs = self._rest_rhs
         wp.utils.array_sum(self.errors, out=self._total)
 
     def undo(self) -> None:
         """Back to the weights before the last :meth:`solve` (``errors`` then belong to that solve)."""
         self.indices, self._next_indices = self._next_indices, self.indices
         self.weights, self._next_weights = self._next_weights, self.weights
+        self.rest_rhs = None
