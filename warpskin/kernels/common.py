@@ -279,8 +279,56 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return out
 
     @wp.func(module=module)
+    def active_set(gram: mat_s, rhs: vec_s, allowed: ivec_s, x: vec_s, passive: ivec_s, ridge: wp.float64,
+                   tol: wp.float64, settled: int) -> vec_s:  # fmt: skip
+        # Lawson-Hanson on {x >= 0, sum x = 1} from a feasible x on ``passive``: move to the
+        # optimum on the passive set (dropping entries that reach 0 on the way), let in the
+        # entry whose multiplier is most negative, repeat. ``settled``: x is already optimal
+        # on its passive set (one entry), so the first move is skipped.
+        for outer in range(2 * S + 2):
+            if settled == 0:
+                for inner in range(S + 1):
+                    z = equality_solve(gram, rhs, passive, ridge)
+                    feasible = int(1)
+                    alpha = wp.float64(1.0)
+                    for c in range(S):
+                        if passive[c] != 0 and z[c] <= wp.float64(0.0):
+                            feasible = 0
+                            alpha = wp.min(alpha, x[c] / (x[c] - z[c]))
+                    if feasible != 0:
+                        x = z
+                        break
+                    for c in range(S):
+                        if passive[c] != 0:
+                            x[c] = x[c] + alpha * (z[c] - x[c])
+                            if x[c] <= wp.float64(1e-14):
+                                x[c] = wp.float64(0.0)
+                                passive[c] = 0
+            settled = 0
+            grad = gram * x - rhs
+            lam = wp.float64(0.0)
+            n_passive = wp.float64(0.0)
+            for c in range(S):
+                if passive[c] != 0:
+                    lam -= grad[c]
+                    n_passive += wp.float64(1.0)
+            lam = lam / n_passive
+            enter = int(-1)
+            worst = -tol
+            for c in range(S):
+                if allowed[c] != 0 and passive[c] == 0:
+                    mu = grad[c] + lam
+                    if mu < worst:
+                        worst = mu
+                        enter = c
+            if enter < 0:
+                break
+            passive[enter] = 1
+        return x
+
+    @wp.func(module=module)
     def simplex_qp(gram: mat_s, rhs: vec_s, allowed: ivec_s, ridge: wp.float64, tol: wp.float64) -> vec_s:
-        # Lawson-Hanson active set on {x >= 0, sum x = 1}, from the best single entry.
+        # The active set from the best single entry.
         best = int(-1)
         best_val = wp.float64(0.0)
         for c in range(S):
@@ -295,93 +343,19 @@ def simplex_funcs(solve_size: int, module: str | None = None):
             return x
         x[best] = wp.float64(1.0)
         passive[best] = 1
-        for outer in range(2 * S + 2):
-            grad = gram * x - rhs
-            lam = wp.float64(0.0)
-            n_passive = wp.float64(0.0)
-            for c in range(S):
-                if passive[c] != 0:
-                    lam -= grad[c]
-                    n_passive += wp.float64(1.0)
-            lam = lam / n_passive
-            enter = int(-1)
-            worst = -tol
-            for c in range(S):
-                if allowed[c] != 0 and passive[c] == 0:
-                    mu = grad[c] + lam
-                    if mu < worst:
-                        worst = mu
-                        enter = c
-            if enter < 0:
-                break
-            passive[enter] = 1
-            for inner in range(S + 1):
-                z = equality_solve(gram, rhs, passive, ridge)
-                feasible = int(1)
-                alpha = wp.float64(1.0)
-                for c in range(S):
-                    if passive[c] != 0 and z[c] <= wp.float64(0.0):
-                        feasible = 0
-                        alpha = wp.min(alpha, x[c] / (x[c] - z[c]))
-                if feasible != 0:
-                    x = z
-                    break
-                for c in range(S):
-                    if passive[c] != 0:
-                        x[c] = x[c] + alpha * (z[c] - x[c])
-                        if x[c] <= wp.float64(1e-14):
-                            x[c] = wp.float64(0.0)
-                            passive[c] = 0
-        return x
+        return active_set(gram, rhs, allowed, x, passive, ridge, tol, 1)
 
     @wp.func(module=module)
     def simplex_qp_from(gram: mat_s, rhs: vec_s, allowed: ivec_s, x: vec_s, ridge: wp.float64,
                         tol: wp.float64) -> vec_s:  # fmt: skip
-        # The same active set from a feasible x (x >= 0, sum 1, 0 where not allowed): first
-        # the optimum on x's support, then the entering steps. From last round's weights a
-        # vertex's support rarely changes, so this takes one or two solves, not one per bone.
+        # The active set from a feasible x (x >= 0, sum 1, 0 where not allowed). From last
+        # round's weights a vertex's support rarely changes, so this takes one or two
+        # solves, not one per bone.
         passive = ivec_s()
         for c in range(S):
             if x[c] > wp.float64(0.0):
                 passive[c] = 1
-        for outer in range(2 * S + 2):
-            for inner in range(S + 1):
-                z = equality_solve(gram, rhs, passive, ridge)
-                feasible = int(1)
-                alpha = wp.float64(1.0)
-                for c in range(S):
-                    if passive[c] != 0 and z[c] <= wp.float64(0.0):
-                        feasible = 0
-                        alpha = wp.min(alpha, x[c] / (x[c] - z[c]))
-                if feasible != 0:
-                    x = z
-                    break
-                for c in range(S):
-                    if passive[c] != 0:
-                        x[c] = x[c] + alpha * (z[c] - x[c])
-                        if x[c] <= wp.float64(1e-14):
-                            x[c] = wp.float64(0.0)
-                            passive[c] = 0
-            grad = gram * x - rhs
-            lam = wp.float64(0.0)
-            n_passive = wp.float64(0.0)
-            for c in range(S):
-                if passive[c] != 0:
-                    lam -= grad[c]
-                    n_passive += wp.float64(1.0)
-            lam = lam / n_passive
-            enter = int(-1)
-            worst = -tol
-            for c in range(S):
-                if allowed[c] != 0 and passive[c] == 0:
-                    mu = grad[c] + lam
-                    if mu < worst:
-                        worst = mu
-                        enter = c
-            if enter < 0:
-                break
-            passive[enter] = 1
-        return x
+        return active_set(gram, rhs, allowed, x, passive, ridge, tol, 0)
 
     @wp.func(module=module)
     def objective(gram: mat_s, rhs: vec_s, x: vec_s) -> wp.float64:
