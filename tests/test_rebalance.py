@@ -166,3 +166,24 @@ def test_moves_are_for_rigid_bones_only(bone_model):
     anim, _, _ = synthetic.articulated(200, 8, 3, seed=0, max_influences=2)
     solver = SSDRSolver(anim, 3, max_influences=2, bone_model=bone_model)
     assert solver.reseed_every == 0
+
+
+@pytest.mark.parametrize("outcomes, expected", [
+    (["skipped", "kept"], [5, 15]),  # nothing to move: twice the interval; kept: no more scheduled events
+    (["rejected"], [5]),
+    (["skipped", "skipped", "kept"], [5, 15, 35]),
+])  # fmt: skip
+def test_scheduled_events_stop_after_the_first_that_tries_moves(monkeypatch, outcomes, expected):
+    # Scripted events: when they come depends only on the outcomes before them.
+    anim, _, _ = synthetic.articulated(200, 8, 4, seed=0, max_influences=2)
+    solver = SSDRSolver(anim, 4, max_influences=2, reseed_every=5, fit_rest=False)
+    solver.initialize(seed=0)
+    seen = []
+
+    def scripted(rounds, gain, start, callback):
+        seen.append(rounds)
+        return (outcomes[len(seen) - 1] if len(seen) <= len(outcomes) else "skipped"), rounds
+
+    monkeypatch.setattr(solver, "_try_moves", scripted)
+    solver.iterate(iterations=40, tolerance=0.0)
+    assert seen == expected

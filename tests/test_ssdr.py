@@ -194,6 +194,48 @@ def test_tolerance_stops_early():
     assert tight.report.e_rms <= loose.report.e_rms
 
 
+@pytest.mark.parametrize("plain_gain", [0.1, 1e-6])
+def test_a_kept_momentum_step_that_gains_little_does_not_end_the_run(monkeypatch, tube, plain_gain):
+    # Scripted rounds: an extrapolated (momentum) step gains next to nothing, a plain step
+    # gains plain_gain. Only a plain round's gain may stop the run by the tolerance.
+    from warpskin.ssdr import solver as solver_module
+
+    kinds = []
+
+    class Scripted:
+        counts: dict = {}
+
+        def __init__(self, solver, graphs=None):
+            pass
+
+        def run(self, *, fit, beta, previous, screen):
+            if previous is None:
+                kinds.append("first")
+                return 1.0, None
+            if beta > 0.0:
+                kinds.append("momentum")
+                return previous * (1.0 - 1e-6), True
+            kinds.append("plain")
+            return previous * (1.0 - plain_gain), None
+
+        def close(self):
+            pass
+
+    anim, _, _ = tube
+    s = solver_module.SSDRSolver(anim, 4, reseed_every=0, fit_rest=False)
+    s.initialize(seed=0)
+    monkeypatch.setattr(solver_module, "RoundRunner", Scripted)
+    rounds = s.iterate(iterations=12, tolerance=1e-3)
+    assert kinds[0] == "first" and kinds[1] == "momentum"
+    # Every momentum round that gained too little is followed by a plain one.
+    for a, b in zip(kinds, kinds[1:]):
+        assert a != "momentum" or b == "plain"
+    if plain_gain > 1e-3:
+        assert rounds == 12 and kinds.count("plain") >= 5
+    else:
+        assert kinds == ["first", "momentum", "plain"] and rounds == 3
+
+
 # ------------------------------------------------------------------ clustering
 
 

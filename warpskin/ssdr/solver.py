@@ -169,11 +169,13 @@ class SSDRSolver:
 
         Stops after ``iterations`` rounds, when a round lowers the squared
         error by less than ``tolerance`` of it (and a split/merge move, if on,
-        no longer pays), or when nothing is left to fit. Every ``reseed_every``
-        rounds, bones that earn least are moved onto the worst clusters
-        (:mod:`warpskin.ssdr.rebalance`), kept only when the error after
-        ``reseed_trial`` rounds beats the plain alternation's pace; after the
-        first event whose moves are all undone, none are tried again.
+        no longer pays), or when nothing is left to fit; a round whose kept momentum
+        step gained too little is followed by a plain one before that is decided.
+        Every ``reseed_every`` rounds, bones that earn least are moved onto the
+        worst clusters (:mod:`warpskin.ssdr.rebalance`), kept only when the error
+        after ``reseed_trial`` rounds beats the plain alternation's pace; after the
+        first event that tries moves, events come only at the tolerance, and none
+        after one whose moves are all undone.
         """
         if self.transforms is None:
             raise RuntimeError("initialize() first")
@@ -189,10 +191,13 @@ class SSDRSolver:
         with wp.ScopedDevice(self.device):
             self._runner = RoundRunner(self, self.graphs)
             rounds = 0
-            # Split/merge every reseed_every rounds (and at the tolerance) until moves tried keep
-            # nothing: on the shared sequences no later event paid (each costs ~3 rounds).
+            # Split/merge every reseed_every rounds (and at the tolerance) until an event has tried
+            # moves; after one that kept some, only at the tolerance, and after one that kept none,
+            # never. On the 20 shared runs (4 sequences x 10-100 bones) no later scheduled event
+            # kept a move, and each cost ~3 rounds.
             last_event, interval, moving = 0, self.reseed_every, self.reseed_every > 0
-            resting = False
+            scheduled = moving
+            resting = plain = False
             gram = wp.empty((self.bones, self.bones), dtype=wp.mat44d) if self.fit_rest else None
             rest_from = (2 * cap) // 3 if self.rest_from is None else self.rest_from
             while rounds < cap:
@@ -202,7 +207,7 @@ class SSDRSolver:
                     kc.fit_rest(data.frames, self.prior_rest, self.weights.indices, self.weights.weights,
                                 self.transforms, data.rest, pull=self.rest_pull, gram=gram,
                                 rhs=self.weights.rest_rhs)  # fmt: skip
-                sq = self._round(first=rounds == 0, screen=screen)
+                sq, extrapolated = self._round(first=rounds == 0, screen=screen, plain=plain)
                 rounds += 1
                 self._record(sq, rounds, start, callback)
                 e_rms = self.history[-1]
@@ -210,11 +215,19 @@ class SSDRSolver:
                     break  # an exact rig: E_RMS ~ 1e-4 is float32 round-off
                 gain = self._sq[-2] - sq if len(self._sq) > 1 else np.inf
                 converged = gain <= tolerance * self._sq[-2] if len(self._sq) > 1 else False
-                due = moving and rounds - last_event >= interval
+                # A kept momentum step only has to beat the last error, so it can gain next to
+                # nothing where the plain step would still gain much (an extrapolation too long):
+                # a plain round decides convergence.
+                plain = converged and extrapolated
+                if plain:
+                    continue
+                due = scheduled and rounds - last_event >= interval
                 room = cap - rounds >= self.reseed_trial + 2
                 if (due or (moving and converged)) and room:
                     last_event = rounds
                     outcome, rounds = self._try_moves(rounds, gain, start, callback)
+                    if outcome != "skipped":
+                        scheduled = False
                     if outcome == "kept":
                         continue
                     if outcome == "rejected":
@@ -242,18 +255,20 @@ class SSDRSolver:
         if callback is not None:
             callback(rounds, e_rms)
 
-    def _round(self, *, first: bool, screen: bool) -> float:
+    def _round(self, *, first: bool, screen: bool, plain: bool = False) -> tuple[float, bool]:
         """One round: transforms for the current weights, then weights for them (with
-        momentum), eagerly or as replayed graphs (:class:`~warpskin.ssdr.rounds.RoundRunner`)."""
+        momentum unless ``plain``), eagerly or as replayed graphs
+        (:class:`~warpskin.ssdr.rounds.RoundRunner`). Returns the squared error and
+        whether the round kept an extrapolated (momentum) step."""
         previous = self._sq[-1] if self._sq else None
-        sq, accepted = self._runner.run(fit=not first, beta=0.0 if first else self._beta, previous=previous,
-                                        screen=screen)  # fmt: skip
+        beta = 0.0 if first or plain else self._beta
+        sq, accepted = self._runner.run(fit=not first, beta=beta, previous=previous, screen=screen)
         if accepted:
             self._beta = min(self._beta * 1.5, self.momentum_max)
             self.accepted += 1
-        elif accepted is not None:
-            self._beta = self.momentum * 0.5
-        return sq
+        elif accepted is not None or (plain and self._beta > 0.0):
+            self._beta = self.momentum * 0.5  # rejected, or too long to judge: start again shorter
+        return sq, bool(accepted)
 
     def _try_moves(self, rounds: int, gain: float, start: float, callback) -> tuple[str, int]:
         """One split/merge event after a weight solve; returns (outcome, rounds now), the
@@ -297,7 +312,7 @@ class SSDRSolver:
         self._beta = 0.0
         sq = step.solve(self.transforms, screen=screen)
         for _ in range(self.reseed_trial):
-            sq = self._round(first=False, screen=False)
+            sq, _ = self._round(first=False, screen=False)
         err = step.errors.numpy().copy()
         kept = []
         for victim, target in pairs:
@@ -451,7 +466,8 @@ def decompose(
             (under half the mean) are moved onto the worse-fitted half of the
             clusters of largest error, each kept only when, after two rounds, its
             vertices' error fell faster than the plain alternation's pace, else
-            undone; once an event's moves are all undone, no more events (one with
+            undone. After the first event that tries moves, events come only at the
+            tolerance, and none after one whose moves are all undone (an event with
             nothing to move, or too early to judge, doubles the interval). 0: off.
         reseed_fraction: the most bones moved at a time, as a fraction of B.
         init_seeds: clusterings tried (far-pair split at ``seed``, rest-pose split at
