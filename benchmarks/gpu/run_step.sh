@@ -1,0 +1,18 @@
+# One step of run_short.sh per call (a machine taken back mid-call returns nothing, so short
+# calls keep what ran): `bash benchmarks/gpu/run_step.sh tests|graphs|scale|cold`. The first
+# call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
+cd "$(dirname "$0")/../.."
+. benchmarks/gpu/common.sh
+case "$1" in
+  tests)
+    timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py -k cuda 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
+    WARPSKIN_GRAPHS=1 WARPSKIN_TRANSFORM_SCHEDULE=levels timeout 50 python3 -m pytest -q -p no:cacheprovider tests/test_graphs.py tests/test_rebalance.py tests/test_ssdr.py -k cuda 2>&1 | tail -15 > $R/cuda_tests_on.txt; tail -2 $R/cuda_tests_on.txt; pack ;;
+  graphs)
+    timeout 50 python3 benchmarks/graphs.py --device cuda:0 --data $D --files horse_gallop --repeats 3 --out $R/graphs 2>&1 | tail -12 | tee $R/graphs_log.txt; pack ;;
+  scale)
+    timeout 80 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/scale_1m.json 2>&1 | tail -25 | tee $R/scale_log.txt; pack ;;
+  cold)
+    rm -rf ~/.cache/warp
+    s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_cold.json --quiet; e=$(date +%s.%N); echo "cold cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt
+    s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_warm.json --quiet; e=$(date +%s.%N); echo "warm cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt; pack ;;
+esac
