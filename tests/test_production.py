@@ -8,6 +8,7 @@ validators judge the output.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -226,6 +227,28 @@ def test_baked_skinning_reproduces_every_mesh_in_world_space(asset):
     weights = np.array([p.vertex_count for p in scene.parts], float)
     combined = np.sqrt((weights * np.array([body, clothes]) ** 2).sum() / weights.sum())
     assert combined == pytest.approx(report.e_rms, rel=0.05)  # diagonals differ a little per mesh
+
+
+@pytest.mark.parametrize("above", ["identity", "scaled"])
+def test_a_measured_report_is_kept_only_where_world_space_is_the_solve_space(creature, tmp_path, above):
+    # The solve's own report measures its skinning in the SkelRoot's space: the same figures
+    # as the pass over the frames where only the identity sits above it, not where a scale does.
+    from warpskin.metrics import world_report
+    from warpskin.ssdr import decompose
+
+    source = production_stage(creature, tmp_path / "shot.usda")
+    anim = load_animation(source, mesh=[BODY], scene=True)
+    m = np.eye(4) if above == "identity" else np.diag([2.0, 2.0, 2.0, 1.0])
+    anim = dataclasses.replace(anim, to_world=np.broadcast_to(m, (anim.frame_count, 4, 4)).copy(), rest_to_world=m)
+    result = decompose(anim, 6, iterations=4)
+    kept, measured = world_report(result, measured=True), world_report(result)
+    assert kept.meshes == measured.meshes == [BODY]
+    if above == "identity":
+        assert kept.e_rms == result.report.e_rms
+        assert measured.e_rms == pytest.approx(kept.e_rms, rel=1e-5)
+        np.testing.assert_allclose(measured.frame_e_rms, kept.frame_e_rms, rtol=1e-5, atol=1e-7)
+    else:
+        assert kept.e_rms == measured.e_rms != result.report.e_rms
 
 
 # ------------------------------------------------------------------ 3. layer

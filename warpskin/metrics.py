@@ -77,7 +77,7 @@ def e_rms(reference: np.ndarray, reconstruction: np.ndarray, diagonal: float) ->
     return reconstruction_error(reference, reconstruction, diagonal).e_rms
 
 
-def world_report(result):
+def world_report(result, measured: bool = False):
     """``result.report`` with its error figures measured in world space (what a viewer of OUT shows).
 
     A production animation is solved in its SkelRoot's space; the transforms
@@ -86,12 +86,22 @@ def world_report(result):
     pose's diagonal, and the meshes are listed (``meshes``, ``rigid_meshes``).
     Corrective shapes (``result.correctives``) are applied as UsdSkel applies
     them: to the rest points, before skinning.
+
+    ``measured``: ``result.report`` already measures ``result.skinning`` against
+    the animation's frames (as the solvers' own reports do); where nothing
+    but the identity sits above the SkelRoot and there are no corrective shapes,
+    world space is that space, and those figures are kept (the pass over the
+    frames took 0.1 s on horse_gallop, 0.3 s on samba).
     """
     anim, skinning = result.animation, result.skinning
+    shapes = getattr(result, "correctives", None)
+    meshes = dict(meshes=[p.path for p in anim.parts], rigid_meshes=[p.path for p in anim.rigid_parts])
+    identity = all(m is None or bool((m == np.eye(4)).all()) for m in (anim.to_world, anim.rest_to_world))
+    if measured and shapes is None and identity:
+        return replace(result.report, **meshes)
     rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
     squared = np.zeros(anim.frame_count)
     worst = 0.0
-    shapes = getattr(result, "correctives", None)
     deltas = shapes.deltas() if shapes is not None else None  # corrective offsets, applied before skinning
     for f in range(anim.frame_count):
         blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][skinning.indices, :3, :])
@@ -105,5 +115,4 @@ def world_report(result):
     rest = anim.world_rest()
     stats = stats_from_sums(squared, worst, anim.vertex_count, float(np.linalg.norm(rest.max(0) - rest.min(0))))
     return replace(result.report, e_rms=stats.e_rms, max_error=stats.max_error,
-                   frame_e_rms=[float(x) for x in stats.frame_e_rms], meshes=[p.path for p in anim.parts],
-                   rigid_meshes=[p.path for p in anim.rigid_parts])  # fmt: skip
+                   frame_e_rms=[float(x) for x in stats.frame_e_rms], **meshes)  # fmt: skip

@@ -280,7 +280,7 @@ def decompose_file(
     if anim.parts:
         from .io.usd_production import write_production
 
-        result = replace(result, report=world_report(result))
+        result = replace(result, report=world_report(result, measured=True))  # the solvers' reports measure the skinning
         write_production(result, out, layer=job.layer, rigid_skeletons=job.rigid_skeletons)
     else:
         write_usd(result, out)
