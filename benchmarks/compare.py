@@ -26,6 +26,7 @@ Writes ``results.json``, ``results.md`` and PNG plots into ``--out``.
 
     pip install -e .[bench]
     python benchmarks/compare.py --sets horse_gallop samba --bones 30
+    python benchmarks/compare.py --sets horse_gallop samba --bones 30 --dembones-smooth-off --repeats 3
     python benchmarks/compare.py            # the full sweep of issue 5
 """
 
@@ -151,6 +152,16 @@ def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, w
         "peak_mib": peak,
         "device": rep["device"],
     }
+
+
+def median_run(results: list[dict]) -> dict:
+    """The run of median ``seconds`` (the lower middle one of an even count), with every
+    run's seconds as ``seconds_all``; one run as it is."""
+    ok = [r for r in results if "seconds" in r]
+    if len(results) == 1 or not ok:
+        return results[0]
+    ok.sort(key=lambda r: r["seconds"])
+    return ok[(len(ok) - 1) // 2] | {"seconds_all": [r["seconds"] for r in results if "seconds" in r]}
 
 
 def run_dembones(path: Path, bones: int, k: int, iterations: int, smooth: float | None = None) -> dict:
@@ -351,6 +362,7 @@ def write_results(rows: list[dict], args) -> str:
         f"K={args.max_influences}, {iteration_text(args)}, warpskin on {args.device}{gpu_name(args.device)}; "
         f"machine: {machine()}; warpskin: no regulariser, 2 transform sweeps + 1 exact weight solve a round; "
         f"Dem Bones: {settings}"
+        + (f"; seconds: each side's median of {args.repeats} runs, alternated" if getattr(args, "repeats", 1) > 1 else "")
     )
     md = table(rows, title)
     (args.out / "results.md").write_text(md)
@@ -379,6 +391,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-warm", action="store_true", help="skip the warm in-process solve (a second run per row)")
     p.add_argument("--dembones-smooth-off", action="store_true",
                    help="also run Dem Bones with weightsSmooth 0 (no regulariser, like warpskin)")  # fmt: skip
+    p.add_argument("--repeats", type=int, default=1,
+                   help="run warpskin's command and each Dem Bones solve this many times, back to back, and "
+                        "keep each side's median run (its seconds over all runs recorded): a noisy machine")  # fmt: skip
     p.add_argument("--out", type=Path, default=HERE / "results")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -399,13 +414,19 @@ def main(argv: list[str] | None = None) -> int:
             for b in args.bones:
                 row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": b}
                 own = args.warpskin_iterations or args.iterations
-                row["warpskin"] = run_warpskin(path, b, args.max_influences, own, args.device, Path(tmp))
+                runs: dict[str, list] = {}
+                for _ in range(max(args.repeats, 1)):
+                    # Alternated, so that the machine's load of the moment falls on both sides alike.
+                    runs.setdefault("warpskin", []).append(
+                        run_warpskin(path, b, args.max_influences, own, args.device, Path(tmp)))  # fmt: skip
+                    if not args.no_dembones:
+                        runs.setdefault("dembones", []).append(run_dembones(path, b, args.max_influences, args.iterations))
+                        if args.dembones_smooth_off:
+                            runs.setdefault("dembones_smooth_off", []).append(
+                                run_dembones(path, b, args.max_influences, args.iterations, 0.0))  # fmt: skip
+                row.update({side: median_run(results) for side, results in runs.items()})
                 if not args.no_warm:
                     row["warm"] = run_warm(path, b, args.max_influences, own, args.device)
-                if not args.no_dembones:
-                    row["dembones"] = run_dembones(path, b, args.max_influences, args.iterations)
-                    if args.dembones_smooth_off:
-                        row["dembones_smooth_off"] = run_dembones(path, b, args.max_influences, args.iterations, 0.0)
                 rows.append(row)
                 write_results(rows, args)  # after every row: a run cut short still leaves its table
                 w, d = row["warpskin"], row.get("dembones", {})
