@@ -8,7 +8,9 @@
 # Then, on the `device` tool, back to back (a machine stays warm ~30 s between calls):
 #   1. command `mkdir -p /tmp/p && cp .gpu/xz_00 /tmp/p/`, carry [".gpu/xz_00"]
 #   2. the same for .gpu/xz_01
-#   3. `mkdir -p /tmp/p && cp .gpu/xz_02 /tmp/p/ && bash benchmarks/gpu/run_short.sh`, carry [".gpu/xz_02"]
+#   3. `mkdir -p /tmp/p && cp .gpu/xz_02 /tmp/p/ && bash benchmarks/gpu/run_step.sh tests`, carry [".gpu/xz_02"]
+#   4. then, one call each: `bash benchmarks/gpu/run_step.sh graphs`, `... scale`, `... cold`
+#      (run_short.sh runs all four in one call, but a machine taken back mid-call returns nothing)
 # Results come back as $OUT/results.tgz (packed after every step, so a timeout keeps what ran).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
