@@ -1,9 +1,4 @@
-# Short GPU call: CUDA tests (default, then graphs+levels on), graphs A/B on the horse, the 1M case, cold start.
+# Short GPU call: run_step.sh's four steps in one call (CUDA tests, default then graphs+levels
+# on; graphs A/B on the horse; the 1M case; cold start), results packed after each.
 cd "$(dirname "$0")/../.."
-. benchmarks/gpu/common.sh
-timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py -k cuda 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
-WARPSKIN_GRAPHS=1 WARPSKIN_TRANSFORM_SCHEDULE=levels timeout 50 python3 -m pytest -q -p no:cacheprovider tests/test_graphs.py tests/test_rebalance.py tests/test_ssdr.py -k cuda 2>&1 | tail -15 > $R/cuda_tests_on.txt; tail -2 $R/cuda_tests_on.txt; pack
-timeout 50 python3 benchmarks/graphs.py --device cuda:0 --data $D --files horse_gallop --repeats 3 --out $R/graphs 2>&1 | tail -12 | tee $R/graphs_log.txt; pack
-timeout 80 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/scale_1m.json 2>&1 | tail -25 | tee $R/scale_log.txt; pack
-rm -rf ~/.cache/warp
-s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_cold.json --quiet; e=$(date +%s.%N); echo "cold cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt; pack
+for step in tests graphs scale cold; do bash benchmarks/gpu/run_step.sh $step; done

@@ -1,4 +1,4 @@
-# One step of run_short.sh per call (a machine taken back mid-call returns nothing, so short
+# One step per call (a machine taken back mid-call returns nothing, so short
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh tests|graphs|scale|cold`. The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
