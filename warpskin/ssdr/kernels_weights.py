@@ -179,8 +179,10 @@ def _weight_kernel(solve_size: int, cand_size: int):
                         if old_indices[nb, s] == ba:
                             tgt[a] = tgt[a] + adj_weights[e] * old_weights[nb, s]
             rhs[a] = g_pick[a] + tgt[a]
-            for c in range(n_pick):
+            # The lower triangle (all the Cholesky factorisations read), mirrored above.
+            for c in range(a + 1):
                 gram[a, c] = wp.dot(vh, gram_q[ba, cand[pick[c]]] * vh)
+                gram[c, a] = gram[a, c]
             gram[a, a] = gram[a, a] + lap
             scale += gram[a, a]
         scale = scale / wp.float64(wp.max(n_pick, 1))
@@ -241,8 +243,13 @@ def _weight_kernel(solve_size: int, cand_size: int):
             # The truncation is a start: swap bones in and out while that lowers the error.
             if swaps > 0:
                 w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S)
-            # Never end worse than the old support.
-            if n_own > 0:
+            # Never end worse than the old support (unless that is the support reached: the
+            # same convex problem, the same optimum).
+            same = int(1)
+            for a in range(S):
+                if (w[a] > wp.float64(0.0)) != (own[a] != 0):
+                    same = 0
+            if n_own > 0 and same == 0:
                 w_own = simplex_qp_from(gram, rhs, own, start, ridge, tol) if start_sum > wp.float64(0.0) else simplex_qp(gram, rhs, own, ridge, tol)
                 if objective(gram, rhs, w_own) < objective(gram, rhs, w):
                     w = w_own
