@@ -1,5 +1,5 @@
 # One step per call (a machine taken back mid-call returns nothing, so short
-# calls keep what ran): `bash benchmarks/gpu/run_step.sh tests|graphs|scale|cold`. The first
+# calls keep what ran): `bash benchmarks/gpu/run_step.sh tests|graphs|scale|cold|compare|atsize`. The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -14,5 +14,12 @@ case "$1" in
   cold)
     rm -rf ~/.cache/warp
     s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_cold.json --quiet; e=$(date +%s.%N); echo "cold cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt
-    s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_warm.json --quiet; e=$(date +%s.%N); echo "warm cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt; pack ;;
+    s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_warm.json --quiet; e=$(date +%s.%N); echo "warm cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt
+    rm -rf ~/.cache/warp
+    s=$(date +%s.%N); timeout 40 python3 -m warpskin warmup --device cuda:0 > $R/warmup.txt 2>&1; e=$(date +%s.%N); echo "warmup (empty cache): $(T $s $e) s" | tee -a $R/cold_start.txt
+    s=$(date +%s.%N); timeout 30 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_after_warmup.json --quiet; e=$(date +%s.%N); echo "after warmup: whole command $(T $s $e) s" | tee -a $R/cold_start.txt; pack ;;
+  compare)
+    timeout 100 python3 benchmarks/compare.py --device cuda:0 --data $D --sets horse_gallop samba --bones 30 --out $R/compare30 2>&1 | tail -8 | tee $R/compare_log.txt; pack ;;
+  atsize)
+    timeout 100 python3 benchmarks/at_size.py --device cuda:0 --cases 50000x200x50 --out $R/at_size 2>&1 | tail -6 | tee $R/at_size_log.txt; pack ;;
 esac
