@@ -1,9 +1,12 @@
 # One step per call (a machine taken back mid-call returns nothing, so short
-# calls keep what ran): `bash benchmarks/gpu/run_step.sh tests|graphs|scale|cold|compare|atsize`. The first
+# calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
+# (suite: every CUDA test; tests: the solver's files, default then graphs+levels on). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
 case "$1" in
+  suite)
+    timeout 120 python3 -m pytest -q -p no:cacheprovider tests -k "cuda and not batch" 2>&1 | tail -25 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack ;;
   tests)
     timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py -k cuda 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
     WARPSKIN_GRAPHS=1 WARPSKIN_TRANSFORM_SCHEDULE=levels timeout 50 python3 -m pytest -q -p no:cacheprovider tests/test_graphs.py tests/test_rebalance.py tests/test_ssdr.py -k cuda 2>&1 | tail -15 > $R/cuda_tests_on.txt; tail -2 $R/cuda_tests_on.txt; pack ;;
