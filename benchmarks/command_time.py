@@ -25,13 +25,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def tree_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options every A/B over checkouts takes: trees, files, data folder, bones, repeats."""
     ap.add_argument("--trees", nargs="+", default=[str(ROOT)], help="checkouts to put on PYTHONPATH, in turn")
     ap.add_argument("--files", nargs="+", default=["horse_gallop", "samba"])
     ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
     ap.add_argument("--bones", type=int, default=30)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="processes a tree and file, alternated")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    tree_arguments(ap)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)

@@ -24,6 +24,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from command_time import tree_arguments  # noqa: E402  (the A/B options shared with command_time.py)
 
 WORKER = r"""
 import hashlib, json, sys, time
@@ -46,13 +48,9 @@ print(json.dumps({"seconds": times, "digest": digest, "package": warpskin.__file
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--trees", nargs="+", default=[str(ROOT)], help="checkouts to put on PYTHONPATH, in turn")
-    ap.add_argument("--files", nargs="+", default=["horse_gallop", "samba"])
-    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
-    ap.add_argument("--bones", type=int, default=30)
+    tree_arguments(ap)
     ap.add_argument("--rounds", type=int, default=20, help="rounds run before the timed solves")
     ap.add_argument("--solves", type=int, default=15, help="timed solves a process")
-    ap.add_argument("--repeats", type=int, default=3, help="processes a tree and file, alternated")
     ap.add_argument("--threads", type=int, default=1, help="WARPSKIN_THREADS for the solves")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
