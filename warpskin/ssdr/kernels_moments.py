@@ -24,12 +24,12 @@ FRAME_BLOCK = 4
 
 
 @wp.func
-def _store_moment(out: wp.array3d(dtype=wp.mat44d), c: int, t: int, j: int, a: wp.mat33d, b: wp.vec3d):
+def _store_moment(out: wp.array3d(dtype=wp.mat44d), c: int, t: int, j: int, r0: wp.vec4d, r1: wp.vec4d, r2: wp.vec4d):
     if t < out.shape[1]:
         out[c, t, j] = wp.mat44d(
-            a[0, 0], a[0, 1], a[0, 2], b[0],
-            a[1, 0], a[1, 1], a[1, 2], b[1],
-            a[2, 0], a[2, 1], a[2, 2], b[2],
+            r0[0], r0[1], r0[2], r0[3],
+            r1[0], r1[1], r1[2], r1[3],
+            r2[0], r2[1], r2[2], r2[3],
             wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0),
         )
 
@@ -45,7 +45,9 @@ def _frame_moments(
     out: wp.array3d(dtype=wp.mat44d),
 ):
     # Four frames per thread: each slot's vertex, weight and rest point are read
-    # once for all four (the loop is bound by these reads, not by arithmetic).
+    # once for all four. Row k of Y[t, j] is sum_i v'_tik x_i with x_i = w_ij [v_i; 1]:
+    # twelve 4-wide accumulators, which on the CPU are twelve vector registers (x86's
+    # AVX2 has sixteen), a third faster than 3x3 and 3x1 sums of scalars.
     # Thread (tb, j, c) takes every chunks-th slot of bone j from c on: neighbouring
     # threads (c) read neighbouring slots, and so neighbouring vertices of one frame
     # (coalesced on CUDA); partial table c is summed afterwards, in a fixed order.
@@ -56,34 +58,35 @@ def _frame_moments(
     t1 = wp.min(t0 + 1, last)
     t2 = wp.min(t0 + 2, last)
     t3 = wp.min(t0 + 3, last)
-    a0 = wp.mat33d()
-    a1 = wp.mat33d()
-    a2 = wp.mat33d()
-    a3 = wp.mat33d()
-    b0 = wp.vec3d()
-    b1 = wp.vec3d()
-    b2 = wp.vec3d()
-    b3 = wp.vec3d()
+    a0, a1, a2 = wp.vec4d(), wp.vec4d(), wp.vec4d()
+    b0, b1, b2 = wp.vec4d(), wp.vec4d(), wp.vec4d()
+    c0, c1, c2 = wp.vec4d(), wp.vec4d(), wp.vec4d()
+    d0, d1, d2 = wp.vec4d(), wp.vec4d(), wp.vec4d()
     for e in range(offsets[j] + c, offsets[j + 1], chunks):
         i = vertex[e]
         w = weight[e]
         r = rest[i]
-        p0 = wp.vec3d(frames[t0, i]) * w
-        p1 = wp.vec3d(frames[t1, i]) * w
-        p2 = wp.vec3d(frames[t2, i]) * w
-        p3 = wp.vec3d(frames[t3, i]) * w
-        a0 += wp.outer(p0, r)
-        a1 += wp.outer(p1, r)
-        a2 += wp.outer(p2, r)
-        a3 += wp.outer(p3, r)
-        b0 += p0
-        b1 += p1
-        b2 += p2
-        b3 += p3
-    _store_moment(out, c, t0, j, a0, b0)
-    _store_moment(out, c, t0 + 1, j, a1, b1)
-    _store_moment(out, c, t0 + 2, j, a2, b2)
-    _store_moment(out, c, t0 + 3, j, a3, b3)
+        x = wp.vec4d(w * r[0], w * r[1], w * r[2], w)
+        p = frames[t0, i]
+        a0 += wp.float64(p[0]) * x
+        a1 += wp.float64(p[1]) * x
+        a2 += wp.float64(p[2]) * x
+        p = frames[t1, i]
+        b0 += wp.float64(p[0]) * x
+        b1 += wp.float64(p[1]) * x
+        b2 += wp.float64(p[2]) * x
+        p = frames[t2, i]
+        c0 += wp.float64(p[0]) * x
+        c1 += wp.float64(p[1]) * x
+        c2 += wp.float64(p[2]) * x
+        p = frames[t3, i]
+        d0 += wp.float64(p[0]) * x
+        d1 += wp.float64(p[1]) * x
+        d2 += wp.float64(p[2]) * x
+    _store_moment(out, c, t0, j, a0, a1, a2)
+    _store_moment(out, c, t0 + 1, j, b0, b1, b2)
+    _store_moment(out, c, t0 + 2, j, c0, c1, c2)
+    _store_moment(out, c, t0 + 3, j, d0, d1, d2)
 
 
 @wp.kernel

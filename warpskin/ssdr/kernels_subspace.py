@@ -46,21 +46,57 @@ def _bone_basis(basis: wp.array2d(dtype=wp.vec3), transforms: wp.array2d(dtype=w
 
 
 @wp.func
-def single_bone_error(
+def single_bone_errors(
+    coeffs: wp.array2d(dtype=wp.float32),
+    i: int,
+    bone_basis: wp.array2d(dtype=wp.vec4),
+    gram_q: wp.array2d(dtype=wp.mat44d),
+    b0: int,
+    b1: int,
+    b2: int,
+    b3: int,
+    rank: int,
+    vh: wp.vec4d,
+):
+    """Vertex i's approximate error on each of bones b0..b3 alone,
+    |A_b v|^2 - 2 <f, A_b v>, from the leading ``rank`` subspace coefficients (the |f|^2
+    term is the same for every bone). Four bones a call: their four independent sums in
+    one loop let the CPU overlap their latencies (one sum alone waits on each add)."""
+    acc0 = wp.vec4()
+    acc1 = wp.vec4()
+    acc2 = wp.vec4()
+    acc3 = wp.vec4()
+    for k in range(rank):
+        c = coeffs[i, k]
+        acc0 += c * bone_basis[b0, k]
+        acc1 += c * bone_basis[b1, k]
+        acc2 += c * bone_basis[b2, k]
+        acc3 += c * bone_basis[b3, k]
+    v32 = wp.vec4(vh)
+    two = wp.float64(2.0)
+    return wp.vec4d(
+        wp.dot(vh, gram_q[b0, b0] * vh) - two * wp.float64(wp.dot(acc0, v32)),
+        wp.dot(vh, gram_q[b1, b1] * vh) - two * wp.float64(wp.dot(acc1, v32)),
+        wp.dot(vh, gram_q[b2, b2] * vh) - two * wp.float64(wp.dot(acc2, v32)),
+        wp.dot(vh, gram_q[b3, b3] * vh) - two * wp.float64(wp.dot(acc3, v32)),
+    )
+
+
+@wp.func
+def next_four_errors(
     coeffs: wp.array2d(dtype=wp.float32),
     i: int,
     bone_basis: wp.array2d(dtype=wp.vec4),
     gram_q: wp.array2d(dtype=wp.mat44d),
     b: int,
+    bone_count: int,
     rank: int,
     vh: wp.vec4d,
 ):
-    """Vertex i's approximate error on bone b alone, |A_b v|^2 - 2 <f, A_b v>, from the
-    leading ``rank`` subspace coefficients (the |f|^2 term is the same for every bone)."""
-    acc = wp.vec4()
-    for k in range(rank):
-        acc += coeffs[i, k] * bone_basis[b, k]
-    return wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, wp.vec4(vh)))
+    """:func:`single_bone_errors` of bones b..b+3 (past the last bone: the last again)."""
+    last = bone_count - 1
+    return single_bone_errors(coeffs, i, bone_basis, gram_q, b, wp.min(b + 1, last), wp.min(b + 2, last),
+                              wp.min(b + 3, last), rank, vh)  # fmt: skip
 
 
 @wp.kernel
@@ -84,10 +120,13 @@ def _screen_bones(
     for s in range(n_out):
         out[i, s] = -1
     errs = vec8d()
-    for b in range(bone_count):
-        if alive[b] == 0:
-            continue
-        errs = keep_best(out, i, errs, b, single_bone_error(coeffs, i, bone_basis, gram_q, b, rank, vh))
+    for b0 in range(0, bone_count, 4):
+        e4 = next_four_errors(coeffs, i, bone_basis, gram_q, b0, bone_count, rank, vh)
+        for d in range(4):
+            b = b0 + d
+            if b < bone_count:
+                if alive[b] != 0:
+                    errs = keep_best(out, i, errs, b, e4[d])
 
 
 
@@ -115,14 +154,18 @@ def _reassign(
     own_scale = wp.float64(0.0)
     best = int(-1)
     best_err = wp.float64(0.0)
-    for b in range(bone_count):
-        e = single_bone_error(coeffs, i, bone_basis, gram_q, b, rank, vh)
-        if b == own:
-            own_err = e
-            own_scale = wp.dot(vh, gram_q[b, b] * vh)
-        if best < 0 or e < best_err:
-            best = b
-            best_err = e
+    for b0 in range(0, bone_count, 4):
+        e4 = next_four_errors(coeffs, i, bone_basis, gram_q, b0, bone_count, rank, vh)
+        for d in range(4):
+            b = b0 + d
+            if b < bone_count:
+                e = e4[d]
+                if b == own:
+                    own_err = e
+                    own_scale = wp.dot(vh, gram_q[b, b] * vh)
+                if best < 0 or e < best_err:
+                    best = b
+                    best_err = e
     if own >= 0 and own < bone_count:
         if best_err >= own_err - wp.float64(1e-6) * (wp.abs(own_err) + own_scale):
             best = own
@@ -153,13 +196,17 @@ def _removal_costs(
     own_err = wp.float64(0.0)
     best = int(-1)
     best_err = wp.float64(0.0)
-    for b in range(bone_count):
-        e = single_bone_error(coeffs, i, bone_basis, gram_q, b, rank, vh)
-        if b == own:
-            own_err = e
-        elif best < 0 or e < best_err:
-            best = b
-            best_err = e
+    for b0 in range(0, bone_count, 4):
+        e4 = next_four_errors(coeffs, i, bone_basis, gram_q, b0, bone_count, rank, vh)
+        for d in range(4):
+            b = b0 + d
+            if b < bone_count:
+                e = e4[d]
+                if b == own:
+                    own_err = e
+                elif best < 0 or e < best_err:
+                    best = b
+                    best_err = e
     alternative[i] = best
     cost[i] = wp.max(best_err - own_err, wp.float64(0.0))
 

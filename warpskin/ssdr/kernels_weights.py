@@ -23,6 +23,7 @@ import warp as wp
 
 from ..kernels.common import simplex_funcs, simplex_qp_from_func, swap_search_func
 from ..kernels.launch import launch
+from .kernels_subspace import single_bone_errors
 
 wp.set_module_options({"enable_backward": False})
 
@@ -101,7 +102,6 @@ def _weight_kernel(solve_size: int, cand_size: int):
 
         v = rest[i]
         vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-        vh32 = wp.vec4(wp.float32(v[0]), wp.float32(v[1]), wp.float32(v[2]), wp.float32(1.0))
 
         # Smoothness (optional): sum_k a_ik (w - w_k)^2 with a_ik = adj_weights (omega d_ik
         # already folded in) adds sum_k a_ik to G's diagonal and sum_k a_ik w_k to g.
@@ -113,12 +113,13 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # cheaply in the trajectory subspace (the exact fit follows).
         single = vec_c()
         taken = ivec_c()
-        for c in range(n_own, n_cand):
-            b = cand[c]
-            acc = wp.vec4()
-            for k in range(rank):
-                acc += coeffs[i, k] * bone_basis[b, k]
-            single[c] = wp.dot(vh, gram_q[b, b] * vh) - wp.float64(2.0) * wp.float64(wp.dot(acc, vh32))
+        last = n_cand - 1
+        for c in range(n_own, n_cand, 4):
+            e4 = single_bone_errors(coeffs, i, bone_basis, gram_q, cand[c], cand[wp.min(c + 1, last)],
+                                    cand[wp.min(c + 2, last)], cand[wp.min(c + 3, last)], rank, vh)  # fmt: skip
+            for d in range(4):
+                if c + d < n_cand:
+                    single[c + d] = e4[d]
         pick = ivec_s()
         n_pick = int(0)
         for c in range(n_own):
@@ -139,22 +140,20 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
         # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into a
         # local [S, 4] table. Frames outside, bones inside: each frame is read once for all S
-        # bones (S reads of the whole [T, N] array a solve otherwise; the same sums, in the
-        # same order).
+        # bones (S reads of the whole [T, N] array a solve otherwise). M^T [p; 0] is taken as
+        # p_0 row_0 + p_1 row_1 + p_2 row_2: three 4-wide operations (one vector register
+        # each on the CPU) instead of four dot products of scalars.
+        # All S rows, picked or not (unpicked ones repeat bone 0 and are never read): a loop
+        # of constant length is unrolled, and the table stays in registers.
         pick_bone = ivec_s()
-        for a in range(n_pick):
-            pick_bone[a] = cand[pick[a]]
+        for a in range(S):
+            pick_bone[a] = cand[pick[a]] if a < n_pick else cand[pick[0]]
         h = mat_h()
         for t in range(frames.shape[0]):
             p = wp.vec3d(frames[t, i])
-            for a in range(n_pick):
+            for a in range(S):
                 m = transforms[t, pick_bone[a]]
-                h[a] = h[a] + wp.vec4d(
-                    m[0, 0] * p[0] + m[1, 0] * p[1] + m[2, 0] * p[2],
-                    m[0, 1] * p[0] + m[1, 1] * p[1] + m[2, 1] * p[2],
-                    m[0, 2] * p[0] + m[1, 2] * p[1] + m[2, 2] * p[2],
-                    m[0, 3] * p[0] + m[1, 3] * p[1] + m[2, 3] * p[2],
-                )
+                h[a] = h[a] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
         g_pick = vec_s()
         for a in range(n_pick):
             g_pick[a] = wp.dot(h[a], vh)
