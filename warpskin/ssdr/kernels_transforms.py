@@ -21,10 +21,35 @@ from ..kernels.launch import launch
 
 wp.set_module_options({"enable_backward": False})
 
+#: Most Newton steps of the polar factor before the SVD takes over (it settles in 5-8).
+POLAR_STEPS = 16
+
+
+@wp.func
+def frobenius_sq(m: wp.mat33d) -> wp.float64:
+    return wp.ddot(m, m)
+
 
 @wp.func
 def closest_rotation(h: wp.mat33d) -> wp.mat33d:
-    """The rotation (det +1) that maximises ``tr(R^T h)``."""
+    """The rotation (det +1) that maximises ``tr(R^T h)``.
+
+    Where ``det h`` is clearly positive that rotation is the orthogonal polar factor of h,
+    found by scaled Newton steps ``X <- (g X + X^-T / g) / 2`` (Higham), a few 3x3 inverses:
+    about a third of the cost of the SVD on the CPU. Near-singular or reflecting h, and any
+    h the steps do not settle on, go through the SVD."""
+    n2 = frobenius_sq(h)
+    d = wp.determinant(h)
+    if d > wp.float64(1e-9) * n2 * wp.sqrt(n2):
+        x = h
+        for it in range(POLAR_STEPS):
+            xi = wp.inverse(x)
+            g = wp.sqrt(wp.sqrt(frobenius_sq(xi) / frobenius_sq(x)))
+            xn = wp.float64(0.5) * (g * x + wp.transpose(xi) / g)
+            step = frobenius_sq(xn - x)
+            x = xn
+            if step < wp.float64(1e-26):
+                return x
     u = wp.mat33d()
     sigma = wp.vec3d()
     v = wp.mat33d()
