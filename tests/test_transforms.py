@@ -243,3 +243,39 @@ def test_all_vertices_on_one_point(device):
     got = fit.sweep()
     assert_rotations(got)
     np.testing.assert_allclose(np.einsum("tab,b->ta", got[:, 0, :3, :3], rest[0]) + got[:, 0, :3, 3], frames[:, 0], atol=1e-5)
+
+
+@wp.kernel
+def _closest_rotations(h: wp.array(dtype=wp.mat33d), out: wp.array(dtype=wp.mat33d)):
+    i = wp.tid()
+    out[i] = kt.closest_rotation(h[i])
+
+
+def test_closest_rotation_matches_numpy_svd_on_every_path(device):
+    # Random matrices (some reflecting: the SVD path), near-rotations at several scales and
+    # ill-conditioned ones (the Newton path, or the SVD where det h is too small), and
+    # singular ones (one point, points on a line): each against U diag(1, 1, det(U V^T)) V^T.
+    rng = np.random.default_rng(7)
+    n = 400
+    r = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    r[np.linalg.det(r) < 0] *= -1
+    h = rng.normal(size=(n, 3, 3))
+    q = n // 4
+    h[:q] = r[:q] * rng.uniform(1e-3, 1e3, size=(q, 1, 1)) + 1e-3 * rng.normal(size=(q, 3, 3))
+    h[q : 2 * q] = r[q : 2 * q] @ np.diag([1.0, 1e-3, 1e-7])
+    h[2 * q : 2 * q + 20] = np.einsum("ni,nj->nij", rng.normal(size=(20, 3)), rng.normal(size=(20, 3)))
+    u, sigma, vt = np.linalg.svd(h)
+    sign = np.ones((n, 3))
+    sign[:, 2] = np.sign(np.linalg.det(u @ vt))
+    truth = np.einsum("nij,nj,njk->nik", u, sign, vt)
+    out = wp.zeros(n, dtype=wp.mat33d, device=device)
+    wp.launch(_closest_rotations, dim=n, inputs=[wp.array(h, dtype=wp.mat33d, device=device), out], device=device)
+    got = out.numpy()
+    np.testing.assert_allclose(got @ np.swapaxes(got, 1, 2), np.broadcast_to(np.eye(3), got.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(got), 1.0, atol=1e-12)
+    # Where the problem has one answer (sigma_2 > sigma_3 clearly), it is the SVD's.
+    unique = sigma[:, 1] > 1e-6 * sigma[:, 0]
+    assert unique.sum() > 300
+    np.testing.assert_allclose(got[unique], truth[unique], atol=1e-9)
+    # Where it does not (rank <= 1), the answer still attains the optimum tr(R^T h).
+    np.testing.assert_allclose(np.einsum("nij,nij->n", got, h), np.einsum("nij,nij->n", truth, h), rtol=1e-9, atol=1e-12)
