@@ -16,7 +16,10 @@ For each sequence and bone count, in one run on one machine:
   weightsSmooth 0, so that the error comparison is like for like (warpskin
   runs no regulariser: 2 transform sweeps and 1 exact weight solve per round).
 
-Both with the same bone count, K influences and iteration count; peak memory
+Both with the same bone count and K influences. Dem Bones runs ``--iterations``
+(30); warpskin runs its own stopping rule (a round gaining under 1e-2 of the
+squared error ends it, at most 100 rounds) unless ``--warpskin-iterations``
+caps it, and the table says how many rounds each ran; peak memory
 is each subprocess's maximum resident set. Besides the totals, each row has
 the time to quality: Dem Bones' time to its plateau (the first iteration
 within 1% of its final error), warpskin's time to reach Dem Bones' final
@@ -118,14 +121,14 @@ def run_measured(cmd: list[str]) -> tuple[float, float, str, int]:
         return wall, usage.ru_maxrss / 1024.0, out.read(), proc.returncode
 
 
-def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, workdir: Path) -> dict:
+def run_warpskin(path: Path, bones: int, k: int, iterations: int | None, device: str, workdir: Path) -> dict:
+    """The whole command; ``iterations`` None: warpskin's own default stop."""
     out = workdir / f"{path.stem}_{bones}.usdc"
     report = workdir / f"{path.stem}_{bones}.json"
     cmd = [
         sys.executable, "-m", "warpskin", "decompose", str(path), "-o", str(out), "--bones", str(bones),
-        "--max-influences", str(k), "--iterations", str(iterations), "--device", device,
-        "--report", str(report), "--quiet",
-    ]
+        "--max-influences", str(k), "--device", device, "--report", str(report), "--quiet",
+    ] + ([] if iterations is None else ["--iterations", str(iterations)])
     wall, peak, _, rc = run_measured(cmd)
     if rc != 0:
         return {"error": f"exit {rc}"}
@@ -147,6 +150,7 @@ def run_warpskin(path: Path, bones: int, k: int, iterations: int, device: str, w
         "e_rms_report": rep["e_rms"],
         "max_error": stats.max_error,
         "iterations": rep["iterations"],
+        "stopped_by": rep.get("stopped_by"),
         "history": rep["history"],
         "history_seconds": rep["history_seconds"],
         "peak_mib": peak,
@@ -169,8 +173,8 @@ def run_dembones(path: Path, bones: int, k: int, iterations: int, smooth: float 
     return _run_worker("dembones", path, bones, k, iterations, *extra)
 
 
-def run_warm(path: Path, bones: int, k: int, iterations: int, device: str) -> dict:
-    return _run_worker("warm", path, bones, k, iterations, device)
+def run_warm(path: Path, bones: int, k: int, iterations: int | None, device: str) -> dict:
+    return _run_worker("warm", path, bones, k, iterations or 0, device)  # 0: warpskin's default stop
 
 
 def _run_worker(kind: str, path: Path, *params) -> dict:
@@ -196,10 +200,10 @@ def worker(argv: list[str]) -> None:
     if argv[0] == "warm":
         import warpskin
 
-        opts = dict(bones=bones, max_influences=k, iterations=iterations, seed=0, device=argv[5])
+        opts = dict(bones=bones, max_influences=k, seed=0, device=argv[5]) | ({"iterations": iterations} if iterations else {})
         warpskin.decompose(anim, **opts)
         report = warpskin.decompose(anim, **opts).report
-        print(json.dumps({"seconds": report.seconds, "e_rms": report.e_rms}))
+        print(json.dumps({"seconds": report.seconds, "e_rms": report.e_rms, "iterations": report.iterations}))
         return
     import py_dem_bones as pdb
     from py_dem_bones import portable
@@ -238,7 +242,7 @@ def worker(argv: list[str]) -> None:
     seconds = time.perf_counter() - start
     e = _erms(anim, rest, frames, result, full=True)
     print(json.dumps({
-        "seconds": seconds, "e_rms": e[0], "max_error": e[1],
+        "seconds": seconds, "e_rms": e[0], "max_error": e[1], "iterations": iterations,
         "bones_used": int((np.abs(result.weights) > 0).any(axis=1).sum()),
         "history": curve, "history_seconds": clock, "peak_mib": _peak_mib(), "settings": settings,
     }))
@@ -271,13 +275,13 @@ def table(rows: list[dict], title: str) -> str:
         "| sequence | V | T | bones | peer | warpskin E_RMS | peer E_RMS | bones used (warpskin / peer) | warpskin s (command) "
         "| warpskin s (solve) | warpskin s (warm solve) | peer s (compute) | speed-up (command / solve / warm) "
         "| peer s to its plateau | warpskin s to the peer's error (solve / command) | time-to-quality speed-up (solve / command) "
-        "| warpskin MiB | peer MiB |",
-        "|" + "---|" * 18,
+        "| warpskin MiB | peer MiB | rounds: warpskin (ended by) / peer |",
+        "|" + "---|" * 19,
     ]
     for r in rows:
         w = r["warpskin"]
         if "error" in w:
-            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | | {w['error']} |" + " |" * 12)
+            lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | | {w['error']} |" + " |" * 13)
             continue
         warm = r.get("warm", {})
         for key, label in PEERS:
@@ -286,7 +290,7 @@ def table(rows: list[dict], title: str) -> str:
             d = r[key]
             if "e_rms" not in d:
                 lines.append(f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {label} | "
-                             f"{w['e_rms']:.3f} | {d.get('error', '-')} |" + " |" * 11)  # fmt: skip
+                             f"{w['e_rms']:.3f} | {d.get('error', '-')} |" + " |" * 12)  # fmt: skip
                 continue
             q = time_to_quality(r, key)
             speed = f"{d['seconds'] / w['seconds']:.1f}x / {d['seconds'] / w['solve_seconds']:.1f}x"
@@ -299,7 +303,8 @@ def table(rows: list[dict], title: str) -> str:
                 f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {label} | {w['e_rms']:.3f} | "
                 f"{d['e_rms']:.3f} | {w.get('bones_used', '-')} / {d.get('bones_used', '-')} | {w['seconds']:.2f} | "
                 f"{w['solve_seconds']:.2f} | {ws} | {d['seconds']:.2f} | {speed} | {q.get('peer_plateau_seconds', 0):.2f} | "
-                f"{reach} | {ttq} | {w.get('peak_mib', 0):.0f} | {d.get('peak_mib', 0):.0f} |"
+                f"{reach} | {ttq} | {w.get('peak_mib', 0):.0f} | {d.get('peak_mib', 0):.0f} | "
+                f"{w['iterations']} ({w.get('stopped_by') or '-'}) / {d.get('iterations', '-')} |"
             )
     return "\n".join(lines) + "\n"
 
@@ -349,7 +354,9 @@ def plots(rows: list[dict], out: Path) -> None:
 
 
 def iteration_text(args) -> str:
-    own = args.warpskin_iterations or args.iterations
+    own = args.warpskin_iterations
+    if own is None:
+        return f"warpskin to its tolerance (1e-2, at most 100 rounds), Dem Bones {args.iterations} iterations"
     if own == args.iterations:
         return f"{own} iterations"
     return f"warpskin {own} iterations, Dem Bones {args.iterations}"
@@ -384,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument(
         "--warpskin-iterations", type=int,
-        help="warpskin's own iteration count (default: --iterations); fewer asks how fast it gets to Dem Bones' error",
+        help="cap warpskin's rounds at this count (default: its own stopping rule, by the tolerance)",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-dembones", action="store_true", help="skip the peer (e.g. when py-dem-bones is missing)")
@@ -413,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
             anim = load_animation(path)
             for b in args.bones:
                 row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": b}
-                own = args.warpskin_iterations or args.iterations
+                own = args.warpskin_iterations
                 runs: dict[str, list] = {}
                 for _ in range(max(args.repeats, 1)):
                     # Alternated, so that the machine's load of the moment falls on both sides alike.

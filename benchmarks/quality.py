@@ -1,6 +1,7 @@
 """Issue 20's quality table: warpskin before and after, Dem Bones beside, one command.
 
-For each sequence and bone count (K influences, 30 iterations by default):
+For each sequence and bone count (K influences; Dem Bones runs 30 iterations,
+each warpskin tree its own default stop unless ``--warpskin-iterations`` caps it):
 
 * warpskin *after*: the whole ``warpskin decompose`` command of this tree,
   E_RMS from OpenUSD's ``UsdSkel.BakeSkinning`` of the written file (as
@@ -43,7 +44,7 @@ import compare  # noqa: E402  (the shared measurement functions)
 ROOT = HERE.parent
 
 
-def warpskin_command(path: Path, bones: int, k: int, iterations: int, workdir: Path, tree: Path | None,
+def warpskin_command(path: Path, bones: int, k: int, iterations: int | None, workdir: Path, tree: Path | None,
                      tag: str) -> dict:  # fmt: skip
     """:func:`warpskin_once`, run again once if it failed (a kernel build racing another process)."""
     result = warpskin_once(path, bones, k, iterations, workdir, tree, tag)
@@ -52,15 +53,15 @@ def warpskin_command(path: Path, bones: int, k: int, iterations: int, workdir: P
     return result
 
 
-def warpskin_once(path: Path, bones: int, k: int, iterations: int, workdir: Path, tree: Path | None,
+def warpskin_once(path: Path, bones: int, k: int, iterations: int | None, workdir: Path, tree: Path | None,
                   tag: str) -> dict:  # fmt: skip
     """The whole ``warpskin decompose`` command from ``tree`` (None: this one), re-skinned by OpenUSD."""
     out = workdir / f"{path.stem}_{bones}_{tag}.usdc"
     report = workdir / f"{path.stem}_{bones}_{tag}.json"
     cmd = [
         sys.executable, "-m", "warpskin", "decompose", str(path), "-o", str(out), "--bones", str(bones),
-        "--max-influences", str(k), "--iterations", str(iterations), "--report", str(report), "--quiet",
-    ]  # fmt: skip
+        "--max-influences", str(k), "--report", str(report), "--quiet",
+    ] + ([] if iterations is None else ["--iterations", str(iterations)])  # fmt: skip
     env = dict(os.environ)
     env["PYTHONPATH"] = str(tree or ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     with tempfile.TemporaryFile("w+") as err:
@@ -84,6 +85,7 @@ def warpskin_once(path: Path, bones: int, k: int, iterations: int, workdir: Path
     return {
         "seconds": wall, "solve_seconds": rep.get("solve_seconds", rep["seconds"]), "e_rms": stats.e_rms,
         "e_rms_report": rep["e_rms"], "max_error": stats.max_error, "iterations": rep["iterations"],
+        "stopped_by": rep.get("stopped_by"),
         "history": rep["history"], "history_seconds": rep["history_seconds"], "peak_mib": usage.ru_maxrss / 1024.0,
     }  # fmt: skip
 
@@ -142,7 +144,7 @@ def table(rows: list[dict], title: str) -> str:
             f"| {r['set']} | {r['vertices']} | {r['frames']} | {r['bones']} | {fmt(b.get('e_rms'), '.4f')} | "
             f"{fmt(a.get('e_rms'), '.4f')} | {fmt(d.get('e_rms'), '.4f')} | {fmt(ratio0, '.2f')} | {fmt(ratio, '.2f')} | "
             f"{fmt(b.get('seconds'), '.2f')} | {fmt(a.get('seconds'), '.2f')} | {fmt(d.get('seconds'), '.2f')} | "
-            f"{b.get('iterations', '-')} | {a.get('iterations', '-')} |"
+            f"{_rounds(b)} | {_rounds(a)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -153,7 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sets", nargs="+", default=list(compare.SETS))
     p.add_argument("--bones", nargs="+", type=int, default=list(compare.BONES))
     p.add_argument("--max-influences", type=int, default=4)
-    p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--iterations", type=int, default=30, help="Dem Bones' iterations (default 30)")
+    p.add_argument("--warpskin-iterations", type=int,
+                   help="cap warpskin's rounds (default: each tree's own default stop)")  # fmt: skip
     p.add_argument("--before-rev", help="git revision whose warpskin is 'before', run in the same pass")
     p.add_argument("--before-from", type=Path, help="take 'before' from this results.json instead")
     p.add_argument("--no-after", action="store_true", help="measure only 'before' (and Dem Bones): the baseline")
@@ -188,12 +192,12 @@ def main(argv: list[str] | None = None) -> int:
                 path, anim = paths[name], anims[name]
                 row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": bones}
                 if before_tree is not None:
-                    row["before"] = warpskin_command(path, bones, args.max_influences, args.iterations, tmp,
+                    row["before"] = warpskin_command(path, bones, args.max_influences, args.warpskin_iterations, tmp,
                                                      before_tree, "before")  # fmt: skip
                 elif (name, bones) in old_before:
                     row["before"] = old_before[(name, bones)]
                 if not args.no_after:
-                    row["after"] = warpskin_command(path, bones, args.max_influences, args.iterations, tmp, None,
+                    row["after"] = warpskin_command(path, bones, args.max_influences, args.warpskin_iterations, tmp, None,
                                                     "after")  # fmt: skip
                 if (name, bones) in old_dembones:
                     row["dembones"] = old_dembones[(name, bones)]
@@ -209,8 +213,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _rounds(run: dict) -> str:
+    """Rounds run, and why they ended where the report says (older trees do not)."""
+    by = run.get("stopped_by")
+    return f"{run.get('iterations', '-')}" + (f" ({by})" if by else "")
+
+
 def write(rows: list[dict], args) -> str:
-    title = (f"K={args.max_influences}, {args.iterations} iterations (warpskin's cap, Dem Bones' count), warpskin on "
+    own = ("each tree's own default stop" if args.warpskin_iterations is None
+           else f"warpskin capped at {args.warpskin_iterations} rounds")  # fmt: skip
+    title = (f"K={args.max_influences}, Dem Bones {args.iterations} iterations, {own}, warpskin on "
              f"cpu; machine: {compare.machine()}")  # fmt: skip
     md = table(rows, title)
     (args.out / "results.md").write_text(md)

@@ -35,6 +35,7 @@ from warpskin.batching import BatchItem, collect_inputs, cuda_worker_cards, gpu_
 from warpskin.errors import InputError  # noqa: E402
 from warpskin.io import validation_errors, write_animation  # noqa: E402
 from warpskin.pipeline import DecomposeJob  # noqa: E402
+from warpskin.ssdr.solver import ROUND_CAP, TOLERANCE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CREATURE = ROOT / "usd_samples" / "creature.usdc"
@@ -364,12 +365,14 @@ def test_fingerprint_follows_content_and_options(samples, tmp_path):
     # The effective options, as run_item records them: the decompose job's, defaults filled in.
     options = effective_options(OPTIONS)
     assert options == {
-        "bones": 4, "max_influences": 2, "iterations": 3, "tolerance": 1e-3, "seed": 0,
+        "bones": 4, "max_influences": 2, "iterations": 3, "tolerance": TOLERANCE, "seed": 0,
         "skeleton": False, "fixed_lengths": False, "mesh": None, "rest_frame": None, "fps": 24.0,
     }  # fmt: skip
     on_skeleton = effective_options({"skeleton": True})
-    assert (on_skeleton["bones"], on_skeleton["iterations"]) == (None, 40)  # bones chosen from the mesh
-    assert effective_options({})["bones"] == 20
+    # bones chosen from the mesh; the skeleton solve keeps its own cap and tolerance
+    assert (on_skeleton["bones"], on_skeleton["iterations"], on_skeleton["tolerance"]) == (None, 40, 1e-3)
+    free = effective_options({})
+    assert (free["bones"], free["iterations"], free["tolerance"]) == (20, ROUND_CAP, TOLERANCE)
     base = batching.fingerprint(str(samples / "tube_s0.usdc"), options)
     copy = tmp_path / "copy.usdc"
     copy.write_bytes((samples / "tube_s0.usdc").read_bytes())

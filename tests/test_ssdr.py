@@ -192,6 +192,26 @@ def test_tolerance_stops_early():
     tight = decompose(anim, bones=5, iterations=30, tolerance=0.0)
     assert loose.report.iterations < tight.report.iterations
     assert tight.report.e_rms <= loose.report.e_rms
+    # The report says which rule ended the rounds (tolerance 0 never stops: the cap does,
+    # unless the rig came out exact).
+    assert loose.report.stopped_by == "tolerance"
+    assert tight.report.stopped_by in ("cap", "exact")
+    assert (tight.report.stopped_by == "cap") == (tight.report.iterations == 30)
+
+
+def test_default_stop_is_the_tolerance_not_the_cap():
+    from warpskin.ssdr.solver import ROUND_CAP, TOLERANCE
+
+    # fewer bones than the rig has: no exact fit, so only the tolerance or the cap can stop it
+    anim, _, _ = synthetic.articulated(300, 12, 5, seed=1, max_influences=4)
+    result = decompose(anim, bones=3, max_influences=2)
+    report = result.report
+    assert (report.tolerance, report.stopped_by) == (TOLERANCE, "tolerance")
+    assert 1 < report.iterations < ROUND_CAP
+    sq = np.asarray(report.history) ** 2
+    # the last round gained less than the tolerance of the error before it (E_RMS^2 is
+    # proportional to the squared error), and the history shows every round
+    assert sq[-2] - sq[-1] <= TOLERANCE * sq[-2] and len(report.history) == report.iterations
 
 
 @pytest.mark.parametrize("plain_gain", [0.1, 1e-6])

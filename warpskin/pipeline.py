@@ -51,8 +51,10 @@ class DecomposeJob:
         skeleton: extract a joint hierarchy (Le & Deng 2014) instead of free bones.
         fixed_lengths: with ``skeleton``, bones of constant length (only rotations below the root).
         max_influences: K, the most bones per vertex.
-        iterations: most solver rounds (default 30; 40 with ``skeleton``).
-        tolerance: stop when a round lowers the squared error by less than this fraction.
+        iterations: most solver rounds (default 100 for free bones, a bound the
+            tolerance ends runs before; 40 with ``skeleton``, 30 with a given rig).
+        tolerance: stop when a round lowers the squared error by less than this
+            fraction (default 1e-2 for free bones, 1e-3 otherwise).
         seed: seed of the initial clustering.
         init_seeds: clustering runs tried for free bones (see :func:`warpskin.ssdr.decompose`).
         mesh: prim path(s) of the meshes to skin (a string or a sequence of them);
@@ -91,7 +93,7 @@ class DecomposeJob:
     fixed_lengths: bool = False
     max_influences: int = 4
     iterations: int | None = None
-    tolerance: float = 1e-3
+    tolerance: float | None = None
     seed: int = 0
     init_seeds: int = 1
     mesh: str | tuple[str, ...] | None = None
@@ -110,12 +112,18 @@ class DecomposeJob:
     keep_rest: bool = False
 
     def resolved(self) -> "DecomposeJob":
-        """The job with the defaults that depend on other options filled in (iterations
-        30, or 40 with a skeleton; 20 bones without one), checked."""
+        """The job with the defaults that depend on other options filled in (free
+        bones: 100 rounds at most, tolerance 1e-2; a skeleton: 40 and 1e-3; a given
+        rig: 30 and 1e-3; 20 bones without a skeleton or rig), checked."""
+        from .ssdr.solver import ROUND_CAP, TOLERANCE  # the library's own defaults, one place
+
         given = self.skeleton_from or self.weights_from
+        free = not (self.skeleton or given)
+        rounds = ROUND_CAP if free else 40 if self.skeleton else 30
         job = replace(
             self,
-            iterations=self.iterations if self.iterations is not None else (40 if self.skeleton else 30),
+            iterations=self.iterations if self.iterations is not None else rounds,
+            tolerance=self.tolerance if self.tolerance is not None else (TOLERANCE if free else 1e-3),
             bones=self.bones if self.bones is not None or self.skeleton or given else 20,
             lock_joints=tuple(self.lock_joints or ()),
             mesh=_mesh_option(self.mesh),

@@ -27,6 +27,9 @@ class Report:
         history, history_seconds: E_RMS after each round, and the seconds since
             the loop started at that point.
         tolerance, seed: the settings that decide where the solve stops and starts.
+        stopped_by: why the rounds ended: ``"tolerance"`` (a round gained less than
+            it), ``"cap"`` (``iterations`` ran out first) or ``"exact"`` (nothing left
+            to fit); unset where a solver does not say.
         upload_seconds, init_seconds, iterate_seconds: the phases of a decomposition.
         input, output, solve_seconds: set by :mod:`warpskin.pipeline` (the files,
             and the solver's own seconds when ``seconds`` is the command's).
@@ -58,6 +61,7 @@ class Report:
     history: list[float] | None = None
     history_seconds: list[float] | None = None
     tolerance: float | None = None
+    stopped_by: str | None = None
     seed: int | None = None
     upload_seconds: float | None = None
     init_seconds: float | None = None

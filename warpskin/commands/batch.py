@@ -55,8 +55,10 @@ def register(sub) -> None:
     g.add_argument("--skeleton", action="store_true", default=None, help="extract a joint hierarchy")
     g.add_argument("--fixed-lengths", action="store_true", default=None, help="with --skeleton: bones of constant length")
     g.add_argument("--max-influences", type=int, help="most bones per vertex K (default 4)")
-    g.add_argument("--iterations", type=int, help="most solver rounds (default 30; 40 with --skeleton)")
-    g.add_argument("--tolerance", type=float, help="relative decrease that stops the solver (default 1e-3)")
+    g.add_argument("--iterations", type=int, help="most solver rounds (default 100 for free bones, ended first by the "
+                   "tolerance; 40 with --skeleton)")
+    g.add_argument("--tolerance", type=float, help="relative decrease that stops the solver (default 1e-2 for free bones, "
+                   "1e-3 with --skeleton)")
     g.add_argument("--seed", type=int, help="seed of the initial clustering (default 0)")
     g.add_argument("--mesh", help="prim path of the mesh in stages with several animated meshes")
     g.add_argument("--rest-frame", type=int, help="frame (0-based) to use as rest pose")

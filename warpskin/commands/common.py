@@ -52,7 +52,8 @@ def emit(args, report, keys: tuple[str, ...], line: str) -> None:
 
 def summary(args, report) -> None:
     """The decompose run's one summary line (or one JSON object with ``--json``) on stdout."""
-    keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "seconds", "device",
+    keys = ("e_rms", "max_error", "vertices", "frames", "bones", "max_influences", "iterations", "stopped_by",
+            "seconds", "device",
             "joints", "start_bones", "bone_length_change", "bone_model", "correctives", "corrective_floats",
             "e_rms_lbs")
     joints = getattr(report, "joints", None)
@@ -61,10 +62,15 @@ def summary(args, report) -> None:
     corrected = f" with {shapes} correctives (skinning alone {report.e_rms_lbs:.4f})" if shapes else ""
     line = (
         f"E_RMS {report.e_rms:.4f}{corrected}, max error {report.max_error:.3f}, "
-        f"{rig} x {report.max_influences} influences, {report.iterations} iterations, "
+        f"{rig} x {report.max_influences} influences, {report.iterations} iterations{_stop(report)}, "
         f"{report.seconds:.2f} s on {report.device} -> {report.output}"
     )
     emit(args, report, keys, line)
+
+
+def _stop(report) -> str:
+    by = getattr(report, "stopped_by", None)
+    return {"tolerance": " (converged)", "cap": " (the --iterations cap)"}.get(by, "")
 
 
 class Progress:

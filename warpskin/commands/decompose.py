@@ -97,12 +97,14 @@ def register(sub) -> None:
         help="refused: UsdSkel cannot hold general affine (flex) bones; the Python API fits them",
     )
     d.add_argument("--max-influences", type=int, default=4, help="most bones per vertex K (default 4)")
-    d.add_argument("--iterations", type=int, default=None, help="most solver rounds (default 30; 40 with --skeleton)")
+    d.add_argument("--iterations", type=int, default=None, help="most solver rounds (default 100 for free bones, which the tolerance ends first, "
+                   "usually after 20-45; 40 with --skeleton, 30 with --skeleton-from/--weights-from)")
     d.add_argument(
         "--tolerance",
         type=float,
-        default=1e-3,
-        help="stop when a round lowers the squared error by less than this fraction (default 1e-3)",
+        default=None,
+        help="stop when a round lowers the squared error by less than this fraction (default 1e-2 for free "
+        "bones, 1e-3 with --skeleton or a given rig; smaller runs longer for a few percent lower error)",
     )
     d.add_argument("--seed", type=int, default=0, help="seed of the initial clustering (default 0)")
     d.add_argument(

@@ -34,6 +34,14 @@ from .subspace import build_subspace
 #: ``callback(iteration, e_rms)`` after every round.
 ProgressCallback = Callable[[int, float], None]
 
+#: Default stop of the free-bone solve: a round that lowers the squared error by less
+#: than TOLERANCE of it ends the run (on the 20 shared runs, 4 sequences x 10-100 bones,
+#: after 21-45 rounds: benchmarks/results/cpu_stopping); ROUND_CAP only bounds a run
+#: that keeps gaining. The rest fit starts at REST_FROM (or at the tolerance, if sooner).
+ROUND_CAP = 100
+TOLERANCE = 1e-2
+REST_FROM = 20
+
 
 class SSDRSolver:
     """SSDR on one device: owns the problem on the device and both steps' buffers.
@@ -51,8 +59,8 @@ class SSDRSolver:
         transform_sweeps, global_candidates, global_every, fast_init,
             screen_rank, swap_passes, momentum, reseed_every, reseed_fraction, init_seeds,
             init_merges, fit_rest, rest_pull: as in :func:`decompose`.
-        rest_from: the round the rest fit starts at (default: two thirds of the
-            iterations; it also starts when the tolerance is first reached).
+        rest_from: the round the rest fit starts at (default: round 20, or two
+            thirds of a smaller cap; it also starts when the tolerance is first reached).
         momentum_max: the largest extrapolation fraction.
         graphs: run the rounds as replayed CUDA graphs (see :mod:`warpskin.ssdr.rounds`;
             default: ``WARPSKIN_GRAPHS`` if set, else off until checked on a GPU). Same results either way.
@@ -164,7 +172,7 @@ class SSDRSolver:
             wp.synchronize_device(self.device)
         self.phases["init_seconds"] = time.perf_counter() - mark
 
-    def iterate(self, *, iterations: int = 30, tolerance: float = 1e-3, callback: ProgressCallback | None = None) -> int:
+    def iterate(self, *, iterations: int = ROUND_CAP, tolerance: float = TOLERANCE, callback: ProgressCallback | None = None) -> int:
         """Alternate the transform and weight steps; returns the rounds run.
 
         Stops after ``iterations`` rounds, when a round lowers the squared
@@ -184,6 +192,7 @@ class SSDRSolver:
         self.accepted = 0
         self.reseeded = 0
         self.moves_tried = 0
+        self.stopped_by = "cap"
         self._beta = self.momentum
         self._sq: list[float] = []
         self._rejected: set[int] = set()
@@ -199,7 +208,7 @@ class SSDRSolver:
             scheduled = moving
             resting = plain = False
             gram = wp.empty((self.bones, self.bones), dtype=wp.mat44d) if self.fit_rest else None
-            rest_from = (2 * cap) // 3 if self.rest_from is None else self.rest_from
+            rest_from = min(REST_FROM, (2 * cap) // 3) if self.rest_from is None else self.rest_from
             while rounds < cap:
                 screen = self.global_candidates > 0 and rounds % self.global_every == 0
                 resting = resting or (self.fit_rest and rounds >= rest_from)
@@ -212,6 +221,7 @@ class SSDRSolver:
                 self._record(sq, rounds, start, callback)
                 e_rms = self.history[-1]
                 if e_rms < 1e-4:
+                    self.stopped_by = "exact"
                     break  # an exact rig: E_RMS ~ 1e-4 is float32 round-off
                 gain = self._sq[-2] - sq if len(self._sq) > 1 else np.inf
                 converged = gain <= tolerance * self._sq[-2] if len(self._sq) > 1 else False
@@ -238,6 +248,7 @@ class SSDRSolver:
                     if self.fit_rest and not resting:
                         resting = True
                         continue
+                    self.stopped_by = "tolerance"
                     break
             self._runner.close()
             wp.synchronize_device(self.device)
@@ -375,6 +386,7 @@ class SSDRSolver:
             history=list(self.history), history_seconds=list(self.history_seconds),
             vertices=self.anim.vertex_count, frames=self.anim.frame_count, bones=self.bones,
             max_influences=self.max_influences, iterations=rounds, tolerance=tolerance, seed=seed,
+            stopped_by=getattr(self, "stopped_by", None),
             device=str(self.device), seconds=seconds, bone_model=None if self.bone_model == "rigid" else self.bone_model,
             **rest_shift(rest, self.anim.rest, data.scale) if self.fit_rest else {}, **self.phases,
         )  # fmt: skip
@@ -385,7 +397,7 @@ class SSDRSolver:
         return Decomposition(self.anim, skinning, skeleton, report)
 
     def solve(
-        self, *, iterations: int = 30, tolerance: float = 1e-3, seed: int = 0, init_rounds: int = 10,
+        self, *, iterations: int = ROUND_CAP, tolerance: float = TOLERANCE, seed: int = 0, init_rounds: int = 10,
         callback: ProgressCallback | None = None, started: float | None = None,
     ) -> Decomposition:  # fmt: skip
         """Initialize, iterate, and return the result (``started``: when the timing began)."""
@@ -400,8 +412,8 @@ def decompose(
     bones: int,
     *,
     max_influences: int = 4,
-    iterations: int = 30,
-    tolerance: float = 1e-3,
+    iterations: int = ROUND_CAP,
+    tolerance: float = TOLERANCE,
     device: str = "cpu",
     seed: int = 0,
     transform_sweeps: int = 2,
@@ -436,8 +448,11 @@ def decompose(
             codes (``result.animation.clips``; written as a ``clip`` variant set).
         bones: number of bones B (1 <= B <= vertex count).
         max_influences: K, the most bones per vertex.
-        iterations: most rounds of (transforms, weights).
-        tolerance: stop when a round improves the squared error by less than this fraction.
+        iterations: most rounds of (transforms, weights): a bound for runs that keep
+            gaining; the tolerance ends the usual run first.
+        tolerance: stop when a round improves the squared error by less than this
+            fraction (1e-2: a round then buys under 0.5% of E_RMS; 1e-3 runs 2-3x longer
+            for a few percent more).
         device: Warp device, ``"cpu"`` or ``"cuda:0"``.
         seed: seeds the clustering; the same seed on the same device gives the same result.
         transform_sweeps: Gauss-Seidel sweeps over the bones per transform update.
@@ -479,8 +494,8 @@ def decompose(
             Default (None): 2 for few poses (at most 15 frames) or a mesh of several
             parts, where they pay, else 0 (:func:`~warpskin.ssdr.clustering.default_merges`).
             0 with ``init_seeds=1``: the plain far-pair clustering, as before these options.
-        fit_rest: also fit the rest points, from two thirds of ``iterations`` (or
-            when the tolerance is first reached): before each round, each vertex's
+        fit_rest: also fit the rest points, from round 20 (two thirds of a smaller
+            ``iterations``; or when the tolerance is first reached): before each round, each vertex's
             rest point becomes the one its blended bones carry closest to its
             trajectory (pulled towards the input's by ``rest_pull``). The result's
             ``skinning.rest`` (the written mesh's points) then differs from
