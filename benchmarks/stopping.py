@@ -7,8 +7,8 @@ Runs the seeded solver (clustering, then :meth:`SSDRSolver.iterate`) on each
 set and bone count once per configuration, in this process, one after the
 other. A configuration is ``NAME=JSON``: ``iterations`` and ``tolerance`` go to
 ``iterate``, everything else to :class:`SSDRSolver` (e.g. ``rest_from``). The
-default compares today's defaults (30 rounds, tolerance 1e-3) with a looser
-tolerance and a higher cap. Recorded per row: rounds run, whether the run
+default compares the defaults before session 12 (a 30-round cap, tolerance
+1e-3, which every shared run hit) with today's (tolerance 1e-2, cap 100). Recorded per row: rounds run, whether the run
 ended by the tolerance or at the cap, the solver's own final E_RMS (not
 re-skinned: compare rows with each other) and the process CPU seconds of the
 rounds. ``NAME@F`` is NAME at F evenly spaced frames.
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIGS = ["default={}", 'tolerance_1e-2={"iterations": 100, "tolerance": 0.01, "rest_from": 20}']
+DEFAULT_CONFIGS = ['cap_30={"iterations": 30, "tolerance": 0.001}', "default={}"]
 
 
 def load_set(name: str, data: Path):
@@ -44,15 +44,15 @@ def load_set(name: str, data: Path):
 
 
 def run(anim, bones: int, config: dict) -> dict:
-    from warpskin.ssdr.solver import SSDRSolver
+    from warpskin.ssdr.solver import ROUND_CAP, TOLERANCE, SSDRSolver
 
     options = dict(config)
-    cap, tolerance = int(options.pop("iterations", 30)), float(options.pop("tolerance", 1e-3))
+    cap, tolerance = int(options.pop("iterations", ROUND_CAP)), float(options.pop("tolerance", TOLERANCE))
     solver = SSDRSolver(anim, bones, **options)
     solver.initialize(seed=0)
     start = time.process_time()
     rounds = solver.iterate(iterations=cap, tolerance=tolerance)
-    return {"rounds": rounds, "cap": cap, "tolerance": tolerance, "stopped_by": "cap" if rounds >= cap else "tolerance",
+    return {"rounds": rounds, "cap": cap, "tolerance": tolerance, "stopped_by": solver.stopped_by,
             "e_rms": solver.history[-1], "cpu_seconds": time.process_time() - start}  # fmt: skip
 
 

@@ -187,3 +187,21 @@ def test_scheduled_events_stop_after_the_first_that_tries_moves(monkeypatch, out
     monkeypatch.setattr(solver, "_try_moves", scripted)
     solver.iterate(iterations=40, tolerance=0.0)
     assert seen == expected
+
+
+def test_no_event_at_the_tolerance_after_one_that_kept_moves(monkeypatch):
+    # A loose tolerance: the run converges within a few rounds. The first convergence brings
+    # the first event (kept, scripted); the next one ends the run without another event.
+    anim, _, _ = synthetic.articulated(200, 8, 4, seed=0, max_influences=2)
+    solver = SSDRSolver(anim, 4, max_influences=2, reseed_every=50, reseed_trial=0, fit_rest=False)
+    solver.initialize(seed=0)
+    seen = []
+
+    def scripted(rounds, gain, start, callback):
+        seen.append(rounds)
+        return "kept", rounds
+
+    monkeypatch.setattr(solver, "_try_moves", scripted)
+    rounds = solver.iterate(iterations=40, tolerance=0.5)
+    assert len(seen) == 1 and seen[0] < rounds < 40
+    assert solver.stopped_by == "tolerance"

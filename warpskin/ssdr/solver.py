@@ -181,9 +181,8 @@ class SSDRSolver:
         step gained too little is followed by a plain one before that is decided.
         Every ``reseed_every`` rounds, bones that earn least are moved onto the
         worst clusters (:mod:`warpskin.ssdr.rebalance`), kept only when the error
-        after ``reseed_trial`` rounds beats the plain alternation's pace; after the
-        first event that tries moves, events come only at the tolerance, and none
-        after one whose moves are all undone.
+        after ``reseed_trial`` rounds beats the plain alternation's pace; there are
+        no events after the first one that tries moves.
         """
         if self.transforms is None:
             raise RuntimeError("initialize() first")
@@ -201,9 +200,9 @@ class SSDRSolver:
             self._runner = RoundRunner(self, self.graphs)
             rounds = 0
             # Split/merge every reseed_every rounds (and at the tolerance) until an event has tried
-            # moves; after one that kept some, only at the tolerance, and after one that kept none,
-            # never. On the 20 shared runs (4 sequences x 10-100 bones) no later scheduled event
-            # kept a move, and each cost ~3 rounds.
+            # moves, then never again. On the 20 shared runs (4 sequences x 10-100 bones) no later
+            # event kept a move, neither scheduled (session 8) nor at the tolerance (session 12:
+            # 7 of 7 undone), and each cost ~3 rounds of time.
             last_event, interval, moving = 0, self.reseed_every, self.reseed_every > 0
             scheduled = moving
             resting = plain = False
@@ -237,12 +236,10 @@ class SSDRSolver:
                     last_event = rounds
                     outcome, rounds = self._try_moves(rounds, gain, start, callback)
                     if outcome != "skipped":
-                        scheduled = False
+                        scheduled = moving = False
                     if outcome == "kept":
                         continue
-                    if outcome == "rejected":
-                        moving = False
-                    else:
+                    if outcome == "skipped":
                         interval *= 2  # nothing to move, or too early to judge: look again later
                 if converged:
                     if self.fit_rest and not resting:
@@ -481,8 +478,7 @@ def decompose(
             (under half the mean) are moved onto the worse-fitted half of the
             clusters of largest error, each kept only when, after two rounds, its
             vertices' error fell faster than the plain alternation's pace, else
-            undone. After the first event that tries moves, events come only at the
-            tolerance, and none after one whose moves are all undone (an event with
+            undone. No events follow the first one that tries moves (an event with
             nothing to move, or too early to judge, doubles the interval). 0: off.
         reseed_fraction: the most bones moved at a time, as a fraction of B.
         init_seeds: clusterings tried (far-pair split at ``seed``, rest-pose split at
