@@ -40,7 +40,7 @@ SIZE_LIMIT = 300 * 1024
 def decompose_and_judge(name: str, bones: int, folder: Path, max_influences: int = 4):
     """Decompose a sample, write it as UsdSkel, re-read it with UsdSkel: (evaluation, report)."""
     anim = warpskin.load_animation(SAMPLES / f"{name}.usdc")
-    result = warpskin.decompose(anim, bones=bones, max_influences=max_influences, iterations=30, seed=0)
+    result = warpskin.decompose(anim, bones=bones, max_influences=max_influences, seed=0)
     rig = warpskin.write_usd(result, folder / f"{name}_{bones}_bones.usdc")
     ev = evaluate(anim, rig)
     report = result.report
