@@ -75,9 +75,10 @@ def _stop(report) -> str:
 
 class Progress:
     """A tqdm bar on stderr showing the iteration and the current E_RMS (terminals only:
-    logs and pipes get the summary line alone)."""
+    logs and pipes get the summary line alone); ``total`` None: a round counter (runs
+    that stop at the tolerance)."""
 
-    def __init__(self, total: int, enabled: bool, desc: str = "decompose"):
+    def __init__(self, total: int | None, enabled: bool, desc: str = "decompose"):
         self.bar = None
         if enabled:
             from tqdm import tqdm

@@ -159,7 +159,12 @@ def run(args) -> int:
         lock_joints=tuple(args.lock_joints or ()), correctives=args.correctives, scaled_bones=args.scaled_bones,
         affine_bones=args.affine_bones, rigid_skeletons=args.rigid_skeletons, keep_rest=args.keep_rest,
     ).resolved()  # fmt: skip
-    progress = Progress(job.iterations, enabled=not (args.quiet or args.json), desc="skeleton" if job.skeleton else "rig" if (job.skeleton_from or job.weights_from) else "decompose")
+    given = job.skeleton_from or job.weights_from
+    # Free bones stop at the tolerance, usually long before the cap: a bar out of the cap would
+    # promise rounds (and an ETA) that never come, so it counts rounds and shows E_RMS only.
+    total = job.iterations if (job.skeleton or given) else None
+    progress = Progress(total, enabled=not (args.quiet or args.json),
+                        desc="skeleton" if job.skeleton else "rig" if given else "decompose")  # fmt: skip
     try:
         report = decompose_file(job, callback=progress.update, quiet=not args.debug)
     finally:
