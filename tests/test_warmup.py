@@ -27,3 +27,25 @@ def test_after_warmup_a_run_compiles_nothing(tmp_path):
     warpskin("decompose", SAMPLE, "-o", tmp_path / "free.usdc", "--bones", 6, "--iterations", 3)
     warpskin("decompose", SAMPLE, "-o", tmp_path / "tree.usdc", "--skeleton", "--bones", 8, "--iterations", 3)
     assert built() == ahead
+
+
+def test_the_solver_preloads_every_module_its_solve_uses(tmp_path):
+    # A fresh cache: constructing the solver compiles its modules side by side (preload); the
+    # solve after it must find every module it launches already built.
+    cache = tmp_path / "kernels"
+    code = (
+        "import sys, warpskin\n"
+        "from pathlib import Path\n"
+        "from warpskin.ssdr import SSDRSolver\n"
+        "cache = Path(sys.argv[1])\n"
+        "def built(): return {p.name for p in cache.rglob('wp_*') if p.is_dir()}\n"
+        "anim = warpskin.load_animation(sys.argv[2])\n"
+        "solver = SSDRSolver(anim, 6)\n"
+        "ahead = built()\n"
+        "assert any('solve_weights' in n for n in ahead), ahead\n"
+        "solver.solve(iterations=3)\n"
+        "assert built() == ahead, sorted(built() - ahead)\n"
+    )
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+    done = subprocess.run([sys.executable, "-c", code, str(cache), str(SAMPLE)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -28,16 +28,24 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
         ``{device: seconds}`` spent on each device.
     """
     from . import synthetic
-    from .compression import compress, reduce_weights
+    from .compression import compress, kernels_reduce, kernels_twolayer, reduce_weights
     from .device import init_warp
+    from .kernels import common
+    from .kernels.launch import preload
     from .skeleton import extract_skeleton
     from .ssdr import decompose
+    from .ssdr import (kernels_bonemodels, kernels_clustering, kernels_correctives, kernels_moments,
+                       kernels_smoothness, kernels_subspace, kernels_transforms, kernels_weights)  # fmt: skip
 
     anim, truth, _ = synthetic.tube(frames=8, seed=0)
     seconds = {}
     for device in devices:
         dev = init_warp(device)
         start = time.perf_counter()
+        # Every module at once (side by side on the CPU); the runs below add the per-size kernels.
+        preload([*(kernels_weights.weight_kernel(k) for k in max_influences), kernels_transforms, kernels_subspace,
+                 kernels_bonemodels, common, kernels_moments, kernels_twolayer, kernels_clustering, kernels_correctives,
+                 kernels_smoothness, kernels_reduce], dev)  # fmt: skip
         for k in max_influences:
             # Sizes that take both the one-thread-per-bone and the chunked paths of the moments.
             decompose(anim, 4, max_influences=k, iterations=2, device=device)

@@ -31,6 +31,29 @@ def cpu_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def preload(modules, device) -> None:
+    """Load these Warp modules on ``device`` now, compiling those the kernel cache lacks side by side.
+
+    Otherwise each module compiles when its first kernel launches, one after the other:
+    a fresh machine's first CPU solve spent about 15 s so, 8 s of it on the per-size
+    weight solve alone. Warp compiles outside the GIL, so threads overlap the compiles
+    (the longest one then sets the time); modules already in the cache just load.
+    ``modules``: Python modules holding Warp code, or kernels (for a per-size kernel
+    that has a module of its own). On CUDA, modules load lazily as before.
+    """
+    device = wp.get_device(device)
+    if not device.is_cpu:
+        return
+    targets = []
+    for item in modules:
+        module = item.module if isinstance(item, wp.Kernel) else wp.get_module(item.__name__)
+        if (module.name, device.alias) not in _loaded and module not in targets:
+            targets.append(module)
+    if targets:
+        wp.force_load(device=device, modules=targets, max_workers=min(len(targets), max(cpu_threads(), 2)))
+        _loaded.update((m.name, device.alias) for m in targets)
+
+
 def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
     """``wp.launch(kernel, dim, [offset] + inputs)``, split over CPU threads on the CPU.
 

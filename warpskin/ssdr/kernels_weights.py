@@ -283,6 +283,11 @@ def _weight_kernel(solve_size: int, cand_size: int):
     return solve_weights
 
 
+def weight_kernel(max_influences: int, cand_size: int = 24):
+    """The weight-solve kernel for K = ``max_influences`` (built once per size, in its own module)."""
+    return _weight_kernel(solve_size_for(max_influences), cand_size)
+
+
 def solve_size_for(max_influences: int) -> int:
     """Unknowns per vertex solve: room for the K current bones plus 4 new candidates."""
     return max(8, max_influences + 4)
@@ -320,7 +325,7 @@ def solve_weights(
     ``rest_rhs`` ([N] vec3d, optional): gets ``sum_t A_t^T v'_t`` for the new weights,
     what :func:`~warpskin.ssdr.kernels_correctives.fit_rest` reads instead of the frames.
     """
-    kernel = _weight_kernel(solve_size_for(old_indices.shape[1]), cand_size)
+    kernel = weight_kernel(old_indices.shape[1], cand_size)
     if alive is None:
         alive = wp.ones(transforms.shape[1], dtype=wp.int32, device=rest.device)
     if rest_rhs is None:

@@ -17,11 +17,14 @@ import warp as wp
 from ..animation import MeshAnimation, as_animation
 from ..device import init_warp
 from ..errors import InputError, SolveError
+from ..kernels import common as kernels_common
 from ..kernels.common import skin_errors
+from ..kernels.launch import preload
 from ..metrics import e_rms_from_sum, stats_from_sums
 from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, to_world, upload
 from ..report import Report
+from . import kernels_clustering, kernels_moments, kernels_subspace, kernels_transforms, kernels_weights
 from . import kernels_correctives as kc
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import best_clustering
@@ -121,6 +124,10 @@ class SSDRSolver:
         self.global_every = max(int(global_every), 1)
         self.screen_rank = int(screen_rank)
         self.device = init_warp(device)
+        # On a fresh kernel cache, the solve's modules compile side by side here rather than
+        # one at a time at their first launches (the same modules either way); longest first.
+        preload([kernels_weights.weight_kernel(self.max_influences), kernels_transforms, kernels_subspace,
+                 kernels_moments, kernels_common, kernels_clustering, kc], self.device)  # fmt: skip
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)

@@ -1,0 +1,123 @@
+"""A fresh machine's first solve: an empty Warp kernel cache against a warm one (issue 18, item 3).
+
+    python benchmarks/cold_start.py --files horse_gallop --bones 30 --out benchmarks/results/cpu_cold_start
+    python benchmarks/cold_start.py --device cuda:0 --out benchmarks/results/gpu_cold_start
+
+Each step is a fresh ``python -m warpskin`` process with its own kernel cache
+(``WARP_CACHE_PATH`` in a temporary folder), in this order:
+
+1. ``decompose`` on an empty cache (what a fresh farm node or container pays);
+2. the same command again on the cache step 1 filled (a warm machine);
+3. ``warpskin warmup --device D`` on a second, empty cache (the set-up step);
+4. ``decompose`` on that cache (a machine that ran warmup at set-up).
+
+Recorded: each step's wall seconds, the solve's own seconds (report
+``solve_seconds``), E_RMS, and the kernel modules each step added to its cache
+(step 4 must add none). Writes ``results.json`` and ``results.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def modules(cache: Path) -> set[str]:
+    """The kernel modules built into ``cache`` (Warp keeps one folder per module)."""
+    return {p.name for p in cache.rglob("wp_*") if p.is_dir()}
+
+
+def step(args: list[str], cache: Path, workdir: Path) -> dict:
+    """One fresh process on ``cache``: wall seconds, exit status, modules it added."""
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+    before = modules(cache)
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "warpskin", *args], env=env, cwd=workdir, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise SystemExit(f"cold_start: `warpskin {' '.join(args)}` failed: {done.stderr.strip().splitlines()[-1:]}")
+    return {"seconds": wall, "modules_added": len(modules(cache) - before)}
+
+
+def decompose(path: Path, bones: int, device: str, cache: Path, workdir: Path, tag: str) -> dict:
+    report = workdir / f"{tag}.json"
+    got = step(["decompose", str(path), "-o", str(workdir / f"{tag}.usdc"), "--bones", str(bones), "--device", device,
+                "--report", str(report), "--quiet"], cache, workdir)  # fmt: skip
+    rep = json.loads(report.read_text())
+    return got | {"solve_seconds": rep.get("solve_seconds", rep["seconds"]), "e_rms": rep["e_rms"],
+                  "iterations": rep["iterations"]}  # fmt: skip
+
+
+def machine(device: str) -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    text = f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    if device.startswith("cuda"):
+        names = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True, text=True)
+        text += f", {names.stdout.strip().splitlines()[0] if names.returncode == 0 else device}"
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
+    ap.add_argument("--files", nargs="+", default=["horse_gallop"])
+    ap.add_argument("--bones", type=int, default=30)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for name in args.files:
+            path = Path(args.data) / f"{name}.usdc"
+            if not path.exists():
+                print(f"skip {name}: {path} not found")
+                continue
+            cold, ready = tmp / f"{name}_cold", tmp / f"{name}_ready"
+            row = {"file": name, "bones": args.bones}
+            row["empty_cache"] = decompose(path, args.bones, args.device, cold, tmp, "cold")
+            row["warm_cache"] = decompose(path, args.bones, args.device, cold, tmp, "warm")
+            row["warmup"] = step(["warmup", "--device", args.device], ready, tmp)
+            row["after_warmup"] = decompose(path, args.bones, args.device, ready, tmp, "ready")
+            rows.append(row)
+            print(f"{name}: empty cache {row['empty_cache']['seconds']:.2f} s, warm {row['warm_cache']['seconds']:.2f} s, "
+                  f"warmup {row['warmup']['seconds']:.2f} s, after warmup {row['after_warmup']['seconds']:.2f} s "
+                  f"({row['after_warmup']['modules_added']} modules compiled)", flush=True)  # fmt: skip
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    command = "python benchmarks/cold_start.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    meta = {"command": command, "machine": machine(args.device), "device": args.device, "rows": rows}
+    (out / "results.json").write_text(json.dumps(meta, indent=1))
+    lines = [f"# First solve on an empty kernel cache, {args.device}; {meta['machine']}", "", f"`{command}`", "",
+             "Fresh processes, each with its own `WARP_CACHE_PATH`; seconds are whole commands (solve in brackets).",
+             "", "| file | bones | empty cache s (solve) | modules compiled | warm cache s (solve) | `warpskin warmup` s "
+             "| after warmup s (solve) | modules compiled after warmup | E_RMS |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        c, w, u, a = r["empty_cache"], r["warm_cache"], r["warmup"], r["after_warmup"]
+        lines.append(f"| {r['file']} | {r['bones']} | {c['seconds']:.2f} ({c['solve_seconds']:.2f}) | {c['modules_added']} "
+                     f"| {w['seconds']:.2f} ({w['solve_seconds']:.2f}) | {u['seconds']:.2f} "
+                     f"| {a['seconds']:.2f} ({a['solve_seconds']:.2f}) | {a['modules_added']} | {a['e_rms']:.4f} |")  # fmt: skip
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
