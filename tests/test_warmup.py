@@ -49,3 +49,10 @@ def test_the_solver_preloads_every_module_its_solve_uses(tmp_path):
     env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
     done = subprocess.run([sys.executable, "-c", code, str(cache), str(SAMPLE)], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
+    # A second process on that cache builds nothing either: every object the parallel
+    # compiles wrote is found under the name a later load looks for.
+    files = {p.name for p in cache.rglob("*") if p.is_file()}
+    again = subprocess.run([sys.executable, "-m", "warpskin", "decompose", str(SAMPLE), "-o", str(tmp_path / "b.usdc"),
+                            "--bones", "6", "--iterations", "3", "--quiet"], env=env, capture_output=True, text=True)  # fmt: skip
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert {p.name for p in cache.rglob("*") if p.is_file()} == files

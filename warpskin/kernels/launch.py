@@ -50,7 +50,12 @@ def preload(modules, device) -> None:
         if (module.name, device.alias) not in _loaded and module not in targets:
             targets.append(module)
     if targets:
-        wp.force_load(device=device, modules=targets, max_workers=min(len(targets), max(cpu_threads(), 2)))
+        # One module alone first: Warp names a CPU object after a target hash it caches on first
+        # use, and when that first use fell in parallel loads, some loads took an object name
+        # without the hash (a recompile in the next process, on a warm cache).
+        wp.force_load(device=device, modules=targets[-1:], max_workers=0)
+        if len(targets) > 1:
+            wp.force_load(device=device, modules=targets[:-1], max_workers=min(len(targets) - 1, max(cpu_threads(), 2)))
         _loaded.update((m.name, device.alias) for m in targets)
 
 
