@@ -14,6 +14,11 @@ Each step is a fresh ``python -m warpskin`` process with its own kernel cache
 Recorded: each step's wall seconds, the solve's own seconds (report
 ``solve_seconds``), E_RMS, and the kernel modules each step added to its cache
 (step 4 must add none). Writes ``results.json`` and ``results.md``.
+
+``--trees A B --repeats N`` instead times step 1 alone for each checkout in turn
+(``PYTHONPATH``), N times alternated, a fresh empty cache each time:
+
+    python benchmarks/cold_start.py --trees /tmp/old . --repeats 3 --out benchmarks/results/cpu_cold_start_ab
 """
 
 from __future__ import annotations
@@ -36,9 +41,11 @@ def modules(cache: Path) -> set[str]:
     return {p.name for p in cache.rglob("wp_*") if p.is_dir()}
 
 
-def step(args: list[str], cache: Path, workdir: Path) -> dict:
-    """One fresh process on ``cache``: wall seconds, exit status, modules it added."""
+def step(args: list[str], cache: Path, workdir: Path, tree: str | None = None) -> dict:
+    """One fresh process on ``cache`` (``tree``: a checkout first on PYTHONPATH): wall seconds, modules it added."""
     env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+    if tree is not None:
+        env["PYTHONPATH"] = str(Path(tree).resolve()) + os.pathsep + env.get("PYTHONPATH", "")
     before = modules(cache)
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "warpskin", *args], env=env, cwd=workdir, capture_output=True, text=True)
@@ -48,10 +55,10 @@ def step(args: list[str], cache: Path, workdir: Path) -> dict:
     return {"seconds": wall, "modules_added": len(modules(cache) - before)}
 
 
-def decompose(path: Path, bones: int, device: str, cache: Path, workdir: Path, tag: str) -> dict:
+def decompose(path: Path, bones: int, device: str, cache: Path, workdir: Path, tag: str, tree: str | None = None) -> dict:
     report = workdir / f"{tag}.json"
     got = step(["decompose", str(path), "-o", str(workdir / f"{tag}.usdc"), "--bones", str(bones), "--device", device,
-                "--report", str(report), "--quiet"], cache, workdir)  # fmt: skip
+                "--report", str(report), "--quiet"], cache, workdir, tree)  # fmt: skip
     rep = json.loads(report.read_text())
     return got | {"solve_seconds": rep.get("solve_seconds", rep["seconds"]), "e_rms": rep["e_rms"],
                   "iterations": rep["iterations"]}  # fmt: skip
@@ -79,8 +86,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--files", nargs="+", default=["horse_gallop"])
     ap.add_argument("--bones", type=int, default=30)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--trees", nargs="+", help="checkouts to compare on step 1 (empty cache) alone")
+    ap.add_argument("--repeats", type=int, default=3, help="with --trees: alternated runs per tree and file")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    if args.trees:
+        return compare_trees(args, argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -114,6 +125,41 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {r['file']} | {r['bones']} | {c['seconds']:.2f} ({c['solve_seconds']:.2f}) | {c['modules_added']} "
                      f"| {w['seconds']:.2f} ({w['solve_seconds']:.2f}) | {u['seconds']:.2f} "
                      f"| {a['seconds']:.2f} ({a['solve_seconds']:.2f}) | {a['modules_added']} | {a['e_rms']:.4f} |")  # fmt: skip
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'results.md'}")
+    return 0
+
+
+def compare_trees(args, argv) -> int:
+    """Step 1 (an empty cache) for each tree in turn, ``--repeats`` times alternated."""
+    import statistics
+
+    runs: dict[tuple[str, str], list[dict]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        fresh = 0
+        for _ in range(args.repeats):
+            for name in args.files:
+                path = Path(args.data) / f"{name}.usdc"
+                for tree in args.trees:
+                    fresh += 1
+                    cache = tmp / f"cache_{fresh}"  # never one a run before used
+                    got = decompose(path, args.bones, args.device, cache, tmp, "ab", tree)
+                    runs.setdefault((name, tree), []).append(got)
+                    print(f"{name} {tree}: empty cache {got['seconds']:.2f} s", flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    command = "python benchmarks/cold_start.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    meta = {"command": command, "machine": machine(args.device), "device": args.device,
+            "runs": [{"file": f, "tree": t, "runs": v} for (f, t), v in runs.items()]}  # fmt: skip
+    (out / "results.json").write_text(json.dumps(meta, indent=1))
+    lines = [f"# First solve on an empty kernel cache, checkouts alternated, {args.device}; {meta['machine']}", "",
+             f"`{command}`", "", "Median (min) whole-command seconds over the repeats, a fresh empty cache each run.", "",
+             "| file | tree | empty cache s | runs |", "|---|---|---|---|"]  # fmt: skip
+    for (f, t), v in runs.items():
+        secs = [x["seconds"] for x in v]
+        lines.append(f"| {f} | {t} | {statistics.median(secs):.2f} ({min(secs):.2f}) | "
+                     + ", ".join(f"{x:.2f}" for x in secs) + " |")  # fmt: skip
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'results.md'}")
     return 0
