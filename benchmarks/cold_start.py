@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -65,19 +64,10 @@ def decompose(path: Path, bones: int, device: str, cache: Path, workdir: Path, t
 
 
 def machine(device: str) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    text = f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    if device.startswith("cuda"):
-        names = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True, text=True)
-        text += f", {names.stdout.strip().splitlines()[0] if names.returncode == 0 else device}"
-    return text
+    """The CPU, core count and Python (compare.py's words), and the card for a CUDA device."""
+    import compare
+
+    return compare.machine() + compare.gpu_name(device)
 
 
 def main(argv: list[str] | None = None) -> int:
