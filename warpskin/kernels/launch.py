@@ -35,8 +35,8 @@ def preload(modules, device) -> None:
     """Load these Warp modules on ``device`` now, compiling those the kernel cache lacks side by side.
 
     Otherwise each module compiles when its first kernel launches, one after the other:
-    a fresh machine's first CPU solve spent about 15 s so, 8 s of it on the per-size
-    weight solve alone. Warp compiles outside the GIL, so threads overlap the compiles
+    a fresh machine's first CPU solve spent about 15 s that way, 8 s of it on the
+    per-size weight solve alone. Warp compiles outside the GIL, so threads overlap the compiles
     (the longest one then sets the time); modules already in the cache just load.
     ``modules``: Python modules holding Warp code, or kernels (for a per-size kernel
     that has a module of its own). On CUDA, modules load lazily as before.
@@ -55,7 +55,7 @@ def preload(modules, device) -> None:
         # without the hash (a recompile in the next process, on a warm cache).
         wp.force_load(device=device, modules=targets[-1:], max_workers=0)
         if len(targets) > 1:
-            wp.force_load(device=device, modules=targets[:-1], max_workers=min(len(targets) - 1, max(cpu_threads(), 2)))
+            wp.force_load(device=device, modules=targets[:-1], max_workers=min(len(targets) - 1, cpu_threads()))
         _loaded.update((m.name, device.alias) for m in targets)
 
 

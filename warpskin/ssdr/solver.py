@@ -124,11 +124,11 @@ class SSDRSolver:
         self.global_every = max(int(global_every), 1)
         self.screen_rank = int(screen_rank)
         self.device = init_warp(device)
+        check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
         # one at a time at their first launches (the same modules either way); longest first.
         preload([kernels_weights.weight_kernel(self.max_influences), kernels_transforms, kernels_subspace,
                  kernels_moments, kernels_common, kernels_clustering, kc], self.device)  # fmt: skip
-        check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
         if not 0.0 < self.rest_pull < np.inf:  # at 0 a vertex whose blended bones collapse has no solution
