@@ -211,7 +211,6 @@ class SSDRSolver:
             # event kept a move, neither scheduled (session 8) nor at the tolerance (session 12:
             # 7 of 7 undone), and each cost ~3 rounds of time.
             last_event, interval, moving = 0, self.reseed_every, self.reseed_every > 0
-            scheduled = moving
             resting = plain = False
             gram = wp.empty((self.bones, self.bones), dtype=wp.mat44d) if self.fit_rest else None
             rest_from = min(REST_FROM, (2 * cap) // 3) if self.rest_from is None else self.rest_from
@@ -237,13 +236,13 @@ class SSDRSolver:
                 plain = converged and extrapolated
                 if plain:
                     continue
-                due = scheduled and rounds - last_event >= interval
+                due = moving and rounds - last_event >= interval
                 room = cap - rounds >= self.reseed_trial + 2
                 if (due or (moving and converged)) and room:
                     last_event = rounds
                     outcome, rounds = self._try_moves(rounds, gain, start, callback)
                     if outcome != "skipped":
-                        scheduled = moving = False
+                        moving = False
                     if outcome == "kept":
                         continue
                     if outcome == "skipped":
