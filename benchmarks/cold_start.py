@@ -6,14 +6,20 @@
 Each step is a fresh ``python -m warpskin`` process with its own kernel cache
 (``WARP_CACHE_PATH`` in a temporary folder), in this order:
 
-1. ``decompose`` on an empty cache (what a fresh farm node or container pays);
-2. the same command again on the cache step 1 filled (a warm machine);
-3. ``warpskin warmup --device D`` on a second, empty cache (the set-up step);
-4. ``decompose`` on that cache (a machine that ran warmup at set-up).
+1. ``decompose`` on an empty cache with the package's shipped kernels hidden
+   (``WARPSKIN_KERNELS`` pointing nowhere): every module compiles, as on a
+   fresh machine before kernels shipped, or with another Warp version;
+2. ``decompose`` on another empty cache with the shipped kernels (what a fresh
+   farm node or container pays now);
+3. the same command again on the cache step 1 filled (a warm machine);
+4. ``warpskin warmup --device D`` on a third, empty cache, nothing shipped
+   (the set-up step);
+5. ``decompose`` on that cache (a machine that ran warmup at set-up).
 
 Recorded: each step's wall seconds, the solve's own seconds (report
-``solve_seconds``), E_RMS, and the kernel modules each step added to its cache
-(step 4 must add none). Writes ``results.json`` and ``results.md``.
+``solve_seconds``), E_RMS, and the kernel modules each step compiled (Warp
+writes a module's generated source only when it compiles it; seeded binaries
+come without). Writes ``results.json`` and ``results.md``.
 
 ``--trees A B --repeats N`` instead times step 1 alone for each checkout in turn
 (``PYTHONPATH``), N times alternated, a fresh empty cache each time:
@@ -36,13 +42,15 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def modules(cache: Path) -> set[str]:
-    """The kernel modules built into ``cache`` (Warp keeps one folder per module)."""
-    return {p.name for p in cache.rglob("wp_*") if p.is_dir()}
+    """The kernel modules compiled into ``cache``: the folders holding a generated source."""
+    return {p.parent.name for pattern in ("*.cpp", "*.cu") for p in cache.rglob(pattern)}
 
 
-def step(args: list[str], cache: Path, workdir: Path, tree: str | None = None) -> dict:
-    """One fresh process on ``cache`` (``tree``: a checkout first on PYTHONPATH): wall seconds, modules it added."""
+def step(args: list[str], cache: Path, workdir: Path, tree: str | None = None, shipped: bool = True) -> dict:
+    """One fresh process on ``cache`` (``tree``: a checkout first on PYTHONPATH): wall seconds, modules it compiled."""
     env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+    if not shipped:
+        env["WARPSKIN_KERNELS"] = str(workdir / "nothing_shipped")
     if tree is not None:
         env["PYTHONPATH"] = str(Path(tree).resolve()) + os.pathsep + env.get("PYTHONPATH", "")
     before = modules(cache)
@@ -54,10 +62,11 @@ def step(args: list[str], cache: Path, workdir: Path, tree: str | None = None) -
     return {"seconds": wall, "modules_added": len(modules(cache) - before)}
 
 
-def decompose(path: Path, bones: int, device: str, cache: Path, workdir: Path, tag: str, tree: str | None = None) -> dict:
+def decompose(path: Path, bones: int, device: str, cache: Path, workdir: Path, tag: str, tree: str | None = None,
+              shipped: bool = True) -> dict:  # fmt: skip
     report = workdir / f"{tag}.json"
     got = step(["decompose", str(path), "-o", str(workdir / f"{tag}.usdc"), "--bones", str(bones), "--device", device,
-                "--report", str(report), "--quiet"], cache, workdir, tree)  # fmt: skip
+                "--report", str(report), "--quiet"], cache, workdir, tree, shipped)  # fmt: skip
     rep = json.loads(report.read_text())
     return got | {"solve_seconds": rep.get("solve_seconds", rep["seconds"]), "e_rms": rep["e_rms"],
                   "iterations": rep["iterations"]}  # fmt: skip
@@ -90,15 +99,18 @@ def main(argv: list[str] | None = None) -> int:
             if not path.exists():
                 print(f"skip {name}: {path} not found")
                 continue
-            cold, ready = tmp / f"{name}_cold", tmp / f"{name}_ready"
+            cold, seeded, ready = tmp / f"{name}_cold", tmp / f"{name}_seeded", tmp / f"{name}_ready"
             row = {"file": name, "bones": args.bones}
-            row["empty_cache"] = decompose(path, args.bones, args.device, cold, tmp, "cold")
-            row["warm_cache"] = decompose(path, args.bones, args.device, cold, tmp, "warm")
-            row["warmup"] = step(["warmup", "--device", args.device], ready, tmp)
-            row["after_warmup"] = decompose(path, args.bones, args.device, ready, tmp, "ready")
+            row["empty_cache"] = decompose(path, args.bones, args.device, cold, tmp, "cold", shipped=False)
+            row["empty_cache_shipped"] = decompose(path, args.bones, args.device, seeded, tmp, "seeded")
+            row["warm_cache"] = decompose(path, args.bones, args.device, cold, tmp, "warm", shipped=False)
+            row["warmup"] = step(["warmup", "--device", args.device], ready, tmp, shipped=False)
+            row["after_warmup"] = decompose(path, args.bones, args.device, ready, tmp, "ready", shipped=False)
             rows.append(row)
-            print(f"{name}: empty cache {row['empty_cache']['seconds']:.2f} s, warm {row['warm_cache']['seconds']:.2f} s, "
-                  f"warmup {row['warmup']['seconds']:.2f} s, after warmup {row['after_warmup']['seconds']:.2f} s "
+            print(f"{name}: empty cache {row['empty_cache']['seconds']:.2f} s, with shipped kernels "
+                  f"{row['empty_cache_shipped']['seconds']:.2f} s ({row['empty_cache_shipped']['modules_added']} "
+                  f"modules compiled), warm {row['warm_cache']['seconds']:.2f} s, warmup {row['warmup']['seconds']:.2f} s, "
+                  f"after warmup {row['after_warmup']['seconds']:.2f} s "
                   f"({row['after_warmup']['modules_added']} modules compiled)", flush=True)  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,13 +118,16 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": command, "machine": machine(args.device), "device": args.device, "rows": rows}
     (out / "results.json").write_text(json.dumps(meta, indent=1))
     lines = [f"# First solve on an empty kernel cache, {args.device}; {meta['machine']}", "", f"`{command}`", "",
-             "Fresh processes, each with its own `WARP_CACHE_PATH`; seconds are whole commands (solve in brackets).",
-             "", "| file | bones | empty cache s (solve) | modules compiled | warm cache s (solve) | `warpskin warmup` s "
+             "Fresh processes, each with its own `WARP_CACHE_PATH`; seconds are whole commands (solve in brackets). "
+             "'Nothing shipped': the package's shipped kernels hidden (`WARPSKIN_KERNELS` pointing nowhere).",
+             "", "| file | bones | empty cache, nothing shipped s (solve) | modules compiled "
+             "| empty cache, shipped kernels s (solve) | modules compiled | warm cache s (solve) | `warpskin warmup` s "
              "| after warmup s (solve) | modules compiled after warmup | E_RMS |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
-        c, w, u, a = r["empty_cache"], r["warm_cache"], r["warmup"], r["after_warmup"]
+        c, z, w, u, a = r["empty_cache"], r["empty_cache_shipped"], r["warm_cache"], r["warmup"], r["after_warmup"]
         lines.append(f"| {r['file']} | {r['bones']} | {c['seconds']:.2f} ({c['solve_seconds']:.2f}) | {c['modules_added']} "
+                     f"| {z['seconds']:.2f} ({z['solve_seconds']:.2f}) | {z['modules_added']} "
                      f"| {w['seconds']:.2f} ({w['solve_seconds']:.2f}) | {u['seconds']:.2f} "
                      f"| {a['seconds']:.2f} ({a['solve_seconds']:.2f}) | {a['modules_added']} | {a['e_rms']:.4f} |")  # fmt: skip
     (out / "results.md").write_text("\n".join(lines) + "\n")

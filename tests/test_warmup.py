@@ -13,7 +13,8 @@ SAMPLE = ROOT / "usd_samples" / "creature.usdc"
 
 def test_after_warmup_a_run_compiles_nothing(tmp_path):
     cache = tmp_path / "kernels"
-    env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+    # No shipped binaries: what is in the cache afterwards is what warmup built.
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache), "WARPSKIN_KERNELS": str(tmp_path / "none")}
 
     def warpskin(*args):
         subprocess.run([sys.executable, "-m", "warpskin", *map(str, args), "--quiet"], check=True, env=env)
@@ -46,7 +47,7 @@ def test_the_solver_preloads_every_module_its_solve_uses(tmp_path):
         "solver.solve(iterations=3)\n"
         "assert built() == ahead, sorted(built() - ahead)\n"
     )
-    env = {**os.environ, "WARP_CACHE_PATH": str(cache)}
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache), "WARPSKIN_KERNELS": str(tmp_path / "none")}
     done = subprocess.run([sys.executable, "-c", code, str(cache), str(SAMPLE)], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     # A second process on that cache builds nothing either: every object the parallel

@@ -16,11 +16,14 @@ def init_warp(device: str = "cpu"):
     """
     import warp as wp
 
+    from .kernels.binaries import seed_cache
+
     debug = bool(os.environ.get("WARPSKIN_DEBUG"))
     if not debug:
         wp.config.log_level = wp.LOG_ERROR
     with silenced_stderr(not debug):
         wp.init()
+    seed_cache()  # the shipped kernels, where Warp's cache lacks them
     name = str(device)
     if name.startswith("cuda"):
         if not wp.is_cuda_available():

@@ -1,4 +1,4 @@
-"""Compile every kernel ahead of time: :func:`warmup`.
+"""Compile every kernel ahead of time: :func:`warmup` on this machine, :func:`ship` for the package.
 
 Warp compiles a module's kernels the first time they run on a device and
 keeps the binaries in its kernel cache (``~/.cache/warp``, or
@@ -8,12 +8,40 @@ build time: it runs every part of warpskin on a tiny synthetic rig, on each
 device asked for, so that every module (and every per-size kernel the usual
 options need) is built into the cache. A later process on a machine with the
 same cache compiles nothing; anything new still compiles as usual.
+
+:func:`ship` builds the binaries that travel inside the package
+(``warpskin/kernels/shipped``, see :mod:`warpskin.kernels.binaries`), so
+that a fresh machine with an empty cache loads them instead of compiling.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from pathlib import Path
+
+CUDA_ARCHS = (75, 80, 86, 89, 90, 100, 120)
+"""The CUDA architectures whose cubins ship: Turing to Blackwell (T4, A100, A10/RTX 30, L4/L40/RTX 40, H100/H200,
+B200, RTX 50). Cubins, not PTX: PTX would still be compiled by the driver on a fresh machine."""
+
+
+def kernel_modules(max_influences: Sequence[int] = (4,)) -> list:
+    """Every Warp module a usual run uses: the shared ones and the per-size kernels for these K values."""
+    from .compression import kernels_reduce, kernels_twolayer
+    from .kernels import common
+    from .kernels.binaries import module_of
+    from .ssdr import (kernels_bonemodels, kernels_clustering, kernels_correctives, kernels_moments,
+                       kernels_smoothness, kernels_subspace, kernels_transforms, kernels_weights)  # fmt: skip
+
+    items = [*(kernels_weights.weight_kernel(k) for k in max_influences), kernels_transforms, kernels_subspace,
+             kernels_bonemodels, common, kernels_moments, kernels_twolayer, kernels_clustering, kernels_correctives,
+             kernels_smoothness, *kernels_twolayer.sized_kernels(), *kernels_reduce.sized_kernels()]  # fmt: skip
+    modules = []
+    for item in items:
+        module = module_of(item)
+        if module not in modules:
+            modules.append(module)
+    return modules
 
 
 def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] = (4,)) -> dict:
@@ -28,24 +56,20 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
         ``{device: seconds}`` spent on each device.
     """
     from . import synthetic
-    from .compression import compress, kernels_reduce, kernels_twolayer, reduce_weights
+    from .compression import compress, reduce_weights
     from .device import init_warp
-    from .kernels import common
     from .kernels.launch import preload
     from .skeleton import extract_skeleton
     from .ssdr import decompose
-    from .ssdr import (kernels_bonemodels, kernels_clustering, kernels_correctives, kernels_moments,
-                       kernels_smoothness, kernels_subspace, kernels_transforms, kernels_weights)  # fmt: skip
 
     anim, truth, _ = synthetic.tube(frames=8, seed=0)
     seconds = {}
     for device in devices:
         dev = init_warp(device)
         start = time.perf_counter()
-        # Every module at once (side by side on the CPU); the runs below add the per-size kernels.
-        preload([*(kernels_weights.weight_kernel(k) for k in max_influences), kernels_transforms, kernels_subspace,
-                 kernels_bonemodels, common, kernels_moments, kernels_twolayer, kernels_clustering, kernels_correctives,
-                 kernels_smoothness, kernels_reduce], dev)  # fmt: skip
+        # Every module at once (shipped, or compiled side by side on the CPU); the runs below
+        # build whatever per-size kernel is left.
+        preload(kernel_modules(max_influences), dev)
         for k in max_influences:
             # Sizes that take both the one-thread-per-bone and the chunked paths of the moments.
             decompose(anim, 4, max_influences=k, iterations=2, device=device)
@@ -56,3 +80,58 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
         compress(truth, 2, faces=faces, iterations=2, device=device)
         seconds[str(dev)] = time.perf_counter() - start
     return seconds
+
+
+def ship(archive=None, *, cuda_archs: Sequence[int] = CUDA_ARCHS, max_influences: Sequence[int] = (4, 8),
+         progress=None) -> Path:  # fmt: skip
+    """Build the shipped kernels: every module for the portable CPU target and as cubins for ``cuda_archs``.
+
+    Needs no GPU (Warp compiles CUDA with NVRTC). The result replaces
+    ``archive`` (default: the package's ``kernels/shipped/<warp version>.zip``);
+    other Warp versions' archives there are removed. Only the metadata and the
+    binaries are kept (no generated sources). ``progress(name)`` is called
+    before each module.
+
+    Returns:
+        The archive written.
+
+    Raises:
+        RuntimeError: this CPU has no portable target (not x86-64-v3), so its
+            objects would not load on other machines.
+    """
+    import shutil
+    import tempfile
+
+    import warp as wp
+
+    from .device import init_warp
+    from .kernels.binaries import OPTIONS, SHIPPED, pack
+
+    init_warp("cpu")
+    if "cpu_compiler_flags" not in OPTIONS:
+        raise RuntimeError("this CPU has no portable target (x86-64-v3): its kernel objects would not ship")
+    target = Path(archive) if archive is not None else SHIPPED / f"{wp.config.version}.zip"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    cache = Path(wp.config.kernel_cache_dir)
+    with tempfile.TemporaryDirectory(prefix="warpskin-ship-") as work:
+        work = Path(work)
+        for module in kernel_modules(max_influences):
+            if progress is not None:
+                progress(module.name)
+            # The CPU object as an ordinary launch builds it (block_dim 1 there: its own hash and folder).
+            wp.force_load(device="cpu", modules=[module])
+            name = module.get_module_identifier(block_dim=1)
+            (work / name).mkdir()
+            for built in [*(cache / name).glob("*.meta"), *(cache / name).glob("*.o")]:
+                shutil.copyfile(built, work / name / built.name)
+            if cuda_archs:  # CUDA launches use the module's block_dim
+                out = work / module.get_module_identifier()
+                wp.compile_aot_module(module, arch=list(cuda_archs), module_dir=out, use_ptx=False)
+                for source in out.glob("*.cu"):
+                    source.unlink()
+        pack(work, target)
+    if archive is None:  # the package's: one Warp version at a time
+        for old in SHIPPED.glob("*.zip"):
+            if old != target:
+                old.unlink()
+    return target

@@ -9,10 +9,11 @@ import functools
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import homogeneous, quad, simplex_funcs
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 # ------------------------------------------------- reduction: best K-subset
@@ -24,7 +25,7 @@ def _subset_kernel(solve_size: int):
     S = solve_size
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
 
-    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
+    @wp.kernel(module="unique", module_options=OPTIONS)  # a module per size, cached whatever else a process built
     def best_subset(
         offset: int,
         rest: wp.array(dtype=wp.vec3d),
@@ -183,3 +184,8 @@ def best_subsets(rest, indices, weights, gram_q, new_indices, new_weights, error
         inputs=[rest, indices, weights, gram_q, int(budget), float(ridge_rel), new_indices, new_weights, errors],
         device=rest.device,
     )
+
+
+def sized_kernels() -> list:
+    """The per-size kernels of the reduction's subset search (for shipping)."""
+    return [_subset_kernel(8), _subset_kernel(SUBSET_BONES)]

@@ -47,10 +47,11 @@ import functools
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import homogeneous, keep_best, quad, simplex_funcs, vec8d
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 #: Most candidates per vertex in the coefficient solve.
 CANDIDATES = 32
@@ -204,7 +205,7 @@ def _coefficient_kernel(cand_size: int):
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
 
-    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
+    @wp.kernel(module="unique", module_options=OPTIONS)  # a module per size, cached whatever else a process built
     def solve_coefficients(
         offset: int,
         rest: wp.array(dtype=wp.vec3d),
@@ -432,7 +433,7 @@ def _column_kernel(solve_size: int):
     S = solve_size
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
 
-    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
+    @wp.kernel(module="unique", module_options=OPTIONS)  # a module per size, cached whatever else a process built
     def solve_columns(
         gram_q: wp.array2d(dtype=wp.mat44d),
         phi: wp.array2d(dtype=wp.mat44d),
@@ -684,3 +685,8 @@ def revive(phi, errors, rig_indices, rig_weights, picked, dict_t, indices, coeff
         inputs=[phi, errors, rig_indices, rig_weights, picked, dict_t, indices, coeffs],
         device=dict_t.device,
     )
+
+
+def sized_kernels(bone_counts=(8, 16, 24, 32)) -> list:
+    """The per-size kernels of a two-layer compression of up to these bone counts (for shipping)."""
+    return [_coefficient_kernel(CANDIDATES), *(_column_kernel(solve_size_for(b)) for b in bone_counts)]

@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from .binaries import OPTIONS
 from .launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 # ------------------------------------------------------------ top-K selection

@@ -15,6 +15,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
+from .binaries import module_of
+
 _pool: ThreadPoolExecutor | None = None
 _loaded: set = set()
 _MIN_CHUNK = 64
@@ -46,7 +48,7 @@ def preload(modules, device) -> None:
         return
     targets = []
     for item in modules:
-        module = item.module if isinstance(item, wp.Kernel) else wp.get_module(item.__name__)
+        module = module_of(item)
         if (module.name, device.alias) not in _loaded and module not in targets:
             targets.append(module)
     if targets:

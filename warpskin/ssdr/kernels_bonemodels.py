@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.launch import launch
 from .kernels_transforms import closest_rotation, compose, linear_part
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 SCALED = 1
 AFFINE = 2

@@ -11,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import keep_best, sum_chunks, vec8d
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 

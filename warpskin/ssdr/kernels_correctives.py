@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import skin_point
 from ..kernels.launch import launch
 from .kernels_moments import transform_gram
 from .kernels_transforms import linear_part
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 @wp.func

@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import chunk_count, scratch_array, sum_chunks
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 FRAME_BLOCK = 4

@@ -11,9 +11,10 @@ normalised and scaled, so the per-vertex weight solve can add
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 @wp.kernel

@@ -11,10 +11,11 @@ that is kept is then computed exactly.
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import chunk_count, keep_best, sum_chunks, vec8d
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 @wp.kernel
 def _gather(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.vec3)):

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.launch import launch
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 #: Most Newton steps of the polar factor before the SVD takes over (it settles in 5-8).
 POLAR_STEPS = 16

@@ -21,11 +21,12 @@ import functools
 
 import warp as wp
 
+from ..kernels.binaries import OPTIONS
 from ..kernels.common import simplex_funcs, simplex_qp_from_func, swap_search_func
 from ..kernels.launch import launch
 from .kernels_subspace import single_bone_errors
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(OPTIONS)
 
 
 @functools.cache
@@ -51,7 +52,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
             return cand, n + 1
         return cand, n
 
-    @wp.kernel(module="unique")  # its own module: one per size, cached whatever else a process built
+    @wp.kernel(module="unique", module_options=OPTIONS)  # a module per size, cached whatever else a process built
     def solve_weights(
         offset: int,
         frames: wp.array2d(dtype=wp.vec3),
