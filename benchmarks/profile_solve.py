@@ -56,14 +56,14 @@ def main(argv: list[str] | None = None) -> None:
                 device=args.device)
 
     start = time.perf_counter()
-    cold = warpskin.decompose(anim, **opts).report
+    cold = warpskin.decompose(anim, **opts).report.to_dict()
     out = {"cold": phases(cold), "cold_wall": time.perf_counter() - start, "e_rms": cold["e_rms"]}
 
     cuda = wp.get_device(args.device).is_cuda
     if cuda:
         window = ProfileWindow(start=1, stop=args.iterations)
         window.begin()
-        warm = warpskin.decompose(anim, callback=window, **opts).report
+        warm = warpskin.decompose(anim, callback=window, **opts).report.to_dict()
         init_ms = sum(r.elapsed for r in window.init_results)
         rounds_ms = sum(r.elapsed for r in window.results)
         frames_bytes = anim.vertex_count * anim.frame_count * 12
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
 
     prof = cProfile.Profile()
     prof.enable()
-    again = warpskin.decompose(anim, **opts).report
+    again = warpskin.decompose(anim, **opts).report.to_dict()
     prof.disable()
     out["profiled"] = phases(again)
     text = io.StringIO()

@@ -63,7 +63,7 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
     result = warpskin.decompose(
         anim, b, max_influences=k, iterations=iterations, tolerance=0.0, device=device, callback=window,
     )
-    rep = result.report
+    rep = result.report.to_dict()
     row = {
         "vertices": n, "frames": t, "bones": b, "max_influences": k, "iterations": rep["iterations"],
         "e_rms": rep["e_rms"], "seconds": rep["seconds"], "generate_seconds": generate,

@@ -8,19 +8,15 @@ case "$1" in
   suite)
     timeout 120 python3 -m pytest -q -p no:cacheprovider tests -k "cuda and not batch" 2>&1 | tail -25 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack ;;
   tests)
-    timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py -k cuda 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
+    timeout 160 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py tests/test_binaries.py -k "cuda or shipped" 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
     WARPSKIN_GRAPHS=1 WARPSKIN_TRANSFORM_SCHEDULE=levels timeout 50 python3 -m pytest -q -p no:cacheprovider tests/test_graphs.py tests/test_rebalance.py tests/test_ssdr.py -k cuda 2>&1 | tail -15 > $R/cuda_tests_on.txt; tail -2 $R/cuda_tests_on.txt; pack ;;
   graphs)
     timeout 50 python3 benchmarks/graphs.py --device cuda:0 --data $D --files horse_gallop --repeats 3 --out $R/graphs 2>&1 | tail -12 | tee $R/graphs_log.txt; pack ;;
   scale)
-    timeout 80 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/scale_1m.json 2>&1 | tail -25 | tee $R/scale_log.txt; pack ;;
+    timeout 300 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/scale_1m.json 2>&1 | tail -25 | tee $R/scale_log.txt; pack ;;
   cold)
-    rm -rf ~/.cache/warp
-    s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_cold.json --quiet; e=$(date +%s.%N); echo "cold cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt
-    s=$(date +%s.%N); timeout 40 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_warm.json --quiet; e=$(date +%s.%N); echo "warm cache: whole command $(T $s $e) s" | tee -a $R/cold_start.txt
-    rm -rf ~/.cache/warp
-    s=$(date +%s.%N); timeout 40 python3 -m warpskin warmup --device cuda:0 > $R/warmup.txt 2>&1; e=$(date +%s.%N); echo "warmup (empty cache): $(T $s $e) s" | tee -a $R/cold_start.txt
-    s=$(date +%s.%N); timeout 30 python3 -m warpskin decompose $H -o /tmp/h.usdc --bones 30 --device cuda:0 --report $R/horse_after_warmup.json --quiet; e=$(date +%s.%N); echo "after warmup: whole command $(T $s $e) s" | tee -a $R/cold_start.txt; pack ;;
+    # Twice: the first run on a fresh machine paid ~34 s more than the second (session 13).
+    for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;
   compare)
     timeout 100 python3 benchmarks/compare.py --device cuda:0 --data $D --sets horse_gallop samba --bones 30 --out $R/compare30 2>&1 | tail -8 | tee $R/compare_log.txt; pack ;;
   atsize)
