@@ -13,6 +13,7 @@ import pytest
 
 from warpskin import synthetic
 from warpskin.ssdr import decompose
+from warpskin.ssdr import rebalance
 from warpskin.ssdr.rebalance import apply_moves, kabsch, plan_moves, rigid_errors, split_cluster
 from warpskin.ssdr.solver import SSDRSolver
 
@@ -89,6 +90,31 @@ def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
     assert len(asked) == 1 and asked[0].tolist() == list(range(80))  # only the target cluster's vertices
     errors = np.minimum(rigid_errors(ref[:, 0], p, q), rigid_errors(ref[:, 1], p, q))
     assert errors.max() < 1e-20  # the freed bone took the other part's motion
+
+
+def test_a_big_cluster_is_split_on_evenly_spaced_members_and_still_separates(monkeypatch):
+    # 400 vertices x 6 frames against a budget of 600 (vertex, frame) pairs: 100 members are read.
+    monkeypatch.setattr(rebalance, "SPLIT_POINT_FRAMES", 600)
+    rng = np.random.default_rng(6)
+    p = rng.normal(size=(400, 3))
+    a, b = random_motion(rng, 6), random_motion(rng, 6)
+    q = np.where((p[:, 0] > 0)[None, :, None], moved(a, p), moved(b, p))
+    indices = np.zeros((400, 2), np.int32)
+    indices[:, 1] = 1
+    weights = np.zeros((400, 2))
+    weights[:, 0] = 1.0
+    transforms = np.stack([kabsch(p, q, np.ones(400)), np.tile(np.eye(4), (6, 1, 1))], axis=1)
+    asked = []
+
+    def frames_of(members):
+        asked.append(members)
+        return q[:, members]
+
+    got = apply_moves(transforms, indices, weights, p, frames_of, [(1, 0)])
+    assert len(asked) == 1 and len(asked[0]) == 100 and asked[0][0] == 0 and asked[0][-1] == 399
+    # Fitted on a quarter of the vertices, the two bones still carry every vertex exactly.
+    errors = np.minimum(rigid_errors(got[:, 0], p, q), rigid_errors(got[:, 1], p, q))
+    assert errors.max() < 1e-20
 
 
 def test_solver_frames_for_the_moves_are_the_device_frames_bit_for_bit():

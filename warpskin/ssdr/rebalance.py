@@ -9,8 +9,12 @@ freed bone the motion of the worse-fitted half of its target cluster (a rigid
 a couple of rounds and keeps the move only when the error is lower than the
 plain alternation's would be (:meth:`warpskin.ssdr.solver.SSDRSolver.iterate`).
 
-Host numpy on one cluster at a time (a few hundred vertices x T frames),
-run every few rounds: no per-vertex or per-frame Python loop.
+Host numpy on one cluster at a time, run every few rounds: no per-vertex or
+per-frame Python loop. A cluster of more than :data:`SPLIT_POINT_FRAMES` / T
+vertices is split on evenly spaced members only: the split is a proposal that
+the trial rounds judge, and on a 1M-vertex, 1000-frame sequence whole
+clusters (tens of thousands of vertices) made the host spend 30 s of a
+70 s solve here.
 """
 
 from __future__ import annotations
@@ -18,6 +22,9 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+
+SPLIT_POINT_FRAMES = 1 << 20
+"""The most (vertex, frame) pairs a split looks at: about 100 MB of doubles per pass."""
 
 
 def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -144,8 +151,11 @@ def apply_moves(
     array) as [T, n, 3], so that only the target clusters' frames need be on the host."""
     out = transforms.copy()
     dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
+    limit = max(64, SPLIT_POINT_FRAMES // max(int(transforms.shape[0]), 1))
     for victim, target in pairs:
         members = np.flatnonzero(dominant == target)
+        if members.size > limit:  # evenly spaced over the cluster's vertex order: deterministic
+            members = members[np.linspace(0, members.size - 1, limit).astype(np.int64)]
         p = rest[members].astype(np.float64)
         q = frames(members) if callable(frames) else frames[:, members]
         qt = q.astype(np.float64).transpose(0, 2, 1).copy()
