@@ -6,8 +6,8 @@ container) pays those compiles in its first solve: about 15 s on a 2-core CPU.
 Three things here cut that cost:
 
 - :data:`OPTIONS`, set on every warpskin module: no adjoint (backward) code,
-  which warpskin never runs and which doubled the weight solve's compile time
-  on the CPU (seven times it with NVRTC); cubins on CUDA, which a driver loads
+  which warpskin never runs and which more than doubled the weight solve's
+  compile time on the CPU (tripled it with NVRTC); cubins on CUDA, which a driver loads
   as they are (PTX it would compile again on each fresh machine);
   and on x86-64 CPUs with AVX2 and FMA a generic ``x86-64-v3`` target instead
   of Warp's ``-march=native``, so that a CPU object built on one machine loads
