@@ -68,22 +68,29 @@ def test_rigid_errors_match_the_per_frame_sum_on_a_non_rigid_motion():
     np.testing.assert_allclose(rigid_errors(m, p, q), ref, rtol=1e-12)
 
 
-def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
-    rng = np.random.default_rng(5)
-    p = rng.normal(size=(80, 3))
+def two_part_cluster(seed: int, n: int):
+    """One bone's cluster of ``n`` points whose halves (x > 0, x <= 0) move rigidly in two ways,
+    bone 1 idle: (rest, frames, indices, weights, transforms, frames_of, asked)."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
     a, b = random_motion(rng, 6), random_motion(rng, 6)
     q = np.where((p[:, 0] > 0)[None, :, None], moved(a, p), moved(b, p))
-    indices = np.zeros((80, 2), np.int32)
+    indices = np.zeros((n, 2), np.int32)
     indices[:, 1] = 1
-    weights = np.zeros((80, 2))
+    weights = np.zeros((n, 2))
     weights[:, 0] = 1.0
-    transforms = np.stack([kabsch(p, q, np.ones(80)), np.tile(np.eye(4), (6, 1, 1))], axis=1)
+    transforms = np.stack([kabsch(p, q, np.ones(n)), np.tile(np.eye(4), (6, 1, 1))], axis=1)
     asked = []
 
     def frames_of(members):
         asked.append(members)
         return q[:, members]
 
+    return p, q, indices, weights, transforms, frames_of, asked
+
+
+def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
+    p, q, indices, weights, transforms, frames_of, asked = two_part_cluster(5, 80)
     ref = apply_moves(transforms, indices, weights, p, q, [(1, 0)])
     got = apply_moves(transforms, indices, weights, p, frames_of, [(1, 0)])
     np.testing.assert_array_equal(got, ref)
@@ -95,21 +102,7 @@ def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
 def test_a_big_cluster_is_split_on_evenly_spaced_members_and_still_separates(monkeypatch):
     # 400 vertices x 6 frames against a budget of 600 (vertex, frame) pairs: 100 members are read.
     monkeypatch.setattr(rebalance, "SPLIT_POINT_FRAMES", 600)
-    rng = np.random.default_rng(6)
-    p = rng.normal(size=(400, 3))
-    a, b = random_motion(rng, 6), random_motion(rng, 6)
-    q = np.where((p[:, 0] > 0)[None, :, None], moved(a, p), moved(b, p))
-    indices = np.zeros((400, 2), np.int32)
-    indices[:, 1] = 1
-    weights = np.zeros((400, 2))
-    weights[:, 0] = 1.0
-    transforms = np.stack([kabsch(p, q, np.ones(400)), np.tile(np.eye(4), (6, 1, 1))], axis=1)
-    asked = []
-
-    def frames_of(members):
-        asked.append(members)
-        return q[:, members]
-
+    p, q, indices, weights, transforms, frames_of, asked = two_part_cluster(6, 400)
     got = apply_moves(transforms, indices, weights, p, frames_of, [(1, 0)])
     assert len(asked) == 1 and len(asked[0]) == 100 and asked[0][0] == 0 and asked[0][-1] == 399
     # Fitted on a quarter of the vertices, the two bones still carry every vertex exactly.
