@@ -78,6 +78,7 @@ def test_seeding_adds_only_what_the_cache_lacks(tmp_path, monkeypatch):
     built.mkdir(parents=True)
     (built / "wp_module_0123abc.meta").write_text("{}")
     (built / "wp_module_0123abc.cpu1.o").write_bytes(b"shipped")
+    (built / "wp_module_0123abc.sm1.cubin").write_bytes(b"no card has it")
     (tmp_path / "shipped").mkdir()
     binaries.pack(tmp_path / "built", tmp_path / "shipped" / f"{wp.config.version}.zip")
     cache = tmp_path / "cache"
@@ -89,5 +90,5 @@ def test_seeding_adds_only_what_the_cache_lacks(tmp_path, monkeypatch):
     assert binaries.seed_cache() == 1
     assert (cache / "wp_module_0123abc" / "wp_module_0123abc.meta").read_text() == "cached"
     assert (cache / "wp_module_0123abc" / "wp_module_0123abc.cpu1.o").read_bytes() == b"shipped"
-    assert not list(cache.rglob("*.part"))
+    assert not list(cache.rglob("*.part")) and not list(cache.rglob("*.cubin"))
     assert binaries.seed_cache() == 0  # once per process

@@ -91,6 +91,9 @@ _seeded = False
 def seed_cache() -> int:
     """Copy the shipped binaries that Warp's kernel cache lacks into it; return how many files were copied.
 
+    Copied: the CPU objects and metadata, and the cubins of the architectures
+    of this machine's CUDA devices.
+
     Warp then finds them as if it had compiled them (the layout is its own
     cache's: a folder per module and content hash, a file per CPU target or
     CUDA architecture), and whatever is not there compiles as usual. Once per
@@ -106,12 +109,14 @@ def seed_cache() -> int:
     if not archive.is_file():
         return 0
     cache = Path(wp.config.kernel_cache_dir)
+    # Cubins only for this machine's cards: most of the archive, and not worth unpacking elsewhere.
+    cubins = tuple(f".sm{d.arch}.cubin" for d in wp.get_cuda_devices())
     copied = 0
     try:
         with zipfile.ZipFile(archive) as z:
             for name in z.namelist():
                 dest = cache / name
-                if name.endswith("/") or dest.exists():
+                if name.endswith("/") or (name.endswith(".cubin") and not name.endswith(cubins)) or dest.exists():
                     continue
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 part = dest.with_name(f".{dest.name}.{os.getpid()}.part")
