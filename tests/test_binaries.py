@@ -92,3 +92,28 @@ def test_seeding_adds_only_what_the_cache_lacks(tmp_path, monkeypatch):
     assert (cache / "wp_module_0123abc" / "wp_module_0123abc.cpu1.o").read_bytes() == b"shipped"
     assert not list(cache.rglob("*.part")) and not list(cache.rglob("*.cubin"))
     assert binaries.seed_cache() == 0  # once per process
+
+
+@pytest.mark.skipif("cpu_compiler_flags" not in binaries.OPTIONS, reason="this CPU has no portable target")
+def test_shipping_again_compiles_only_what_the_archive_lacks(tmp_path):
+    from warpskin.warmup import ship
+
+    archive = tmp_path / "kernels.zip"
+    first, again = [], []
+    ship(archive, cuda_archs=(), max_influences=(4,), progress=first.append)
+    with zipfile.ZipFile(archive) as z:
+        names = set(z.namelist())
+        blobs = {n: z.read(n) for n in names}
+    modules = kernel_modules((4,))
+    assert sorted(first) == sorted(m.name for m in modules)
+    for module in modules:
+        folder = module.get_module_identifier(block_dim=1)
+        assert any(n.startswith(f"{folder}/") and n.endswith(".o") for n in names), folder
+    ship(archive, cuda_archs=(), max_influences=(4,), progress=again.append)
+    assert again == []  # nothing compiled: every folder's hash still matched
+    with zipfile.ZipFile(archive) as z:
+        assert {n: z.read(n) for n in z.namelist()} == blobs
+    # A module the archive lacks (here the weight solve for K=8) is the only one compiled.
+    more = []
+    ship(archive, cuda_archs=(), max_influences=(4, 8), progress=more.append)
+    assert more == [kernel_modules((8,))[0].name]

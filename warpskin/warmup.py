@@ -16,6 +16,7 @@ that a fresh machine with an empty cache loads them instead of compiling.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -88,9 +89,12 @@ def ship(archive=None, *, cuda_archs: Sequence[int] = CUDA_ARCHS, max_influences
 
     Needs no GPU (Warp compiles CUDA with NVRTC). The result replaces
     ``archive`` (default: the package's ``kernels/shipped/<warp version>.zip``);
-    other Warp versions' archives there are removed. Only the metadata and the
-    binaries are kept (no generated sources). ``progress(name)`` is called
-    before each module.
+    other Warp versions' archives there are removed. A module whose binaries
+    the archive already holds (its folders carry its content hash, so it is
+    unchanged) is copied over rather than compiled again; the others' CUDA
+    compiles run side by side. Only the metadata and the binaries are kept
+    (no generated sources). ``progress(name)`` is called before each module
+    that compiles.
 
     Returns:
         The archive written.
@@ -101,11 +105,14 @@ def ship(archive=None, *, cuda_archs: Sequence[int] = CUDA_ARCHS, max_influences
     """
     import shutil
     import tempfile
+    import zipfile
+    from concurrent.futures import ThreadPoolExecutor
 
     import warp as wp
 
     from .device import init_warp
     from .kernels.binaries import OPTIONS, SHIPPED, pack
+    from .kernels.launch import cpu_threads
 
     init_warp("cpu")
     if "cpu_compiler_flags" not in OPTIONS:
@@ -115,20 +122,38 @@ def ship(archive=None, *, cuda_archs: Sequence[int] = CUDA_ARCHS, max_influences
     cache = Path(wp.config.kernel_cache_dir)
     with tempfile.TemporaryDirectory(prefix="warpskin-ship-") as work:
         work = Path(work)
-        for module in kernel_modules(max_influences):
+        todo = []
+        with zipfile.ZipFile(target) if target.is_file() else contextlib.nullcontext() as old:
+            have = set(old.namelist()) if old is not None else set()
+            for module in kernel_modules(max_influences):
+                # CPU launches use block_dim 1 (its own hash and folder), CUDA launches the module's.
+                cpu, gpu = module.get_module_identifier(block_dim=1), module.get_module_identifier()
+                members = [n for n in have if n.startswith((f"{cpu}/", f"{gpu}/"))]
+                cubins = {f"{gpu}/{gpu}.sm{arch}.cubin" for arch in cuda_archs}
+                if any(n.startswith(f"{cpu}/") and n.endswith(".o") for n in members) and cubins <= have:
+                    for name in members:
+                        if not name.endswith(".cubin") or name in cubins:
+                            old.extract(name, work)
+                else:
+                    todo.append(module)
+        for module in todo:
             if progress is not None:
                 progress(module.name)
-            # The CPU object as an ordinary launch builds it (block_dim 1 there: its own hash and folder).
             wp.force_load(device="cpu", modules=[module])
             name = module.get_module_identifier(block_dim=1)
-            (work / name).mkdir()
+            (work / name).mkdir(exist_ok=True)
             for built in [*(cache / name).glob("*.meta"), *(cache / name).glob("*.o")]:
                 shutil.copyfile(built, work / name / built.name)
-            if cuda_archs:  # CUDA launches use the module's block_dim
-                out = work / module.get_module_identifier()
-                wp.compile_aot_module(module, arch=list(cuda_archs), module_dir=out, use_ptx=False)
-                for source in out.glob("*.cu"):
-                    source.unlink()
+
+        def cuda(module):
+            out = work / module.get_module_identifier()
+            wp.compile_aot_module(module, arch=list(cuda_archs), module_dir=out, use_ptx=False)
+            for source in out.glob("*.cu"):
+                source.unlink()
+
+        if cuda_archs and todo:  # NVRTC runs outside the GIL: modules side by side
+            with ThreadPoolExecutor(max_workers=min(len(todo), cpu_threads())) as pool:
+                list(pool.map(cuda, todo))
         pack(work, target)
     if archive is None:  # the package's: one Warp version at a time
         for old in SHIPPED.glob("*.zip"):
