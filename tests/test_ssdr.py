@@ -23,6 +23,7 @@ from warpskin.metrics import reconstruction_error
 from warpskin.ssdr.clustering import best_clustering, candidate_starts, cluster_bones, cluster_states, several_parts
 from warpskin.problem import upload
 from warpskin.ssdr import decompose
+from warpskin.ssdr.subspace import build_subspace
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -257,6 +258,20 @@ def test_a_kept_momentum_step_that_gains_little_does_not_end_the_run(monkeypatch
 
 
 # ------------------------------------------------------------------ clustering
+
+
+def test_many_independent_bones_over_many_frames_are_clustered_in_more_directions():
+    # 80 bones moving independently over 200 frames: their trajectories need 30 directions to keep
+    # all but 1e-4 of the energy, and ranking bones in the default 12 mixes the clusters up.
+    anim, _, _ = synthetic.articulated(3000, 200, 80, seed=0, max_influences=4)
+    sub = build_subspace(upload(anim, wp.get_device("cpu")), keep="auto")
+    assert sub.screen_rank >= 24 and sub.rank == sub.screen_rank
+    auto = decompose(anim, 80, iterations=6, tolerance=0.0).report.e_rms
+    twelve = decompose(anim, 80, iterations=6, tolerance=0.0, screen_rank=12).report.e_rms
+    assert auto < 0.6 * twelve, (auto, twelve)
+    # A few bones over few frames keep the default 12 (or every direction there is, if fewer).
+    few = upload(synthetic.articulated(3000, 40, 10, seed=0, max_influences=4)[0], wp.get_device("cpu"))
+    assert build_subspace(few, keep="auto").screen_rank == min(12, build_subspace(few).rank)
 
 
 @pytest.mark.parametrize("bones", [1, 3, 7])

@@ -32,7 +32,7 @@ from .rebalance import apply_moves, plan_moves
 from .memory import check_decompose_memory
 from .rounds import RoundRunner
 from .steps import TransformFitter, WeightStep
-from .subspace import build_subspace
+from .subspace import SCREEN_RANK, build_subspace
 
 #: ``callback(iteration, e_rms)`` after every round.
 ProgressCallback = Callable[[int, float], None]
@@ -82,7 +82,7 @@ class SSDRSolver:
         global_candidates: int = 4,
         global_every: int = 2,
         fast_init: bool | None = None,
-        screen_rank: int = 12,
+        screen_rank: int | None = None,
         swap_passes: int = 2,
         momentum: float = 0.5,
         momentum_max: float = 2.0,
@@ -122,7 +122,7 @@ class SSDRSolver:
         self.transform_sweeps = int(transform_sweeps)
         self.global_candidates = int(global_candidates)
         self.global_every = max(int(global_every), 1)
-        self.screen_rank = int(screen_rank)
+        self.screen_rank = int(screen_rank or 0)  # 0: from the trajectory energy (build_subspace's "auto")
         self.device = init_warp(device)
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
@@ -142,7 +142,12 @@ class SSDRSolver:
             self.fitter = TransformFitter(self.data, self.bones)
             self.subspace_fits = fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7
             # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
-            self.subspace = build_subspace(self.data, keep=None if self.subspace_fits else self.screen_rank)
+            self.subspace = build_subspace(self.data, keep=None if self.subspace_fits else self.screen_rank or "auto")
+            # The clustering ranks bones in more directions where the trajectories need them (many
+            # independent bones over many frames); the rounds' screening keeps SCREEN_RANK.
+            self.cluster_rank = self.screen_rank or self.subspace.screen_rank
+            if not self.screen_rank:
+                self.screen_rank = min(SCREEN_RANK, self.subspace.rank)
             self.weights = WeightStep(self.data, self.subspace, self.bones, self.max_influences,
                                       extra_candidates=self.global_candidates, screen_rank=self.screen_rank,
                                       swap_passes=swap_passes)  # fmt: skip
@@ -170,7 +175,7 @@ class SSDRSolver:
             labels, self.transforms, *self.init_winner = best_clustering(
                 self.data, self.bones, score, seed=seed, candidates=count, merges=self.init_merges, rounds=rounds,
                 fitter=self.fitter,
-                subspace=self.subspace, screen_rank=self.screen_rank, subspace_fits=self.subspace_fits,
+                subspace=self.subspace, screen_rank=self.cluster_rank, subspace_fits=self.subspace_fits,
             )  # fmt: skip
             self.weights.start_from_labels(labels)
             if self.bone_model != "rigid":
@@ -424,7 +429,7 @@ def decompose(
     global_candidates: int = 4,
     global_every: int = 2,
     fast_init: bool | None = None,
-    screen_rank: int = 12,
+    screen_rank: int | None = None,
     swap_passes: int = 2,
     momentum: float = 0.5,
     callback: ProgressCallback | None = None,
@@ -467,7 +472,9 @@ def decompose(
             (much cheaper for long sequences; a slightly different start);
             default: when vertices x frames exceeds 2e7.
         screen_rank: leading trajectory-subspace directions used to rank bones
-            for a vertex (rankings only: every kept fit is exact).
+            for a vertex (rankings only: every kept fit is exact). Default: 12,
+            and for the clustering more where the trajectories need them
+            (:data:`warpskin.ssdr.subspace.SCREEN_RESIDUAL`).
         swap_passes: when a vertex's best weights use more than K bones, its K
             bones are chosen by truncation, then by this many sweeps of a swap
             search (one bone out, one in among those the vertex's unconstrained optimum
