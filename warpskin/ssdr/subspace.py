@@ -16,6 +16,16 @@ from ..problem import DeviceAnimation
 from . import kernels_subspace as kss
 
 
+SCREEN_RANK = 12
+"""Directions that rank bones by default: enough where the trajectories hold few independent motions."""
+SCREEN_RESIDUAL = 1e-4
+"""``keep="auto"``: where keeping all but this share of the trajectory energy takes at least twice
+:data:`SCREEN_RANK` directions (many bones moving independently over many frames), that many rank
+the bones instead. On a synthetic rig of 100 independent bones over 400 frames (41 such directions)
+the clustering in 12 left E_RMS 0.418 after 30 rounds, in 41 0.097 (benchmarks/screen_rank.py); the real
+sequences here need 12 to 21 and keep 12."""
+
+
 @dataclass
 class Subspace:
     """Principal directions of the vertex trajectories (see kernels/subspace.py).
@@ -28,21 +38,11 @@ class Subspace:
 
     basis: wp.array
     coeffs: wp.array
-    screen_rank: int = 12
+    screen_rank: int = SCREEN_RANK
 
     @property
     def rank(self) -> int:
         return self.basis.shape[1]
-
-
-SCREEN_RANK = 12
-"""Directions that rank bones by default: enough where the trajectories hold few independent motions."""
-SCREEN_RESIDUAL = 1e-4
-"""``keep="auto"``: where keeping all but this share of the trajectory energy takes at least twice
-:data:`SCREEN_RANK` directions (many bones moving independently over many frames), that many rank
-the bones instead. On a synthetic rig of 100 independent bones over 400 frames (41 such directions)
-the clustering in 12 left E_RMS 0.418 after 30 rounds, in 41 0.095; the real sequences here need
-12 to 21 and keep 12."""
 
 
 def build_subspace(
