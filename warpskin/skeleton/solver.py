@@ -36,7 +36,7 @@ from ..ssdr.clustering import cluster_bones
 from ..ssdr.kernels_moments import transform_gram
 from ..ssdr.kernels_transforms import JointConstraints
 from ..ssdr.steps import TransformFitter, WeightStep
-from ..ssdr.subspace import build_subspace
+from ..ssdr.subspace import SCREEN_RANK, build_subspace
 from ..ssdr.kernels_smoothness import rigidness_weights
 from .topology import bone_length_change, joint_solve, spanning_tree, tree_order
 
@@ -68,7 +68,7 @@ def extract_skeleton(
     fixed_lengths: bool = False,
     transform_sweeps: int = 2,
     init_rounds: int = 10,
-    screen_rank: int = 12,
+    screen_rank: int | None = None,
     callback: Callable[[int, float], None] | None = None,
 ) -> Decomposition:
     """A joint hierarchy, its per-frame motion and smooth K-sparse weights from the animation alone.
@@ -122,12 +122,15 @@ def extract_skeleton(
     dev = init_warp(device)
     with wp.ScopedDevice(dev):
         data = upload(anim, dev)
-        subspace = build_subspace(data, keep=screen_rank)
+        # As in decompose: the clustering ranks bones in more directions where the trajectories need them.
+        subspace = build_subspace(data, keep=screen_rank or "auto")
         fitter = TransformFitter(data, b0)
         labels, transforms = cluster_bones(
-            data, b0, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace, screen_rank=screen_rank
-        )
-        state = SkeletonSolver(data, subspace, fitter, labels, transforms, b0, k, screen_rank)
+            data, b0, seed=seed, rounds=init_rounds, fitter=fitter, subspace=subspace,
+            screen_rank=screen_rank or subspace.screen_rank,
+        )  # fmt: skip
+        state = SkeletonSolver(data, subspace, fitter, labels, transforms, b0, k,
+                               screen_rank or min(SCREEN_RANK, subspace.rank))  # fmt: skip
         state.set_smoothness(smoothness)
         history: list[float] = []
         clock: list[float] = []
