@@ -12,9 +12,9 @@ plain alternation's would be (:meth:`warpskin.ssdr.solver.SSDRSolver.iterate`).
 Host numpy on one cluster at a time, run every few rounds: no per-vertex or
 per-frame Python loop. A cluster of more than :data:`SPLIT_POINT_FRAMES` / T
 vertices is split on evenly spaced members only: the split is a proposal that
-the trial rounds judge, and on a 1M-vertex, 1000-frame sequence whole
-clusters (tens of thousands of vertices) made the host spend 30 s of a
-70 s solve here.
+the trial rounds judge, and on a 1M-vertex, 300-frame sequence whole
+clusters (tens of thousands of vertices) made the host spend 22.5 s of a
+31 s solve here.
 """
 
 from __future__ import annotations
