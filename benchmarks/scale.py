@@ -44,7 +44,12 @@ def parse(text: str) -> tuple[int, int, int]:
     return n, t, b
 
 
-def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profile: bool) -> dict:
+def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profile: bool,
+            host_profile: int = 0) -> dict:
+    import cProfile
+    import io
+    import pstats
+
     import warp as wp
 
     import warpskin
@@ -60,9 +65,14 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
     window = ProfileWindow(start=1, stop=3) if profile and dev.is_cuda else None
     if window is not None:
         window.begin()
+    host = cProfile.Profile() if host_profile else None
+    if host is not None:
+        host.enable()
     result = warpskin.decompose(
         anim, b, max_influences=k, iterations=iterations, tolerance=0.0, device=device, callback=window,
     )
+    if host is not None:
+        host.disable()
     rep = result.report.to_dict()
     row = {
         "vertices": n, "frames": t, "bones": b, "max_influences": k, "iterations": rep["iterations"],
@@ -72,7 +82,16 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
         # Rounds after the first (which has no transform fit): the steady cost of one iteration.
         "seconds_per_iteration": _steady_round(rep["history_seconds"], rep["iterate_seconds"]),
         "frames_gib": anim.frames.nbytes / 2**30, "device": str(dev),
+        # Seconds since the rounds began, after each counted round: a jump is a split/merge
+        # event (its trial rounds are not counted when it is undone) or a rejected momentum step.
+        "round_clock": [round(x, 4) for x in rep["history_seconds"]],
     }
+    if host is not None:
+        # Where the host spends the solve (on CUDA, a read of a device value also waits for
+        # the kernels before it: those lines hold GPU time, the others are host work).
+        text = io.StringIO()
+        pstats.Stats(host, stream=text).sort_stats("tottime").print_stats(host_profile)
+        row["host_profile"] = text.getvalue()
     if dev.is_cuda:
         row["peak_device_gib"] = (wp.get_mempool_used_mem_high(dev) - base) / 2**30
         row["device_total_gib"] = dev.total_memory / 2**30
@@ -205,6 +224,8 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="small sizes (a CPU smoke run)")
     p.add_argument("--no-headline", action="store_true")
     p.add_argument("--profile", action="store_true", help="per-kernel CUDA times of rounds 2-3 of the headline case")
+    p.add_argument("--host-profile", type=int, default=0, metavar="N",
+                   help="with --only one size: cProfile the solve and keep its N costliest host functions")
     p.add_argument("--out", type=Path, default=HERE / "results" / "scale.json")
     args = p.parse_args(argv)
     from compare import machine
@@ -237,7 +258,7 @@ def main(argv=None) -> int:
     for (n, t, b), prof, iterations in configs:
         if len(configs) == 1:
             try:
-                row = run_one(n, t, b, args.max_influences, iterations, args.device, prof)
+                row = run_one(n, t, b, args.max_influences, iterations, args.device, prof, args.host_profile)
             except Exception as exc:  # one line in the table, not a traceback
                 row = {"vertices": n, "frames": t, "bones": b, "error": f"{type(exc).__name__}: {exc}"}
         else:
@@ -245,7 +266,9 @@ def main(argv=None) -> int:
             # reset, so in one process every row after the largest would report its peak.
             row = run_in_subprocess(n, t, b, iterations, prof, args)
         rows.append(row)
-        print(json.dumps({k: v for k, v in row.items() if k != "profile"}), flush=True)
+        print(json.dumps({k: v for k, v in row.items() if k not in ("profile", "host_profile")}), flush=True)
+        if "host_profile" in row:
+            print(row["host_profile"], flush=True)
         for phase, kernels in row.get("profile", {}).items():
             print(f"  {phase}:", flush=True)
             for r in kernels[:8]:

@@ -365,6 +365,20 @@ def test_nan_points(tmp_path):
         load_usd(out)
 
 
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_bad_point_is_found_in_whichever_block_of_frames_it_falls(monkeypatch, value):
+    import warpskin.animation as animation
+
+    monkeypatch.setattr(animation, "CHECK_BLOCK", 8)  # many small blocks, one a thread
+    monkeypatch.setenv("WARPSKIN_THREADS", "3")
+    for frame in (0, 4, 9):
+        anim = make_animation(frame_count=10)
+        anim.frames[frame, 1, 2] = value
+        with pytest.raises(InputError, match=rf"frame {frame} \(time code"):
+            anim.validate()
+    make_animation(frame_count=10).validate()  # and a clean one passes
+
+
 def test_face_indices_out_of_range(tmp_path):
     stage = Usd.Stage.CreateInMemory()
     bad = FACE_INDICES.copy()

@@ -720,3 +720,16 @@ def test_cpu_launches_split_over_threads_give_the_same_results(monkeypatch, thre
     exact = wp.zeros((n, 1), dtype=wp.int32, device=device)
     kc.best_bones(frames_d, rest_d, m_d, b, exact)
     np.testing.assert_array_equal(exact.numpy()[:, 0], best)
+
+
+@pytest.mark.parametrize("staged", [False, True])
+def test_frames_reach_the_device_bit_for_bit(device, staged, monkeypatch):
+    # Staged: through pinned buffers of 1000 points (on CUDA; the CPU always copies plainly),
+    # the last one partly filled, each refilled only after the card has read it.
+    if staged:
+        monkeypatch.setattr(problem, "UPLOAD_STAGED_BYTES", 0)
+        monkeypatch.setattr(problem, "UPLOAD_CHUNK_BYTES", 12 * 1000)
+    frames = np.random.default_rng(3).normal(size=(7, 1234, 3)).astype(np.float32)
+    got = problem.frames_to_device(frames, device)
+    assert got.shape == (7, 1234) and got.device == wp.get_device(device)
+    np.testing.assert_array_equal(got.numpy(), frames)

@@ -99,6 +99,25 @@ def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
     assert errors.max() < 1e-20  # the freed bone took the other part's motion
 
 
+def test_splits_side_by_side_give_what_one_thread_gives():
+    # Three two-part clusters (bones 0, 2, 4), three idle bones (1, 3, 5): three splits at once.
+    parts = [two_part_cluster(seed, 80) for seed in (7, 8, 9)]
+    p = np.concatenate([part[0] for part in parts])
+    q = np.concatenate([part[1] for part in parts], axis=1)
+    indices = np.concatenate([part[2] + 2 * c for c, part in enumerate(parts)])
+    weights = np.concatenate([part[3] for part in parts])
+    transforms = np.concatenate([part[4] for part in parts], axis=1)
+    pairs = [(1, 0), (3, 2), (5, 4)]
+    one = apply_moves(transforms, indices, weights, p, q, pairs, threads=1)
+    many = apply_moves(transforms, indices, weights, p, q, pairs, threads=3)
+    np.testing.assert_array_equal(many, one)
+    for c in range(3):  # every cluster came apart: each point is carried exactly by one of its two bones
+        rows = slice(80 * c, 80 * (c + 1))
+        errors = np.minimum(rigid_errors(one[:, 2 * c], p[rows], q[:, rows]),
+                            rigid_errors(one[:, 2 * c + 1], p[rows], q[:, rows]))  # fmt: skip
+        assert errors.max() < 1e-20
+
+
 def test_a_big_cluster_is_split_on_evenly_spaced_members_and_still_separates(monkeypatch):
     # 400 vertices x 6 frames against a budget of 600 (vertex, frame) pairs: 100 members are read.
     monkeypatch.setattr(rebalance, "SPLIT_POINT_FRAMES", 600)

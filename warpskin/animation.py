@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import InputError
+from .resources import cpu_threads
 
 
 @dataclass
@@ -180,10 +181,7 @@ class MeshAnimation:
             raise InputError(f"timeCodesPerSecond must be a positive number, got {rate:g}", where)
         if not np.isfinite(self.rest).all():
             raise InputError("the rest pose has NaN or infinite points", where)
-        # Per-frame max and min: NaN spreads through both, +inf shows in the max, -inf in the min.
-        # Exact, and about 3x faster than isfinite().all() (no [T, N, 3] mask: about 3 s less at 1M x 1000).
-        flat = self.frames.reshape(self.frame_count, -1)
-        bad = ~(np.isfinite(flat.max(axis=1)) & np.isfinite(flat.min(axis=1)))
+        bad = ~_finite_frames(self.frames.reshape(self.frame_count, -1))
         if bad.any():
             raise InputError(
                 f"frame {int(np.argmax(bad))} (time code {self.time_codes[np.argmax(bad)]:g}) "
@@ -226,6 +224,30 @@ class Clip:
 
 #: Rest poses of two takes of one character agree within this fraction of the rest diagonal.
 REST_TOLERANCE = 1e-4
+
+
+#: Fewest values a thread of the finiteness check gets (smaller inputs: one thread).
+CHECK_BLOCK = 1 << 24
+
+
+def _finite_frames(flat: np.ndarray) -> np.ndarray:
+    """Per frame (row of ``flat``), whether all its values are finite.
+
+    Per-frame max and min: NaN spreads through both, +inf shows in the max, -inf in
+    the min. Exact, and about 3x faster than ``isfinite().all()`` (no mask as big as the
+    frames). Blocks of frames go to the cores side by side (numpy's reductions release the
+    GIL): two single passes over 11 GiB took 2.4 s of a 1M x 1000 solve on the H100's host.
+    """
+    def finite(rows: np.ndarray) -> np.ndarray:
+        return np.isfinite(rows.max(axis=1)) & np.isfinite(rows.min(axis=1))
+
+    workers = min(cpu_threads(), max(1, flat.size // CHECK_BLOCK), flat.shape[0])
+    if workers <= 1:
+        return finite(flat)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warpskin-check") as pool:
+        return np.concatenate(list(pool.map(finite, np.array_split(flat, workers))))
 
 
 def join_clips(takes: "list[MeshAnimation]", names: "list[str] | None" = None) -> MeshAnimation:

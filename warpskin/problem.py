@@ -2,7 +2,8 @@
 
 * Checks: :func:`check_problem` (an animation and the bones asked for),
   :func:`check_rig` (an input rig's skinning: weights, transforms, points).
-* Upload: :func:`upload` puts an animation on the device, :func:`upload_rig`
+* Upload: :func:`upload` puts an animation on the device (its frames through
+  :func:`frames_to_device`), :func:`upload_rig`
   a rig (its own skinned poses become the frames to fit, :func:`rig_error`
   measures against them); both in normalised
   units: rest box centred, diagonal 1, so float32 frames stay accurate at any
@@ -15,6 +16,7 @@ Orchestration only; the kernels are in :mod:`warpskin.kernels.common`.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +27,7 @@ from .errors import InputError
 from .metrics import ErrorStats, stats_from_sums
 from .kernels import common as kc
 from .model import Skinning
+from .resources import cpu_threads
 
 # ------------------------------------------------------------------- checks
 
@@ -136,10 +139,54 @@ def normalisation(rest: np.ndarray) -> tuple[np.ndarray, float]:
 def upload(anim: MeshAnimation, device) -> DeviceAnimation:
     """Copy ``anim`` to ``device`` and normalise it there."""
     center, scale = normalisation(anim.rest)
-    frames = wp.array(anim.frames, dtype=wp.vec3, device=device)
+    frames = frames_to_device(anim.frames, device)
     kc.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
     rest = wp.array((anim.rest - center) / scale, dtype=wp.vec3d, device=device)
     return _device_animation(frames, rest, anim.face_counts, anim.face_indices, center, scale)
+
+
+#: Bytes of one pinned staging buffer of :func:`frames_to_device` (three are used).
+UPLOAD_CHUNK_BYTES = 1 << 27
+#: Smaller frames go up in one plain copy.
+UPLOAD_STAGED_BYTES = 1 << 29
+
+
+def frames_to_device(frames: np.ndarray, device) -> wp.array:
+    """float32 frames [T, N, 3] as a [T, N] vec3 array on ``device``.
+
+    Big frames go to a CUDA device through pinned buffers that the host's cores fill
+    side by side while the card copies the last one: a copy from pageable memory is
+    staged by the driver on one thread (11 GiB took 1.65 s on the H100's host).
+    """
+    device = wp.get_device(device)
+    frames = np.ascontiguousarray(frames, dtype=np.float32)
+    if not device.is_cuda or frames.nbytes < UPLOAD_STAGED_BYTES:
+        return wp.array(frames, dtype=wp.vec3, device=device)
+    t, n = frames.shape[0], frames.shape[1]
+    flat = frames.reshape(-1, 3)
+    out = wp.empty(t * n, dtype=wp.vec3, device=device)
+    rows = max(1, UPLOAD_CHUNK_BYTES // 12)
+    stages = [wp.empty(rows, dtype=wp.vec3, device="cpu", pinned=True) for _ in range(3)]
+    done: list = [None] * len(stages)
+    threads = cpu_threads()
+    pieces = max(1, min(threads, 8))
+
+    def fill(view: np.ndarray, start: int, stop: int) -> None:
+        np.copyto(view[: stop - start], flat[start:stop])
+
+    with ThreadPoolExecutor(max_workers=pieces, thread_name_prefix="warpskin-upload") as pool:
+        for k, start in enumerate(range(0, flat.shape[0], rows)):
+            stop = min(start + rows, flat.shape[0])
+            slot = k % len(stages)
+            if done[slot] is not None:
+                wp.synchronize_event(done[slot])  # the card has read this buffer: refill it
+            view = stages[slot].numpy().reshape(-1, 3)
+            cuts = np.linspace(start, stop, pieces + 1).astype(np.int64)
+            list(pool.map(lambda c: fill(view[c[0] - start:], c[0], c[1]), zip(cuts[:-1], cuts[1:])))
+            wp.copy(out, stages[slot], dest_offset=start, src_offset=0, count=stop - start, stream=device.stream)
+            done[slot] = device.stream.record_event()
+    wp.synchronize_device(device)
+    return out.reshape((t, n))
 
 
 def upload_rig(skinning: Skinning, device, face_counts=None, face_indices=None) -> DeviceRig:

@@ -14,6 +14,9 @@ at once, plus a fixed allowance for kernel scratch): a run that passes the
 check fits. ``WARPSKIN_SKIP_MEMORY_CHECK=1`` skips every check (to try a run
 the estimate refuses).
 
+:func:`cpu_threads` is the other host resource: the threads the CPU work may use
+(Warp's CPU launches, the host's split/merge and input checks).
+
 Nothing here imports Warp at module level: the loaders use the host checks.
 """
 
@@ -25,6 +28,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import SolveError
+
+def cpu_threads() -> int:
+    """Threads for CPU work: ``WARPSKIN_THREADS`` or the usable cores."""
+    env = os.environ.get("WARPSKIN_THREADS")
+    if env:
+        return max(1, int(env))
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
 
 #: Set (to anything but "" or "0") to skip every memory check.
 SKIP_ENV = "WARPSKIN_SKIP_MEMORY_CHECK"

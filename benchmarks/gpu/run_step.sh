@@ -1,6 +1,7 @@
 # One step per call (a machine taken back mid-call returns nothing, so short
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
-# (suite: every CUDA test; tests: the solver's files, default then graphs+levels on). The first
+# (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
+# 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -14,6 +15,17 @@ case "$1" in
     timeout 50 python3 benchmarks/graphs.py --device cuda:0 --data $D --files horse_gallop --repeats 3 --out $R/graphs 2>&1 | tail -12 | tee $R/graphs_log.txt; pack ;;
   scale)
     timeout 300 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/scale_1m.json 2>&1 | tail -25 | tee $R/scale_log.txt; pack ;;
+  hostprof)
+    timeout 200 python3 benchmarks/scale.py --device cuda:0 --only 1000000x1000x100 --host-profile 30 --out $R/scale_1m_host.json 2>&1 | tail -60 | tee $R/scale_1m_host_log.txt; pack ;;
+  ncu)
+    NCU=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+    timeout 300 $NCU --clock-control none -k regex:"solve_weights|frame_moments|pair_moments" --launch-skip 6 --launch-count 3 \
+      --section SpeedOfLight --section LaunchStats --section Occupancy --section MemoryWorkloadAnalysis --section WarpStateStats --section ComputeWorkloadAnalysis \
+      python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 4 --out $R/scale_ncu.json > $R/ncu.txt 2>&1; tail -5 $R/ncu.txt; pack ;;
+  bounds)
+    . benchmarks/gpu/bounds.sh; pack ;;
+  upload)
+    timeout 120 python3 benchmarks/upload.py --device cuda:0 --out $R/upload 2>&1 | tail -3; pack ;;
   cold)
     # Twice: the first run on a fresh machine paid ~34 s more than the second (session 13).
     for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;

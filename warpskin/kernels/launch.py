@@ -10,27 +10,18 @@ one ordinary launch with offset 0, and so is a launch inside a graph capture.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
+from ..resources import cpu_threads
 from .binaries import module_of
+
+__all__ = ["cpu_threads", "launch", "preload"]
 
 _pool: ThreadPoolExecutor | None = None
 _loaded: set = set()
 _MIN_CHUNK = 64
-
-
-def cpu_threads() -> int:
-    """Threads for CPU launches: ``WARPSKIN_THREADS`` or the usable cores."""
-    env = os.environ.get("WARPSKIN_THREADS")
-    if env:
-        return max(1, int(env))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def preload(modules, device) -> None:

@@ -9,8 +9,11 @@ freed bone the motion of the worse-fitted half of its target cluster (a rigid
 a couple of rounds and keeps the move only when the error is lower than the
 plain alternation's would be (:meth:`warpskin.ssdr.solver.SSDRSolver.iterate`).
 
-Host numpy on one cluster at a time, run every few rounds: no per-vertex or
-per-frame Python loop. A cluster of more than :data:`SPLIT_POINT_FRAMES` / T
+Host numpy, one cluster a thread, run every few rounds: no per-vertex or
+per-frame Python loop. The splits of one event touch disjoint bones, so they
+run side by side (BLAS is kept to one thread a process, and numpy's products
+release the GIL); on the H100 host's 16 cores one event at 1M x 1000 x 100
+spent 4.7 s splitting 20 clusters one after the other. A cluster of more than :data:`SPLIT_POINT_FRAMES` / T
 vertices is split on evenly spaced members only: the split is a proposal that
 the trial rounds judge, and on a 1M-vertex, 300-frame sequence whole
 clusters (tens of thousands of vertices) made the host spend 22.5 s of a
@@ -19,9 +22,12 @@ clusters (tens of thousands of vertices) made the host spend 22.5 s of a
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
+
+from ..resources import cpu_threads
 
 SPLIT_POINT_FRAMES = 1 << 20
 """The most (vertex, frame) pairs a split looks at: about 100 MB of doubles per pass."""
@@ -144,22 +150,35 @@ def plan_moves(
 def apply_moves(
     transforms: np.ndarray, indices: np.ndarray, weights: np.ndarray, rest: np.ndarray,
     frames: np.ndarray | Callable[[np.ndarray], np.ndarray], pairs: list[tuple[int, int]],
+    threads: int | None = None,
 ) -> np.ndarray:  # fmt: skip
     """``transforms`` [T, B, 4, 4] with each pair's freed bone on the split-off half of its target.
 
     ``frames``: the frames [T, N, 3], or a function giving those of some vertices (an index
-    array) as [T, n, 3], so that only the target clusters' frames need be on the host."""
+    array) as [T, n, 3], so that only the target clusters' frames need be on the host.
+    ``threads``: splits run at once (default :func:`~warpskin.resources.cpu_threads`); the
+    result does not depend on it (each split reads and writes only its own two bones)."""
     out = transforms.copy()
     dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
     limit = max(64, SPLIT_POINT_FRAMES // max(int(transforms.shape[0]), 1))
-    for victim, target in pairs:
+
+    def split(pair: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        target = pair[1]
         members = np.flatnonzero(dominant == target)
         if members.size > limit:  # evenly spaced over the cluster's vertex order: deterministic
             members = members[np.linspace(0, members.size - 1, limit).astype(np.int64)]
         p = rest[members].astype(np.float64)
         q = frames(members) if callable(frames) else frames[:, members]
         qt = q.astype(np.float64).transpose(0, 2, 1).copy()
-        keep, new = _split_t(out[:, target], p, qt)
+        return _split_t(transforms[:, target], p, qt)
+
+    workers = max(1, min(len(pairs), cpu_threads() if threads is None else int(threads)))
+    if workers == 1:
+        splits = [split(pair) for pair in pairs]
+    else:
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warpskin-split") as pool:
+            splits = list(pool.map(split, pairs))
+    for (victim, target), (keep, new) in zip(pairs, splits):
         out[:, target] = keep
         out[:, victim] = new
     return out

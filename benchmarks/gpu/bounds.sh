@@ -1,0 +1,18 @@
+# Register caps on the frame-reading kernels (CUDA __launch_bounds__(256, blocks): at most
+# 65536 / (256 x blocks) registers a thread), each variant in a copy of the tree, timed per kernel
+# at 200k x 1000 x 100 (rounds 2-3, Warp's CUDA timing). Run from the repository root, after common.sh.
+variant() {  # name, file, python replacement (old -> new)
+  rm -rf /tmp/v_$1 && mkdir -p /tmp/v_$1 && cp -r warpskin benchmarks /tmp/v_$1/
+  [ -n "$2" ] && python3 - "$@" <<'PY'
+import sys
+name, path, old, new = sys.argv[1:5]
+p = f"/tmp/v_{name}/{path}"; s = open(p).read(); assert old in s, (name, old); open(p, "w").write(s.replace(old, new))
+PY
+  (cd /tmp/v_$1 && PYTHONPATH=/tmp/site:/tmp/v_$1 timeout 150 python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 6 --profile --out $R/bounds_$1.json 2>&1 | head -12 | tee $R/bounds_$1.txt)
+}
+variant base
+variant moments2 warpskin/ssdr/kernels_moments.py "@wp.kernel
+def _frame_moments(" "@wp.kernel(launch_bounds=(256, 2))
+def _frame_moments("
+variant weights2 warpskin/ssdr/kernels_weights.py '@wp.kernel(module="unique", module_options=OPTIONS)' '@wp.kernel(module="unique", module_options=OPTIONS, launch_bounds=(256, 2))'
+variant weights3 warpskin/ssdr/kernels_weights.py '@wp.kernel(module="unique", module_options=OPTIONS)' '@wp.kernel(module="unique", module_options=OPTIONS, launch_bounds=(256, 3))'
