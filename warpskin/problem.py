@@ -139,10 +139,14 @@ def normalisation(rest: np.ndarray) -> tuple[np.ndarray, float]:
 def upload(anim: MeshAnimation, device) -> DeviceAnimation:
     """Copy ``anim`` to ``device`` and normalise it there."""
     center, scale = normalisation(anim.rest)
-    frames = frames_to_device(anim.frames, device)
-    kc.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
-    rest = wp.array((anim.rest - center) / scale, dtype=wp.vec3d, device=device)
-    return _device_animation(frames, rest, anim.face_counts, anim.face_indices, center, scale)
+    # The mesh's one-ring lists are host work: built while the frames go up (0.3 s at 1M vertices).
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="warpskin-adjacency") as pool:
+        adjacency = pool.submit(vertex_adjacency, anim.face_counts, anim.face_indices, anim.vertex_count)
+        frames = frames_to_device(anim.frames, device)
+        kc.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
+        rest = wp.array((anim.rest - center) / scale, dtype=wp.vec3d, device=device)
+        offsets, neighbours = adjacency.result()
+    return _device_animation(frames, rest, offsets, neighbours, center, scale)
 
 
 #: Bytes of one pinned staging buffer of :func:`frames_to_device` (three are used).
@@ -201,17 +205,17 @@ def upload_rig(skinning: Skinning, device, face_counts=None, face_indices=None) 
     indices = wp.array(indices_np, dtype=wp.int32, device=device)
     weights = wp.array(weights_np, dtype=wp.float64, device=device)
     frames = kc.skin_sparse(rest, indices, weights, transforms)
-    data = _device_animation(frames, rest, face_counts, face_indices, center, scale)
+    if face_counts is None or face_indices is None:
+        offsets, neighbours = np.zeros(rest.shape[0] + 1, np.int32), np.zeros(0, np.int32)
+    else:
+        offsets, neighbours = vertex_adjacency(face_counts, face_indices, rest.shape[0])
+    data = _device_animation(frames, rest, offsets, neighbours, center, scale)
     return DeviceRig(data, transforms, indices, weights)
 
 
-def _device_animation(frames, rest, face_counts, face_indices, center, scale) -> DeviceAnimation:
-    """Trajectory norms and mesh adjacency beside normalised frames and rest points."""
-    device, n = rest.device, rest.shape[0]
-    if face_counts is None or face_indices is None:
-        offsets, neighbours = np.zeros(n + 1, np.int32), np.zeros(0, np.int32)
-    else:
-        offsets, neighbours = vertex_adjacency(face_counts, face_indices, n)
+def _device_animation(frames, rest, offsets, neighbours, center, scale) -> DeviceAnimation:
+    """Trajectory norms and the mesh's one-ring lists (CSR) beside normalised frames and rest points."""
+    device = rest.device
     return DeviceAnimation(
         frames=frames,
         rest=rest,

@@ -8,11 +8,23 @@ import sys
 name, path, old, new = sys.argv[1:5]
 p = f"/tmp/v_{name}/{path}"; s = open(p).read(); assert old in s, (name, old); open(p, "w").write(s.replace(old, new))
 PY
-  (cd /tmp/v_$1 && PYTHONPATH=/tmp/site:/tmp/v_$1 timeout 150 python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 6 --profile --out $R/bounds_$1.json 2>&1 | head -12 | tee $R/bounds_$1.txt)
+  (cd /tmp/v_$1 && PYTHONPATH=/tmp/site:/tmp/v_$1 timeout 150 python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 6 --profile --out $R/bounds_$1.json > $R/bounds_$1.txt 2>&1; head -12 $R/bounds_$1.txt)
 }
+# Session 14's first files (results/gpu_h100_s14/bounds_{base,moments2,weights2,weights3}.txt) came
+# from 05358df, before the caps, with variants that added them (moments2: the frame moments at two
+# blocks, weights2/3: the weight solve at two or three). bounds_split_*.txt came from a tree that ran
+# the weight solve as three kernels on CUDA (pick, frame sums, solve; "fused": one kernel, as kept);
+# not kept, so not reproducible here. The variants below take one kept cap off, or try the next.
 variant base
-variant moments2 warpskin/ssdr/kernels_moments.py "@wp.kernel
-def _frame_moments(" "@wp.kernel(launch_bounds=(256, 2))
+variant uncapped_moments warpskin/ssdr/kernels_moments.py "@wp.kernel(launch_bounds=(256, 2))
+def _frame_moments(" "@wp.kernel
 def _frame_moments("
-variant weights2 warpskin/ssdr/kernels_weights.py '@wp.kernel(module="unique", module_options=OPTIONS)' '@wp.kernel(module="unique", module_options=OPTIONS, launch_bounds=(256, 2))'
-variant weights3 warpskin/ssdr/kernels_weights.py '@wp.kernel(module="unique", module_options=OPTIONS)' '@wp.kernel(module="unique", module_options=OPTIONS, launch_bounds=(256, 3))'
+variant uncapped_weights warpskin/ssdr/kernels_weights.py 'launch_bounds=(256, 2))
+    def solve_weights(' ')
+    def solve_weights('
+variant weights3 warpskin/ssdr/kernels_weights.py 'launch_bounds=(256, 2))
+    def solve_weights(' 'launch_bounds=(256, 3))
+    def solve_weights('
+variant pair2 warpskin/ssdr/kernels_moments.py "@wp.kernel
+def _pair_moments(" "@wp.kernel(launch_bounds=(256, 2))
+def _pair_moments("

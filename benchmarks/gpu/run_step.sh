@@ -1,7 +1,8 @@
 # One step per call (a machine taken back mid-call returns nothing, so short
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
-# 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels). The first
+# 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
+# horse: where one horse solve spends its time; bounds: register-cap variants; upload: the frames' copy). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -22,6 +23,8 @@ case "$1" in
     timeout 300 $NCU --clock-control none -k regex:"solve_weights|frame_moments|pair_moments" --launch-skip 6 --launch-count 3 \
       --section SpeedOfLight --section LaunchStats --section Occupancy --section MemoryWorkloadAnalysis --section WarpStateStats --section ComputeWorkloadAnalysis \
       python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 4 --out $R/scale_ncu.json > $R/ncu.txt 2>&1; tail -5 $R/ncu.txt; pack ;;
+  horse)
+    timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/profile_horse.json > $R/profile_horse.txt 2>&1; head -30 $R/profile_horse.txt; pack ;;
   bounds)
     . benchmarks/gpu/bounds.sh; pack ;;
   upload)

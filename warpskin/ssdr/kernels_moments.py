@@ -35,7 +35,9 @@ def _store_moment(out: wp.array3d(dtype=wp.mat44d), c: int, t: int, j: int, r0: 
         )
 
 
-@wp.kernel
+# At most 128 registers a thread on CUDA (two blocks of 256 an SM, 152 registers before): twice
+# the warps to hide the frames' latency, 15% faster on the H100 (benchmarks/gpu/bounds.sh).
+@wp.kernel(launch_bounds=(256, 2))
 def _frame_moments(
     offset: int,
     frames: wp.array2d(dtype=wp.vec3),

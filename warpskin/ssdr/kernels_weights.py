@@ -14,6 +14,13 @@ The constrained problem is solved exactly by an active-set method
 so the KKT conditions hold to round-off. One thread per vertex; neighbours'
 old weights are read, new ones written elsewhere (Jacobi), so the result does
 not depend on thread order.
+
+A vertex's solve has three steps, each a function: pick its unknowns, one pass
+over its frames for their right-hand sides, the exact solve. One kernel runs
+all three: split into three kernels on the H100 (the frame pass two light
+threads a vertex, apart from the solve's registers) they took 13.5 ms at
+200k x 1000 x 100 against the one kernel's 12.7 ms (benchmarks/gpu/bounds.sh,
+results/gpu_h100_s14/bounds_split_*.txt): the frame pass alone took 9.0 ms.
 """
 
 
@@ -31,7 +38,7 @@ wp.set_module_options(OPTIONS)
 
 @functools.cache
 def _weight_kernel(solve_size: int, cand_size: int):
-    """Build the per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates."""
+    """The per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates."""
     S = solve_size
     C = cand_size
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
@@ -52,32 +59,22 @@ def _weight_kernel(solve_size: int, cand_size: int):
             return cand, n + 1
         return cand, n
 
-    @wp.kernel(module="unique", module_options=OPTIONS)  # a module per size, cached whatever else a process built
-    def solve_weights(
-        offset: int,
-        frames: wp.array2d(dtype=wp.vec3),
-        rest: wp.array(dtype=wp.vec3d),
-        transforms: wp.array2d(dtype=wp.mat44d),
-        gram_q: wp.array2d(dtype=wp.mat44d),
+    @wp.func
+    def pick_bones(
+        i: int,
         coeffs: wp.array2d(dtype=wp.float32),
         bone_basis: wp.array2d(dtype=wp.vec4),
-        traj_sq: wp.array(dtype=wp.float64),
+        gram_q: wp.array2d(dtype=wp.mat44d),
         adj_offsets: wp.array(dtype=wp.int32),
         adj: wp.array(dtype=wp.int32),
         extra: wp.array2d(dtype=wp.int32),
         old_indices: wp.array2d(dtype=wp.int32),
         old_weights: wp.array2d(dtype=wp.float64),
-        adj_weights: wp.array(dtype=wp.float64),
         alive: wp.array(dtype=wp.int32),
         rank: int,
-        ridge_rel: wp.float64,
-        swaps: int,
-        new_indices: wp.array2d(dtype=wp.int32),
-        new_weights: wp.array2d(dtype=wp.float64),
-        errors: wp.array(dtype=wp.float64),
-        rest_rhs: wp.array(dtype=wp.vec3d),
+        vh: wp.vec4d,
     ):
-        i = wp.tid() + offset
+        # The unknowns of vertex i: (bones, how many, how many of them are its own).
         k_count = old_indices.shape[1]
         cand = ivec_c()
         n_cand = int(0)
@@ -101,17 +98,8 @@ def _weight_kernel(solve_size: int, cand_size: int):
                 if alive[b] != 0:
                     cand, n_cand = add_unique(cand, n_cand, b)
 
-        v = rest[i]
-        vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-
-        # Smoothness (optional): sum_k a_ik (w - w_k)^2 with a_ik = adj_weights (omega d_ik
-        # already folded in) adds sum_k a_ik to G's diagonal and sum_k a_ik w_k to g.
-        lap = wp.float64(0.0)
-        for e in range(adj_offsets[i], adj_offsets[i + 1]):
-            lap += adj_weights[e]
-
-        # Pick the unknowns: own bones, then the best single-bone fits, ranked
-        # cheaply in the trajectory subspace (the exact fit follows).
+        # Own bones, then the best single-bone fits, ranked cheaply in the trajectory
+        # subspace (the exact fit follows).
         single = vec_c()
         taken = ivec_c()
         last = n_cand - 1
@@ -137,38 +125,55 @@ def _weight_kernel(solve_size: int, cand_size: int):
             taken[best] = 1
             pick[n_pick] = best
             n_pick += 1
-
-        # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
-        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into a
-        # local [S, 4] table. Frames outside, bones inside: each frame is read once for all S
-        # bones (S reads of the whole [T, N] array a solve otherwise). M^T [p; 0] is taken as
-        # p_0 row_0 + p_1 row_1 + p_2 row_2: three 4-wide operations (one vector register
-        # each on the CPU) instead of four dot products of scalars.
-        # All S rows, picked or not (unpicked ones repeat bone 0 and are never read): a loop
-        # of constant length is unrolled, and the table stays in registers.
-        pick_bone = ivec_s()
+        # All S slots hold a bone (unpicked ones repeat the first and are never read): the
+        # frame pass then runs a loop of constant length, unrolled, its table in registers.
+        bones = ivec_s()
         for a in range(S):
-            pick_bone[a] = cand[pick[a]] if a < n_pick else cand[pick[0]]
-        h = mat_h()
-        for t in range(frames.shape[0]):
-            p = wp.vec3d(frames[t, i])
-            for a in range(S):
-                m = transforms[t, pick_bone[a]]
-                h[a] = h[a] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
+            bones[a] = cand[pick[a]] if a < n_pick else cand[pick[0]]
+        return bones, n_pick, wp.min(n_own, n_pick)
+
+    @wp.func
+    def solve_picked(
+        i: int,
+        h: mat_h,
+        bones: ivec_s,
+        n_pick: int,
+        n_own: int,
+        vh: wp.vec4d,
+        gram_q: wp.array2d(dtype=wp.mat44d),
+        traj_sq: wp.array(dtype=wp.float64),
+        adj_offsets: wp.array(dtype=wp.int32),
+        adj: wp.array(dtype=wp.int32),
+        old_indices: wp.array2d(dtype=wp.int32),
+        old_weights: wp.array2d(dtype=wp.float64),
+        adj_weights: wp.array(dtype=wp.float64),
+        alive: wp.array(dtype=wp.int32),
+        ridge_rel: wp.float64,
+        swaps: int,
+        new_indices: wp.array2d(dtype=wp.int32),
+        new_weights: wp.array2d(dtype=wp.float64),
+        errors: wp.array(dtype=wp.float64),
+        rest_rhs: wp.array(dtype=wp.vec3d),
+    ):
+        # The exact solve of vertex i on its picked bones, from h_a (see the frame pass).
+        k_count = old_indices.shape[1]
+        # Smoothness (optional): sum_k a_ik (w - w_k)^2 with a_ik = adj_weights (omega d_ik
+        # already folded in) adds sum_k a_ik to G's diagonal and sum_k a_ik w_k to g.
+        lap = wp.float64(0.0)
+        for e in range(adj_offsets[i], adj_offsets[i + 1]):
+            lap += adj_weights[e]
         g_pick = vec_s()
         for a in range(n_pick):
             g_pick[a] = wp.dot(h[a], vh)
 
         gram = mat_s()
         rhs = vec_s()
-        bones = ivec_s()
         allowed = ivec_s()
         own = ivec_s()
         tgt = vec_s()
         scale = wp.float64(0.0)
         for a in range(n_pick):
-            ba = cand[pick[a]]
-            bones[a] = ba
+            ba = bones[a]
             allowed[a] = 1
             if a < n_own:
                 own[a] = 1
@@ -181,7 +186,7 @@ def _weight_kernel(solve_size: int, cand_size: int):
             rhs[a] = g_pick[a] + tgt[a]
             # The lower triangle (all the Cholesky factorisations read), mirrored above.
             for c in range(a + 1):
-                gram[a, c] = wp.dot(vh, gram_q[ba, cand[pick[c]]] * vh)
+                gram[a, c] = wp.dot(vh, gram_q[ba, bones[c]] * vh)
                 gram[c, a] = gram[a, c]
             gram[a, a] = gram[a, a] + lap
             scale += gram[a, a]
@@ -281,6 +286,55 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # needs from the frames (kernels_correctives.fit_rest), left here by the same pass.
         rest_rhs[i] = rhs_i
 
+    # A module per size, cached whatever else a process built. On CUDA at most 128 registers a
+    # thread (two blocks of 256 an SM): the solve needs 255 and then ran 8 warps an SM, stalled
+    # on memory; capped it spills more but runs twice the warps, 18% faster on the H100 at
+    # 200k x 1000 x 100 (benchmarks/gpu/bounds.sh; a third block gained nothing).
+    @wp.kernel(module="unique", module_options=OPTIONS, launch_bounds=(256, 2))
+    def solve_weights(
+        offset: int,
+        frames: wp.array2d(dtype=wp.vec3),
+        rest: wp.array(dtype=wp.vec3d),
+        transforms: wp.array2d(dtype=wp.mat44d),
+        gram_q: wp.array2d(dtype=wp.mat44d),
+        coeffs: wp.array2d(dtype=wp.float32),
+        bone_basis: wp.array2d(dtype=wp.vec4),
+        traj_sq: wp.array(dtype=wp.float64),
+        adj_offsets: wp.array(dtype=wp.int32),
+        adj: wp.array(dtype=wp.int32),
+        extra: wp.array2d(dtype=wp.int32),
+        old_indices: wp.array2d(dtype=wp.int32),
+        old_weights: wp.array2d(dtype=wp.float64),
+        adj_weights: wp.array(dtype=wp.float64),
+        alive: wp.array(dtype=wp.int32),
+        rank: int,
+        ridge_rel: wp.float64,
+        swaps: int,
+        new_indices: wp.array2d(dtype=wp.int32),
+        new_weights: wp.array2d(dtype=wp.float64),
+        errors: wp.array(dtype=wp.float64),
+        rest_rhs: wp.array(dtype=wp.vec3d),
+    ):
+        i = wp.tid() + offset
+        v = rest[i]
+        vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+        bones, n_pick, n_own = pick_bones(i, coeffs, bone_basis, gram_q, adj_offsets, adj, extra, old_indices,
+                                          old_weights, alive, rank, vh)  # fmt: skip
+        # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
+        # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into a
+        # local [S, 4] table. Frames outside, bones inside: each frame is read once for all S
+        # bones (S reads of the whole [T, N] array a solve otherwise). M^T [p; 0] is taken as
+        # p_0 row_0 + p_1 row_1 + p_2 row_2: three 4-wide operations (one vector register
+        # each on the CPU) instead of four dot products of scalars.
+        h = mat_h()
+        for t in range(frames.shape[0]):
+            p = wp.vec3d(frames[t, i])
+            for a in range(S):
+                m = transforms[t, bones[a]]
+                h[a] = h[a] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
+        solve_picked(i, h, bones, n_pick, n_own, vh, gram_q, traj_sq, adj_offsets, adj, old_indices, old_weights,
+                     adj_weights, alive, ridge_rel, swaps, new_indices, new_weights, errors, rest_rhs)  # fmt: skip
+
     return solve_weights
 
 
@@ -326,19 +380,19 @@ def solve_weights(
     ``rest_rhs`` ([N] vec3d, optional): gets ``sum_t A_t^T v'_t`` for the new weights,
     what :func:`~warpskin.ssdr.kernels_correctives.fit_rest` reads instead of the frames.
     """
-    kernel = weight_kernel(old_indices.shape[1], cand_size)
+    device = rest.device
     if alive is None:
-        alive = wp.ones(transforms.shape[1], dtype=wp.int32, device=rest.device)
+        alive = wp.ones(transforms.shape[1], dtype=wp.int32, device=device)
     if rest_rhs is None:
-        rest_rhs = wp.empty(rest.shape[0], dtype=wp.vec3d, device=rest.device)
+        rest_rhs = wp.empty(rest.shape[0], dtype=wp.vec3d, device=device)
+    rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     launch(
-        kernel,
+        weight_kernel(old_indices.shape[1], cand_size),
         dim=rest.shape[0],
         inputs=[
             frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
-            old_indices, old_weights, adj_weights, alive,
-            coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1]), ridge_rel, int(swaps),
+            old_indices, old_weights, adj_weights, alive, rank, ridge_rel, int(swaps),
             new_indices, new_weights, errors, rest_rhs,
         ],
-        device=rest.device,
+        device=device,
     )
