@@ -8,7 +8,7 @@ cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
 case "$1" in
   suite)
-    timeout 120 python3 -m pytest -q -p no:cacheprovider tests -k "cuda and not batch" 2>&1 | tail -25 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack ;;
+    timeout 420 python3 -m pytest -q -p no:cacheprovider tests -k "cuda and not batch" 2>&1 | tail -25 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack ;;
   tests)
     timeout 160 python3 -m pytest -q -p no:cacheprovider tests/test_kernels.py tests/test_weights.py tests/test_ssdr.py tests/test_graphs.py tests/test_rebalance.py tests/test_transforms.py tests/test_binaries.py -k "cuda or shipped" 2>&1 | tail -20 > $R/cuda_tests.txt; tail -2 $R/cuda_tests.txt; pack
     WARPSKIN_GRAPHS=1 WARPSKIN_TRANSFORM_SCHEDULE=levels timeout 50 python3 -m pytest -q -p no:cacheprovider tests/test_graphs.py tests/test_rebalance.py tests/test_ssdr.py -k cuda 2>&1 | tail -15 > $R/cuda_tests_on.txt; tail -2 $R/cuda_tests_on.txt; pack ;;

@@ -67,7 +67,11 @@ def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
         return
     small = len(dims) == 1 and first < 2 * min_chunk
     # A CPU graph capture records this thread's launches only: no pool then.
-    if device.is_cuda or threads == 1 or small or first < threads or device.is_capturing:
+    if device.is_cuda:
+        # The kernel's module may set its block size (wp.launch would take the default 256).
+        wp.launch(kernel, dim=dims, inputs=[0, *inputs], device=device, block_dim=kernel.module.options["block_dim"])
+        return
+    if threads == 1 or small or first < threads or device.is_capturing:
         wp.launch(kernel, dim=dims, inputs=[0, *inputs], device=device)
         return
     global _pool

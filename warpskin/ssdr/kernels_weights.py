@@ -287,10 +287,12 @@ def _weight_kernel(solve_size: int, cand_size: int):
         rest_rhs[i] = rhs_i
 
     # A module per size, cached whatever else a process built. On CUDA at most 128 registers a
-    # thread (two blocks of 256 an SM): the solve needs 255 and then ran 8 warps an SM, stalled
-    # on memory; capped it spills more but runs twice the warps, 18% faster on the H100 at
-    # 200k x 1000 x 100 (benchmarks/gpu/bounds.sh; a third block gained nothing).
-    @wp.kernel(module="unique", module_options=OPTIONS, launch_bounds=(256, 2))
+    # thread (as for two blocks of 256 an SM): the solve needs 255 and then ran 8 warps an SM,
+    # stalled on memory; capped it spills more but runs twice the warps, 18% faster on the H100
+    # at 200k x 1000 x 100 (benchmarks/gpu/bounds.sh; a third block gained nothing). Blocks of
+    # 64 threads: a small mesh's few threads then reach every SM (the horse's 8431 filled 33 of
+    # 132 in blocks of 256), 1.6 -> 1.0 ms a solve there and 12.7 -> 11.2 ms at 200k (32: the same).
+    @wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": 64}, launch_bounds=(256, 2))
     def solve_weights(
         offset: int,
         frames: wp.array2d(dtype=wp.vec3),
