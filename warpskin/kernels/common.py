@@ -99,6 +99,11 @@ def scratch_array(cache: dict | None, key: str, shape: tuple, dtype, device) -> 
         return wp.empty(shape, dtype=dtype, device=device)
     have = cache.get(key)
     if have is None or tuple(have.shape) != tuple(shape) or have.dtype != dtype:
+        # Let go of the old buffer first: the clustering grows the bone count one split at a
+        # time, and the frame moments' partial tables (chunks x T x B) of the last two sizes were
+        # alive together, 297 MB at the peak of 8000 x 400 x 64 for an estimate of 204 MB.
+        cache.pop(key, None)
+        del have
         have = cache[key] = wp.empty(shape, dtype=dtype, device=device)
     return have
 

@@ -54,8 +54,9 @@ def estimate_decompose_memory(
         # TransformFitter: frame moments [T, B], pair moments [B, B], neighbour tables,
         # slot segments for K influences and for the clustering's single label (2x sort scratch).
         + _MAT44D * (t * b + b * b) + 4 * (b + b * b) + 28 * n * (k + 1)
-        # Clustering: labels x2, ones, errors, 3 scratch; transforms [T, B]; Gram; bone basis; fast-init factors.
-        + 56 * n + _MAT44D * (t * b + b * b) + 16 * b * r + 32 * b * r
+        # Clustering: labels x2, ones, errors, 3 scratch; transforms [T, B]; Gram; bone basis; fast-init factors;
+        # the states after up to 2 merge-split moves (labels, transforms), kept until each is scored.
+        + 56 * n + _MAT44D * (t * b + b * b) + 16 * b * r + 32 * b * r + 2 * (4 * n + _MAT44D * t * b)
         # Alternation: indices/weights x2, errors, global candidates, neighbour weights, Gram, bone basis.
         + 24 * n * k + 8 * n + 4 * n * g + 8 * e + _MAT44D * b * b + 16 * b * r
     )
