@@ -160,7 +160,8 @@ def frames_to_device(frames: np.ndarray, device) -> wp.array:
 
     Big frames go to a CUDA device through pinned buffers that the host's cores fill
     side by side while the card copies the last one: a copy from pageable memory is
-    staged by the driver on one thread (11 GiB took 1.65 s on the H100's host).
+    staged by the driver on one thread. 11.2 GiB on the H100's host: 1.21 s plain,
+    0.54 s staged (``benchmarks/upload.py``).
     """
     device = wp.get_device(device)
     frames = np.ascontiguousarray(frames, dtype=np.float32)

@@ -5,7 +5,9 @@ kernels take a leading ``offset`` argument (added to their first thread
 index), so a launch can be cut into contiguous chunks that run at the same
 time on a thread pool (Warp releases the GIL while a kernel runs). Chunks
 write disjoint outputs, so results do not depend on the split. On CUDA it is
-one ordinary launch with offset 0, and so is a launch inside a graph capture.
+one ordinary launch with offset 0, in blocks of the kernel module's
+``block_dim`` (the weight solve's are smaller), and so is a launch inside a
+graph capture.
 """
 
 from __future__ import annotations
