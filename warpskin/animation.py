@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import InputError
-from .resources import cpu_threads
+from .resources import cpu_threads, thread_map
 
 
 @dataclass
@@ -242,12 +242,7 @@ def _finite_frames(flat: np.ndarray) -> np.ndarray:
         return np.isfinite(rows.max(axis=1)) & np.isfinite(rows.min(axis=1))
 
     workers = min(cpu_threads(), max(1, flat.size // CHECK_BLOCK), flat.shape[0])
-    if workers <= 1:
-        return finite(flat)
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warpskin-check") as pool:
-        return np.concatenate(list(pool.map(finite, np.array_split(flat, workers))))
+    return np.concatenate(thread_map(finite, np.array_split(flat, workers), workers, "warpskin-check"))
 
 
 def join_clips(takes: "list[MeshAnimation]", names: "list[str] | None" = None) -> MeshAnimation:

@@ -15,7 +15,8 @@ check fits. ``WARPSKIN_SKIP_MEMORY_CHECK=1`` skips every check (to try a run
 the estimate refuses).
 
 :func:`cpu_threads` is the other host resource: the threads the CPU work may use
-(Warp's CPU launches, the host's split/merge and input checks).
+(Warp's CPU launches, the host's split/merge and input checks, through
+:func:`thread_map`).
 
 Nothing here imports Warp at module level: the loaders use the host checks.
 """
@@ -38,6 +39,21 @@ def cpu_threads() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+def thread_map(fn, items: list, workers: int | None = None, name: str = "warpskin") -> list:
+    """``[fn(x) for x in items]``, on up to ``workers`` threads (default :func:`cpu_threads`).
+
+    For host work that releases the GIL (numpy reductions and products): one thread
+    when there is one item or one worker, else a pool for this call; the order is kept.
+    """
+    workers = max(1, min(len(items), cpu_threads() if workers is None else int(workers)))
+    if workers == 1:
+        return [fn(x) for x in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix=name) as pool:
+        return list(pool.map(fn, items))
 
 
 #: Set (to anything but "" or "0") to skip every memory check.

@@ -13,7 +13,8 @@ Host numpy, one cluster a thread, run every few rounds: no per-vertex or
 per-frame Python loop. The splits of one event touch disjoint bones, so they
 run side by side (BLAS is kept to one thread a process, and numpy's products
 release the GIL); on the H100 host's 16 cores one event at 1M x 1000 x 100
-spent 4.7 s splitting 20 clusters one after the other. A cluster of more than :data:`SPLIT_POINT_FRAMES` / T
+spent 4.7 s splitting 20 clusters one after the other. A cluster of more than
+:data:`SPLIT_POINT_FRAMES` / T
 vertices is split on evenly spaced members only: the split is a proposal that
 the trial rounds judge, and on a 1M-vertex, 300-frame sequence whole
 clusters (tens of thousands of vertices) made the host spend 22.5 s of a
@@ -22,12 +23,11 @@ clusters (tens of thousands of vertices) made the host spend 22.5 s of a
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
 
-from ..resources import cpu_threads
+from ..resources import thread_map
 
 SPLIT_POINT_FRAMES = 1 << 20
 """The most (vertex, frame) pairs a split looks at: about 100 MB of doubles per pass."""
@@ -172,12 +172,7 @@ def apply_moves(
         qt = q.astype(np.float64).transpose(0, 2, 1).copy()
         return _split_t(transforms[:, target], p, qt)
 
-    workers = max(1, min(len(pairs), cpu_threads() if threads is None else int(threads)))
-    if workers == 1:
-        splits = [split(pair) for pair in pairs]
-    else:
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warpskin-split") as pool:
-            splits = list(pool.map(split, pairs))
+    splits = thread_map(split, pairs, threads, "warpskin-split")
     for (victim, target), (keep, new) in zip(pairs, splits):
         out[:, target] = keep
         out[:, victim] = new
