@@ -127,7 +127,7 @@ class SSDRSolver:
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
         # one at a time at their first launches (the same modules either way); longest first.
-        preload([kernels_weights.weight_kernel(self.max_influences), kernels_transforms, kernels_subspace,
+        preload([kernels_weights.weight_kernel(self.max_influences, by_bone=self.device.is_cuda), kernels_transforms, kernels_subspace,
                  kernels_moments, kernels_common, kernels_clustering, kc], self.device)  # fmt: skip
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
@@ -542,10 +542,12 @@ def bone_centers(skinning: Skinning) -> np.ndarray:
     """Weighted rest centroid of each bone's vertices (where its joint is drawn), [B, 3]."""
     b = skinning.bone_count
     flat_idx = skinning.indices.reshape(-1)
-    flat_w = skinning.weights.reshape(-1)
-    pts = np.repeat(skinning.rest, skinning.max_influences, axis=0)
-    mass = np.bincount(flat_idx, weights=flat_w, minlength=b)
-    centers = np.stack([np.bincount(flat_idx, weights=flat_w * pts[:, c], minlength=b) for c in range(3)], axis=1)
+    w = skinning.weights
+    mass = np.bincount(flat_idx, weights=w.reshape(-1), minlength=b)
+    # w_vk * x_vc by broadcasting, not by repeating the rest points K times: the same products in
+    # the same order, a third of the time at a million vertices.
+    moments = [np.bincount(flat_idx, weights=(w * skinning.rest[:, c, None]).ravel(), minlength=b) for c in range(3)]
+    centers = np.stack(moments, axis=1)
     fallback = skinning.rest.mean(axis=0)
     safe = mass > 0
     centers[safe] /= mass[safe, None]
