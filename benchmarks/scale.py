@@ -91,6 +91,9 @@ def run_one(n: int, t: int, b: int, k: int, iterations: int, device: str, profil
         # the kernels before it: those lines hold GPU time, the others are host work).
         text = io.StringIO()
         pstats.Stats(host, stream=text).sort_stats("tottime").print_stats(host_profile)
+        # And warpskin's own functions by time including their callees: which step of a
+        # split/merge event (planning, splitting, trial rounds, restoring) holds its seconds.
+        pstats.Stats(host, stream=text).sort_stats("cumulative").print_stats("warpskin", host_profile)
         row["host_profile"] = text.getvalue()
     if dev.is_cuda:
         row["peak_device_gib"] = (wp.get_mempool_used_mem_high(dev) - base) / 2**30

@@ -1,14 +1,17 @@
 # Register caps on the frame-reading kernels (CUDA __launch_bounds__(256, blocks): at most
 # 65536 / (256 x blocks) registers a thread), each variant in a copy of the tree, timed per kernel
 # at 200k x 1000 x 100 (rounds 2-3, Warp's CUDA timing). Run from the repository root, after common.sh.
+# $BOUNDS (space-separated names) runs only those variants (default: all); $CASE and $ITER
+# change the size and the iterations (default 200000x1000x100, 6).
 variant() {  # name, file, python replacement (old -> new)
+  [ -n "$BOUNDS" ] && [[ " $BOUNDS " != *" $1 "* ]] && return
   rm -rf /tmp/v_$1 && mkdir -p /tmp/v_$1 && cp -r warpskin benchmarks /tmp/v_$1/
   [ -n "$2" ] && python3 - "$@" <<'PY'
 import sys
 name, path, old, new = sys.argv[1:5]
 p = f"/tmp/v_{name}/{path}"; s = open(p).read(); assert old in s, (name, old); open(p, "w").write(s.replace(old, new))
 PY
-  (cd /tmp/v_$1 && PYTHONPATH=/tmp/site:/tmp/v_$1 timeout 150 python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 6 --profile --out $R/bounds_$1.json > $R/bounds_$1.txt 2>&1; head -12 $R/bounds_$1.txt)
+  (cd /tmp/v_$1 && PYTHONPATH=/tmp/site:/tmp/v_$1 timeout ${VTIME:-150} python3 benchmarks/scale.py --device cuda:0 --only ${CASE:-200000x1000x100} --iterations ${ITER:-6} --profile --out $R/bounds_$1.json > $R/bounds_$1.txt 2>&1; head -12 $R/bounds_$1.txt)
 }
 # Session 14's first files (results/gpu_h100_s14/bounds_{base,moments2,weights2,weights3}.txt) came
 # from 05358df, before the caps, with variants that added them (moments2: the frame moments at two
@@ -28,3 +31,9 @@ variant weights3 warpskin/ssdr/kernels_weights.py 'launch_bounds=(256, 2))
 variant pair2 warpskin/ssdr/kernels_moments.py "@wp.kernel
 def _pair_moments(" "@wp.kernel(launch_bounds=(256, 2))
 def _pair_moments("
+# Session 15: the weight solve's frame pass in slot order on CUDA too (the default takes the
+# bones in bone order there; both kernels ship).
+variant slot_order warpskin/ssdr/kernels_weights.py "by_bone = device.is_cuda if by_bone is None" "by_bone = False if by_bone is None"
+# Session 15: a split looks at up to 2^18 (vertex, frame) pairs rather than 2^20 (262 points
+# of a 1000-frame cluster rather than 1048): for the 1M case, CASE=1000000x1000x100 ITER=30.
+variant split18 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 20" "SPLIT_POINT_FRAMES = 1 << 18"

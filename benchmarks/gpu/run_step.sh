@@ -25,8 +25,8 @@ case "$1" in
       python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 4 --out $R/scale_ncu.json > $R/ncu.txt 2>&1; tail -5 $R/ncu.txt; pack ;;
   horse)
     timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/profile_horse.json > $R/profile_horse.txt 2>&1; head -30 $R/profile_horse.txt; pack ;;
-  bounds)
-    . benchmarks/gpu/bounds.sh; pack ;;
+  bounds)  # bounds [variant ...]: those of bounds.sh only
+    shift; BOUNDS="$*" . benchmarks/gpu/bounds.sh; pack ;;
   upload)
     timeout 120 python3 benchmarks/upload.py --device cuda:0 --out $R/upload 2>&1 | tail -3; pack ;;
   cold)
