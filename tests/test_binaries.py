@@ -113,7 +113,7 @@ def test_shipping_again_compiles_only_what_the_archive_lacks(tmp_path):
     assert again == []  # nothing compiled: every folder's hash still matched
     with zipfile.ZipFile(archive) as z:
         assert {n: z.read(n) for n in z.namelist()} == blobs
-    # A module the archive lacks (here the weight solve for K=8) is the only one compiled.
+    # The modules the archive lacks (here the weight solve for K=8, in both orders) are the only ones compiled.
     more = []
     ship(archive, cuda_archs=(), max_influences=(4, 8), progress=more.append)
-    assert more == [kernel_modules((8,))[0].name]
+    assert sorted(more) == sorted(m.name for m in kernel_modules((8,))[:2])

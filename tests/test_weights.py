@@ -467,3 +467,20 @@ def test_float64_error_bookkeeping_on_an_exact_rig(device):
         g32, r32 = a32.T @ a32, a32.T @ b32
         f32.append(abs(float(w @ g32 @ w - 2 * r32 @ w + b32 @ b32) - direct[i]))
     assert np.median(f32) > 100 * direct.max()
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_the_frame_pass_in_bone_order_gives_the_picked_order_bit_for_bit(device, k):
+    # CUDA takes each vertex's bones in bone order (a warp's loads then share lines); the sums per
+    # bone are the same products in the same order, so weights, indices and errors are identical.
+    # Many candidates per vertex (own, neighbours', extra) so that the picks come unsorted.
+    n = 60
+    adj = [[(i + 1) % n, (i + 7) % n] for i in range(n)]
+    runs = [random_problem(device, 3, n=n, b=12, k=k, own=k, extra=4, adj=adj, by_bone=flag) for flag in (False, True)]
+    plain, ordered = runs
+    check_constraints(ordered, k)
+    # Own bones are picked first in their slots' order: unsorted ones make the two passes differ.
+    assert sum(list(r) != sorted(r) for r in plain.old_indices) > n // 4
+    np.testing.assert_array_equal(ordered.indices_np, plain.indices_np)
+    np.testing.assert_array_equal(ordered.weights_np, plain.weights_np)
+    np.testing.assert_array_equal(ordered.errors_np, plain.errors_np)

@@ -37,8 +37,11 @@ wp.set_module_options(OPTIONS)
 
 
 @functools.cache
-def _weight_kernel(solve_size: int, cand_size: int):
-    """The per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates."""
+def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
+    """The per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates.
+
+    ``by_bone``: its pass over the frames takes the bones in bone order (see the kernel).
+    """
     S = solve_size
     C = cand_size
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
@@ -131,6 +134,29 @@ def _weight_kernel(solve_size: int, cand_size: int):
         for a in range(S):
             bones[a] = cand[pick[a]] if a < n_pick else cand[pick[0]]
         return bones, n_pick, wp.min(n_own, n_pick)
+
+    @wp.func
+    def slot_ranks(bones: ivec_s):
+        # Each slot's place when the slots are sorted by bone (ties by slot). Every index is a
+        # constant once the loops unroll: the tables stay in registers.
+        rank = ivec_s()
+        for a in range(S):
+            r = int(0)
+            for c in range(S):
+                if bones[c] < bones[a] or (bones[c] == bones[a] and c < a):
+                    r += 1
+            rank[a] = r
+        return rank
+
+    @wp.func
+    def in_rank_order(bones: ivec_s, rank: ivec_s):
+        # The bones sorted: entry r is the bone of the slot ranked r.
+        order = ivec_s()
+        for a in range(S):
+            for r in range(S):
+                if rank[a] == r:
+                    order[r] = bones[a]
+        return order
 
     @wp.func
     def solve_picked(
@@ -329,20 +355,40 @@ def _weight_kernel(solve_size: int, cand_size: int):
         # p_0 row_0 + p_1 row_1 + p_2 row_2: three 4-wide operations (one vector register
         # each on the CPU) instead of four dot products of scalars.
         h = mat_h()
-        for t in range(frames.shape[0]):
-            p = wp.vec3d(frames[t, i])
+        if wp.static(by_bone):
+            # The slots in bone order: neighbouring threads then mostly read the same bone's
+            # transform at once (on CUDA a warp's load touches one line, not up to 32, and the
+            # pass waits on those loads). Each row sums the same products in the same order
+            # whatever its slot, so h is bit for bit the picked order's. Not on the CPU, where a
+            # thread's transforms stay in L1 anyway and the reordering cost 10%; a compile-time
+            # switch, as even the unused branch cost the CPU kernel 10%.
+            places = slot_ranks(bones)
+            order = in_rank_order(bones, places)
+            hs = mat_h()
+            for t in range(frames.shape[0]):
+                p = wp.vec3d(frames[t, i])
+                for r in range(S):
+                    m = transforms[t, order[r]]
+                    hs[r] = hs[r] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
             for a in range(S):
-                m = transforms[t, bones[a]]
-                h[a] = h[a] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
+                for r in range(S):
+                    if places[a] == r:
+                        h[a] = hs[r]
+        else:
+            for t in range(frames.shape[0]):
+                p = wp.vec3d(frames[t, i])
+                for a in range(S):
+                    m = transforms[t, bones[a]]
+                    h[a] = h[a] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
         solve_picked(i, h, bones, n_pick, n_own, vh, gram_q, traj_sq, adj_offsets, adj, old_indices, old_weights,
                      adj_weights, alive, ridge_rel, swaps, new_indices, new_weights, errors, rest_rhs)  # fmt: skip
 
     return solve_weights
 
 
-def weight_kernel(max_influences: int, cand_size: int = 24):
-    """The weight-solve kernel for K = ``max_influences`` (built once per size, in its own module)."""
-    return _weight_kernel(solve_size_for(max_influences), cand_size)
+def weight_kernel(max_influences: int, cand_size: int = 24, by_bone: bool = False):
+    """The weight-solve kernel for K = ``max_influences`` (built once per size and order, in its own module)."""
+    return _weight_kernel(solve_size_for(max_influences), cand_size, bool(by_bone))
 
 
 def solve_size_for(max_influences: int) -> int:
@@ -373,6 +419,7 @@ def solve_weights(
     rank: int | None = None,
     alive=None,
     swaps: int = 2,
+    by_bone: bool | None = None,
 ):
     """Launch the per-vertex weight solve (see module docstring); writes new_* and errors [N].
 
@@ -381,6 +428,8 @@ def solve_weights(
     truncation (0: truncate and re-solve only).
     ``rest_rhs`` ([N] vec3d, optional): gets ``sum_t A_t^T v'_t`` for the new weights,
     what :func:`~warpskin.ssdr.kernels_correctives.fit_rest` reads instead of the frames.
+    ``by_bone``: the pass over the frames takes each vertex's bones in bone order (default: on
+    CUDA, where that is faster); the results are the same bit for bit either way.
     """
     device = rest.device
     if alive is None:
@@ -388,8 +437,9 @@ def solve_weights(
     if rest_rhs is None:
         rest_rhs = wp.empty(rest.shape[0], dtype=wp.vec3d, device=device)
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
+    by_bone = device.is_cuda if by_bone is None else bool(by_bone)
     launch(
-        weight_kernel(old_indices.shape[1], cand_size),
+        weight_kernel(old_indices.shape[1], cand_size, by_bone),
         dim=rest.shape[0],
         inputs=[
             frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
