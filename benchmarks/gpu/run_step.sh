@@ -34,6 +34,7 @@ case "$1" in
     for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;
   compare)
     timeout 100 python3 benchmarks/compare.py --device cuda:0 --data $D --sets horse_gallop samba --bones 30 --out $R/compare30 2>&1 | tail -8 | tee $R/compare_log.txt; pack ;;
-  atsize)
-    timeout 100 python3 benchmarks/at_size.py --device cuda:0 --cases 50000x200x50 --out $R/at_size 2>&1 | tail -6 | tee $R/at_size_log.txt; pack ;;
+  atsize)  # atsize [NxTxB ...] (default 50000x200x50; Dem Bones took 28.8 s there, so give a larger case time)
+    shift; C=${*:-50000x200x50}; O=at_size${1:+_$(echo $C | tr ' ' _)}
+    timeout ${ATIME:-100} python3 benchmarks/at_size.py --device cuda:0 --cases $C --out $R/$O 2>&1 | tail -6 | tee $R/${O}_log.txt; pack ;;
 esac
