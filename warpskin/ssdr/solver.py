@@ -332,13 +332,11 @@ class SSDRSolver:
         sq = step.solve(self.transforms, screen=screen)
         for _ in range(self.reseed_trial):
             sq, _ = self._round(first=False, screen=False)
-        err = step.errors.numpy().copy()
-        kept = []
-        for victim, target in pairs:
-            region = (dominant == victim) | (dominant == target)
-            before = float(err0[region].sum())
-            if float(err[region].sum()) < before * (1.0 - pace):
-                kept.append((victim, target))
+        # Each cluster's error before and after, in one pass each (not two masks of N per move:
+        # 20 moves at 1M vertices were 0.1 s); a move's region is its two clusters.
+        before = np.bincount(dominant, weights=err0, minlength=self.bones)
+        after = np.bincount(dominant, weights=step.errors.numpy(), minlength=self.bones)
+        kept = [(v, t) for v, t in pairs if after[v] + after[t] < (before[v] + before[t]) * (1.0 - pace)]
         # A cluster whose split did not pay is not tried again until some move is kept.
         self._rejected = set() if kept else self._rejected
         self._rejected.update(t for v, t in pairs if (v, t) not in kept)
