@@ -682,11 +682,21 @@ def test_normalise_and_trajectory_norms(device):
     frames = (100.0 + 5.0 * rng.normal(size=(4, 20, 3))).astype(np.float32)
     center = np.array([100.0, 101.0, 99.0], np.float32)
     points = wp_vec3(frames, device)
-    prep.normalise_in_place(points, center, 0.2)
+    bad = prep.normalise_in_place(points, center, 0.2)
+    np.testing.assert_array_equal(bad, np.zeros(4, bool))
     np.testing.assert_allclose(points.numpy(), (frames - center) * np.float32(0.2), rtol=1e-5, atol=1e-5)
     norms = prep.trajectory_norms(points)
     p = points.numpy().astype(np.float64)
     np.testing.assert_allclose(norms.numpy(), (p**2).sum(axis=(0, 2)), rtol=1e-12)
+
+
+def test_normalise_flags_the_frames_with_nan_or_infinite_points(device):
+    frames = np.ones((5, 30, 3), np.float32)
+    frames[1, 7, 2] = np.nan
+    frames[3, 0, 0] = np.inf
+    frames[4, 29, 1] = -np.inf
+    bad = prep.normalise_in_place(wp_vec3(frames, device), np.zeros(3, np.float32), 1.0)
+    np.testing.assert_array_equal(bad, np.isnan(frames).any(axis=(1, 2)) | np.isinf(frames).any(axis=(1, 2)))
 
 
 # ------------------------------------------------------ CPU launches in chunks

@@ -402,6 +402,26 @@ def test_a_non_finite_point_names_its_frame(bad):
     assert anim.validate() is anim
 
 
+@pytest.mark.parametrize("solve", ["decompose", "extract_skeleton", "fit_transforms", "fit_rig"])
+def test_the_solvers_name_a_non_finite_frame_and_leave_the_input_alone(device, solve):
+    # The solvers skip validate()'s pass over the frames: the upload's normalising pass on
+    # the device checks them instead. The same error must come out of every entry point.
+    anim, truth, _ = synthetic.tube(frames=6)
+    frames = anim.frames.copy()
+    frames[3, 5, 1] = np.nan
+    bad = dataclasses.replace(anim, frames=frames)
+    kept = frames.copy()
+    calls = {
+        "decompose": lambda: warpskin.decompose(bad, bones=2, iterations=1, device=device),
+        "extract_skeleton": lambda: warpskin.extract_skeleton(bad, 3, iterations=1, device=device),
+        "fit_transforms": lambda: warpskin.fit_transforms(bad, truth.indices, truth.weights, device=device),
+        "fit_rig": lambda: warpskin.fit_rig(bad, truth.transforms, iterations=1, device=device),
+    }
+    with pytest.raises(InputError, match="frame 3 "):
+        calls[solve]()
+    np.testing.assert_array_equal(bad.frames, kept)
+
+
 # ---------------------------------------------------------------------- output
 
 

@@ -157,8 +157,22 @@ class MeshAnimation:
             return 0.0
         return float(np.linalg.norm(self.rest.max(axis=0) - self.rest.min(axis=0)))
 
-    def validate(self) -> "MeshAnimation":
-        """Check shapes, finiteness and face indices; raise :class:`InputError` if unusable."""
+    def refuse_frames(self, bad: np.ndarray) -> None:
+        """Raise :class:`InputError` naming the first frame flagged in ``bad`` (bool [T]) as
+        holding NaN or infinite points; nothing when none is."""
+        if bad.any():
+            first = int(np.argmax(bad))
+            raise InputError(
+                f"frame {first} (time code {self.time_codes[first]:g}) has NaN or infinite points",
+                self.source or self.name,
+            )
+
+    def validate(self, frames: bool = True) -> "MeshAnimation":
+        """Check shapes, finiteness and face indices; raise :class:`InputError` if unusable.
+
+        ``frames=False`` leaves out the frames' finiteness (a pass over all of them), for a
+        caller that checks them on the way to the device (:func:`warpskin.problem.upload`).
+        """
         where = self.source or self.name
         if self.rest.ndim != 2 or self.rest.shape[1] != 3:
             raise InputError(f"rest points must have shape [N, 3], got {self.rest.shape}", where)
@@ -181,13 +195,8 @@ class MeshAnimation:
             raise InputError(f"timeCodesPerSecond must be a positive number, got {rate:g}", where)
         if not np.isfinite(self.rest).all():
             raise InputError("the rest pose has NaN or infinite points", where)
-        bad = ~_finite_frames(self.frames.reshape(self.frame_count, -1))
-        if bad.any():
-            raise InputError(
-                f"frame {int(np.argmax(bad))} (time code {self.time_codes[np.argmax(bad)]:g}) "
-                "has NaN or infinite points",
-                where,
-            )
+        if frames:
+            self.refuse_frames(~_finite_frames(self.frames.reshape(self.frame_count, -1)))
         if int(self.face_counts.sum()) != self.face_indices.shape[0]:
             raise InputError("face vertex counts do not add up to the number of face indices", where)
         if (self.face_counts < 3).any():

@@ -137,13 +137,18 @@ def normalisation(rest: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def upload(anim: MeshAnimation, device) -> DeviceAnimation:
-    """Copy ``anim`` to ``device`` and normalise it there."""
+    """Copy ``anim`` to ``device`` and normalise it there.
+
+    Raises:
+        InputError: a frame holds NaN or infinite points (checked on the device, in the
+            normalising pass: callers validate ``anim`` with ``frames=False``).
+    """
     center, scale = normalisation(anim.rest)
     # The mesh's one-ring lists are host work: built while the frames go up (0.3 s at 1M vertices).
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="warpskin-adjacency") as pool:
         adjacency = pool.submit(vertex_adjacency, anim.face_counts, anim.face_indices, anim.vertex_count)
         frames = frames_to_device(anim.frames, device)
-        kc.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale)
+        anim.refuse_frames(kc.normalise_in_place(frames, center.astype(np.float32), 1.0 / scale))
         rest = wp.array((anim.rest - center) / scale, dtype=wp.vec3d, device=device)
         offsets, neighbours = adjacency.result()
     return _device_animation(frames, rest, offsets, neighbours, center, scale)

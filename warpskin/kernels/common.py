@@ -445,9 +445,14 @@ def swap_search_func(solve_size: int, module: str | None = None):
 
 
 @wp.kernel
-def _normalise(points: wp.array2d(dtype=wp.vec3), center: wp.vec3, inv_scale: float):
+def _normalise(points: wp.array2d(dtype=wp.vec3), center: wp.vec3, inv_scale: float, bad: wp.array(dtype=wp.int32)):
     t, i = wp.tid()
-    points[t, i] = (points[t, i] - center) * inv_scale
+    p = points[t, i]
+    # The frames' finiteness check rides on this pass (every point is read here anyway):
+    # on the host it was a pass of its own over the frames, 0.3 s at 1M x 1000 on 16 cores.
+    if not wp.isfinite(p):
+        bad[t] = 1
+    points[t, i] = (p - center) * inv_scale
 
 
 @wp.kernel
@@ -460,9 +465,16 @@ def _trajectory_norms(offset: int, frames: wp.array2d(dtype=wp.vec3), out: wp.ar
     out[i] = acc
 
 
-def normalise_in_place(points, center, inv_scale: float):
-    """``points <- (points - center) * inv_scale`` for a [T, N] vec3 array."""
-    wp.launch(_normalise, dim=points.shape, inputs=[points, wp.vec3(*center), float(inv_scale)], device=points.device)
+def normalise_in_place(points, center, inv_scale: float) -> np.ndarray:
+    """``points <- (points - center) * inv_scale`` for a [T, N] vec3 array.
+
+    Returns:
+        bool [T]: the frames that held a NaN or infinite point (before normalising).
+    """
+    bad = wp.zeros(points.shape[0], dtype=wp.int32, device=points.device)
+    wp.launch(_normalise, dim=points.shape, inputs=[points, wp.vec3(*center), float(inv_scale), bad],
+              device=points.device)  # fmt: skip
+    return bad.numpy() != 0
 
 
 def trajectory_norms(frames, out=None):

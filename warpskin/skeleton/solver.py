@@ -114,7 +114,7 @@ def extract_skeleton(
         rest bounding-box diagonal) and ``root``.
     """
     start = time.perf_counter()
-    anim = as_animation(anim).validate()
+    anim = as_animation(anim).validate(frames=False)  # the frames: checked by upload()
     n = anim.vertex_count
     b0 = int(bones) if bones is not None else default_start_bones(n)
     check_problem(anim, b0, max_influences)

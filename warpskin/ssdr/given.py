@@ -143,7 +143,7 @@ def fit_transforms(
         their starting transforms (their parent's motion when there is no start).
     """
     started = time.perf_counter()
-    anim.validate()
+    anim.validate(frames=False)  # the frames: checked by upload()
     indices = np.ascontiguousarray(indices, dtype=np.int32)
     weights = np.ascontiguousarray(weights, dtype=np.float64)
     n, t_count = anim.vertex_count, anim.frame_count
@@ -239,7 +239,7 @@ def fit_rig(
         A :class:`RigFit`.
     """
     started = time.perf_counter()
-    anim.validate()
+    anim.validate(frames=False)  # the frames: checked by upload()
     t_count, n = anim.frame_count, anim.vertex_count
     given = _check_transforms(transforms, t_count, None)
     b_given = given.shape[1]

@@ -98,7 +98,7 @@ class SSDRSolver:
         rest_pull: float = 1e-2,
         rest_from: int | None = None,
     ):
-        anim = as_animation(anim).validate()
+        anim = as_animation(anim).validate(frames=False)  # the frames: checked by upload()
         # Moves start bones rigid: for rigid bones only (scaled/affine fitters keep per-bone state).
         self.reseed_every = int(reseed_every) if bone_model == "rigid" else 0
         self.reseed_fraction, self.reseed_trial, self.reseed_idle = float(reseed_fraction), int(reseed_trial), float(reseed_idle)
