@@ -34,6 +34,8 @@ def _pair_moments("
 # Session 15: the weight solve's frame pass in slot order on CUDA too (the default takes the
 # bones in bone order there; both kernels ship).
 variant slot_order warpskin/ssdr/kernels_weights.py "by_bone = device.is_cuda if by_bone is None" "by_bone = False if by_bone is None"
-# Session 15: a split looks at up to 2^18 (vertex, frame) pairs rather than 2^20 (262 points
-# of a 1000-frame cluster rather than 1048): for the 1M case, CASE=1000000x1000x100 ITER=30.
-variant split18 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 20" "SPLIT_POINT_FRAMES = 1 << 18"
+# Session 15: how many (vertex, frame) pairs a split looks at. Lease 1 ran split18 and split17
+# from a tree at 2^20 (e5d92b1; split17 as an ad hoc call of variant()); the tree now has 2^17,
+# so these variants put back 2^20 and 2^18. For the 1M case: CASE=1000000x1000x100 ITER=30 VTIME=280.
+variant split20 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 17" "SPLIT_POINT_FRAMES = 1 << 20"
+variant split18 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 17" "SPLIT_POINT_FRAMES = 1 << 18"

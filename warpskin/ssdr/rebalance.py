@@ -29,8 +29,13 @@ import numpy as np
 
 from ..resources import thread_map
 
-SPLIT_POINT_FRAMES = 1 << 20
-"""The most (vertex, frame) pairs a split looks at: about 100 MB of doubles per pass."""
+SPLIT_POINT_FRAMES = 1 << 17
+"""The most (vertex, frame) pairs a split looks at (131 vertices of a 1000-frame cluster).
+
+At 1M x 1000 x 100 on the H100's host one event took 1.66 s at 2^20 (1.11 s of it the 20
+splits), 0.90 s at 2^18 and 0.67 s at 2^17 (``benchmarks/results/gpu_h100_s15``); on the
+2-core CPU, horse_gallop and samba ended at the same E_RMS and synthetic rigs up to
+60k x 300 x 100 within 0.1%."""
 
 
 def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
