@@ -39,3 +39,6 @@ variant slot_order warpskin/ssdr/kernels_weights.py "by_bone = device.is_cuda if
 # so these variants put back 2^20 and 2^18. For the 1M case: CASE=1000000x1000x100 ITER=30 VTIME=280.
 variant split20 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 17" "SPLIT_POINT_FRAMES = 1 << 20"
 variant split18 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 17" "SPLIT_POINT_FRAMES = 1 << 18"
+# Session 15: decompose's frames checked on the host again (validate()'s own pass) rather than in
+# the upload's normalising kernel.
+variant hostcheck warpskin/ssdr/solver.py "anim = as_animation(anim).validate(frames=False)" "anim = as_animation(anim).validate()"
