@@ -450,7 +450,10 @@ def _normalise(points: wp.array2d(dtype=wp.vec3), center: wp.vec3, inv_scale: fl
     p = points[t, i]
     # The frames' finiteness check rides on this pass (every point is read here anyway):
     # on the host it was a pass of its own over the frames, 0.3 s at 1M x 1000 on 16 cores.
-    if not wp.isfinite(p):
+    # x * 0 is 0 for finite x and NaN for NaN or +-inf, so z is NaN exactly when p is not
+    # finite: three multiplies where wp.isfinite made this kernel 4x slower on the CPU.
+    z = p[0] * 0.0 + p[1] * 0.0 + p[2] * 0.0
+    if z != z:
         bad[t] = 1
     points[t, i] = (p - center) * inv_scale
 
