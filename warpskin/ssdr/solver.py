@@ -127,8 +127,9 @@ class SSDRSolver:
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
         # one at a time at their first launches (the same modules either way); longest first.
-        preload([kernels_weights.weight_kernel(self.max_influences, by_bone=self.device.is_cuda), kernels_transforms, kernels_subspace,
-                 kernels_moments, kernels_common, kernels_clustering, kc], self.device)  # fmt: skip
+        weights_kernel = kernels_weights.weight_kernel(self.max_influences, by_bone=self.device.is_cuda)
+        preload([weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
+                 kernels_clustering, kc], self.device)  # fmt: skip
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
         if not 0.0 < self.rest_pull < np.inf:  # at 0 a vertex whose blended bones collapse has no solution
@@ -543,7 +544,7 @@ def bone_centers(skinning: Skinning) -> np.ndarray:
     w = skinning.weights
     mass = np.bincount(flat_idx, weights=w.reshape(-1), minlength=b)
     # w_vk * x_vc by broadcasting, not by repeating the rest points K times: the same products in
-    # the same order, a third of the time at a million vertices.
+    # the same order (0.13-0.29 s -> 0.07 s at a million vertices on the 2-core VM).
     moments = [np.bincount(flat_idx, weights=(w * skinning.rest[:, c, None]).ravel(), minlength=b) for c in range(3)]
     centers = np.stack(moments, axis=1)
     fallback = skinning.rest.mean(axis=0)
