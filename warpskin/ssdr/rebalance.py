@@ -35,7 +35,7 @@ SPLIT_POINT_FRAMES = 1 << 17
 At 1M x 1000 x 100 on the H100's host one event took 1.66 s at 2^20 (1.11 s of it the 20
 splits), 0.90 s at 2^18 and 0.67 s at 2^17 (``benchmarks/results/gpu_h100_s15``); on the
 2-core CPU, horse_gallop and samba ended at the same E_RMS and synthetic rigs up to
-60k x 300 x 100 within 0.1%."""
+60k x 300 x 100 within 0.12% (``benchmarks/split_cap.py``)."""
 
 
 def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
