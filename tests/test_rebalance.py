@@ -1,6 +1,6 @@
 """Split and merge during the alternation (``warpskin.ssdr.rebalance``, ``SSDRSolver(reseed_every=...)``).
 
-The pieces against numpy references (Kabsch on an exact rigid motion, the
+The device's splits against a numpy reference (Kabsch per frame, the
 2-means split of a two-part cluster); the solver on a known rig started with
 one bone idle and two true bones merged on one: the moves must find the
 missing bone, the plain alternation cannot; same seed, same arrays.
@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import warp as wp
 
 from warpskin import synthetic
 from warpskin.ssdr import decompose
 from warpskin.ssdr import rebalance
-from warpskin.ssdr.rebalance import apply_moves, kabsch, plan_moves, rigid_errors, split_cluster
+from warpskin.ssdr.rebalance import apply_moves, plan_moves, split_members
 from warpskin.ssdr.solver import SSDRSolver
 
 
@@ -32,74 +33,82 @@ def moved(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.einsum("tij,nj->tni", m[:, :3, :3], p) + m[:, None, :3, 3]
 
 
-def test_kabsch_recovers_an_exact_rigid_motion():
-    rng = np.random.default_rng(0)
-    p = rng.normal(size=(20, 3))
-    m = random_motion(rng, 7)
-    q = moved(m, p)
-    fit = kabsch(p, q, rng.uniform(0.5, 2.0, size=20))
-    np.testing.assert_allclose(fit, m, atol=1e-10)
-    assert rigid_errors(fit, p, q).max() < 1e-20
-    # A reflection is never returned: det +1 even for a mirrored target.
-    fit = kabsch(p, q * np.array([1.0, 1.0, -1.0]), np.ones(20))
-    np.testing.assert_allclose(np.linalg.det(fit[:, :3, :3]), 1.0, atol=1e-12)
+# numpy references: Kabsch per frame (LAPACK's SVD), a bone's per-point error, the 2-means split.
 
 
-def test_split_cluster_separates_two_rigid_parts():
-    rng = np.random.default_rng(1)
-    p = np.concatenate([rng.normal(size=(40, 3)), rng.normal(size=(30, 3)) + [4.0, 0.0, 0.0]])
-    a, b = random_motion(rng, 6), random_motion(rng, 6)
-    q = np.concatenate([moved(a, p[:40]), moved(b, p[40:])], axis=1)
-    # One bone fitted to the whole cluster explains neither part.
-    whole = kabsch(p, q, np.ones(70))
-    assert rigid_errors(whole, p, q).sum() > 1.0
-    keep, new = split_cluster(whole, p, q)
-    errors = np.minimum(rigid_errors(keep, p, q), rigid_errors(new, p, q))
-    assert errors.max() < 1e-16
+def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    w = w / w.sum()
+    pm, qm = w @ p, np.einsum("n,tni->ti", w, q)
+    h = np.einsum("tni,nj->tij", q - qm[:, None], (p - pm) * w[:, None])
+    u, _, vt = np.linalg.svd(h)
+    u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+    out = np.tile(np.eye(4), (q.shape[0], 1, 1))
+    out[:, :3, :3] = u @ vt
+    out[:, :3, 3] = qm - np.einsum("tij,j->ti", u @ vt, pm)
+    return out
 
 
-def test_rigid_errors_match_the_per_frame_sum_on_a_non_rigid_motion():
-    rng = np.random.default_rng(4)
-    p = rng.normal(size=(30, 3))
-    m = random_motion(rng, 7)
-    m[:, :3, :3] *= rng.uniform(0.5, 1.5, size=(7, 1, 1))  # not a rotation: the residuals are not tiny
-    q = rng.normal(size=(7, 30, 3))
-    ref = ((np.einsum("tij,nj->tni", m[:, :3, :3], p) + m[:, None, :3, 3] - q) ** 2).sum(axis=(0, 2))
-    np.testing.assert_allclose(rigid_errors(m, p, q), ref, rtol=1e-12)
+def rigid_errors(m: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return ((moved(m, p) - q) ** 2).sum(axis=(0, 2))
+
+
+def split_reference(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4):
+    worst = int(np.argmax(rigid_errors(m, p, q)))
+    group = np.zeros(len(p), bool)
+    group[np.argsort(((p - p[worst]) ** 2).sum(axis=1), kind="stable")[: max(4, len(p) // 4)]] = True
+    keep, new, fitted = m, kabsch(p, q, group.astype(float)), None
+    for _ in range(rounds):
+        group = rigid_errors(new, p, q) < rigid_errors(keep, p, q)
+        if group.sum() < 3 or (~group).sum() < 3 or (fitted is not None and np.array_equal(group, fitted)):
+            break
+        new, keep, fitted = kabsch(p, q, group.astype(float)), kabsch(p, q, (~group).astype(float)), group
+    return keep, new
 
 
 def two_part_cluster(seed: int, n: int):
     """One bone's cluster of ``n`` points whose halves (x > 0, x <= 0) move rigidly in two ways,
-    bone 1 idle: (rest, frames, indices, weights, transforms, frames_of, asked)."""
+    bone 1 idle: (rest, frames as float32 values, indices, weights, transforms)."""
     rng = np.random.default_rng(seed)
     p = rng.normal(size=(n, 3))
     a, b = random_motion(rng, 6), random_motion(rng, 6)
-    q = np.where((p[:, 0] > 0)[None, :, None], moved(a, p), moved(b, p))
+    q = np.where((p[:, 0] > 0)[None, :, None], moved(a, p), moved(b, p)).astype(np.float32).astype(np.float64)
     indices = np.zeros((n, 2), np.int32)
     indices[:, 1] = 1
     weights = np.zeros((n, 2))
     weights[:, 0] = 1.0
     transforms = np.stack([kabsch(p, q, np.ones(n)), np.tile(np.eye(4), (6, 1, 1))], axis=1)
-    asked = []
-
-    def frames_of(members):
-        asked.append(members)
-        return q[:, members]
-
-    return p, q, indices, weights, transforms, frames_of, asked
+    return p, q, indices, weights, transforms
 
 
-def test_apply_moves_reads_frames_from_an_array_or_a_function_alike():
-    p, q, indices, weights, transforms, frames_of, asked = two_part_cluster(5, 80)
-    ref = apply_moves(transforms, indices, weights, p, q, [(1, 0)])
-    got = apply_moves(transforms, indices, weights, p, frames_of, [(1, 0)])
-    np.testing.assert_array_equal(got, ref)
-    assert len(asked) == 1 and asked[0].tolist() == list(range(80))  # only the target cluster's vertices
-    errors = np.minimum(rigid_errors(ref[:, 0], p, q), rigid_errors(ref[:, 1], p, q))
-    assert errors.max() < 1e-20  # the freed bone took the other part's motion
+def on(device, q: np.ndarray) -> wp.array:
+    return wp.array(q.astype(np.float32), dtype=wp.vec3, device=device)
 
 
-def test_splits_side_by_side_give_what_one_thread_gives():
+def test_the_reference_kabsch_recovers_an_exact_rigid_motion():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(20, 3))
+    m = random_motion(rng, 7)
+    fit = kabsch(p, moved(m, p), rng.uniform(0.5, 2.0, size=20))
+    np.testing.assert_allclose(fit, m, atol=1e-10)
+    # A reflection is never returned: det +1 even for a mirrored target.
+    fit = kabsch(p, moved(m, p) * np.array([1.0, 1.0, -1.0]), np.ones(20))
+    np.testing.assert_allclose(np.linalg.det(fit[:, :3, :3]), 1.0, atol=1e-12)
+
+
+def test_a_split_on_the_device_matches_the_numpy_split(device):
+    p, q, indices, weights, transforms = two_part_cluster(5, 80)
+    # One bone fitted to the whole cluster explains neither part.
+    assert rigid_errors(transforms[:, 0], p, q).sum() > 1.0
+    got = apply_moves(transforms, indices, weights, p, on(device, q), [(1, 0)])
+    keep, new = split_reference(transforms[:, 0], p, q)
+    np.testing.assert_allclose(got[:, 0], keep, atol=1e-9)
+    np.testing.assert_allclose(got[:, 1], new, atol=1e-9)
+    errors = np.minimum(rigid_errors(got[:, 0], p, q), rigid_errors(got[:, 1], p, q))
+    assert errors.max() < 1e-10  # the freed bone took the other part's motion (float32 frames)
+    np.testing.assert_array_equal(np.delete(got, [0, 1], axis=1), np.delete(transforms, [0, 1], axis=1))
+
+
+def test_splits_in_one_launch_give_what_each_gives_alone(device):
     # Three two-part clusters (bones 0, 2, 4), three idle bones (1, 3, 5): three splits at once.
     parts = [two_part_cluster(seed, 80) for seed in (7, 8, 9)]
     p = np.concatenate([part[0] for part in parts])
@@ -108,32 +117,28 @@ def test_splits_side_by_side_give_what_one_thread_gives():
     weights = np.concatenate([part[3] for part in parts])
     transforms = np.concatenate([part[4] for part in parts], axis=1)
     pairs = [(1, 0), (3, 2), (5, 4)]
-    one = apply_moves(transforms, indices, weights, p, q, pairs, threads=1)
-    many = apply_moves(transforms, indices, weights, p, q, pairs, threads=3)
-    np.testing.assert_array_equal(many, one)
-    for c in range(3):  # every cluster came apart: each point is carried exactly by one of its two bones
-        rows = slice(80 * c, 80 * (c + 1))
-        errors = np.minimum(rigid_errors(one[:, 2 * c], p[rows], q[:, rows]),
-                            rigid_errors(one[:, 2 * c + 1], p[rows], q[:, rows]))  # fmt: skip
-        assert errors.max() < 1e-20
+    frames = on(device, q)
+    together = apply_moves(transforms, indices, weights, p, frames, pairs)
+    for c, pair in enumerate(pairs):
+        alone = apply_moves(transforms, indices, weights, p, frames, [pair])
+        np.testing.assert_array_equal(together[:, 2 * c : 2 * c + 2], alone[:, 2 * c : 2 * c + 2])
+        rows = slice(80 * c, 80 * (c + 1))  # and the cluster came apart: each point carried by one bone
+        errors = np.minimum(rigid_errors(together[:, 2 * c], p[rows], q[:, rows]),
+                            rigid_errors(together[:, 2 * c + 1], p[rows], q[:, rows]))  # fmt: skip
+        assert errors.max() < 1e-10
 
 
 def test_a_big_cluster_is_split_on_evenly_spaced_members_and_still_separates(monkeypatch):
     # 400 vertices x 6 frames against a budget of 600 (vertex, frame) pairs: 100 members are read.
     monkeypatch.setattr(rebalance, "SPLIT_POINT_FRAMES", 600)
-    p, q, indices, weights, transforms, frames_of, asked = two_part_cluster(6, 400)
-    got = apply_moves(transforms, indices, weights, p, frames_of, [(1, 0)])
-    assert len(asked) == 1 and len(asked[0]) == 100 and asked[0][0] == 0 and asked[0][-1] == 399
-    # Fitted on a quarter of the vertices, the two bones still carry every vertex exactly.
+    p, q, indices, weights, transforms = two_part_cluster(6, 400)
+    members, starts = split_members(indices, weights, [(1, 0)], 6)
+    assert starts.tolist() == [0, 100] and members[0] == 0 and members[-1] == 399
+    np.testing.assert_array_equal(members, np.linspace(0, 399, 100).astype(np.int64))
+    got = apply_moves(transforms, indices, weights, p, on("cpu", q), [(1, 0)])
+    # Fitted on a quarter of the vertices, the two bones still carry every vertex.
     errors = np.minimum(rigid_errors(got[:, 0], p, q), rigid_errors(got[:, 1], p, q))
-    assert errors.max() < 1e-20
-
-
-def test_solver_frames_for_the_moves_are_the_device_frames_bit_for_bit():
-    anim, _, _ = synthetic.articulated(200, 9, 3, seed=2, max_influences=2)
-    solver = SSDRSolver(anim, 3, max_influences=2)
-    members = np.arange(0, anim.vertex_count, 3)
-    np.testing.assert_array_equal(solver._frames_of(members), solver.data.frames.numpy()[:, members])
+    assert errors.max() < 1e-10
 
 
 def test_plan_moves_frees_idle_bones_for_the_worst_clusters():

@@ -9,25 +9,24 @@ freed bone the motion of the worse-fitted half of its target cluster (a rigid
 a couple of rounds and keeps the move only when the error is lower than the
 plain alternation's would be (:meth:`warpskin.ssdr.solver.SSDRSolver.iterate`).
 
-Host numpy, one cluster a thread, run every few rounds: no per-vertex or
-per-frame Python loop. The splits of one event touch disjoint bones, so they
-run side by side (BLAS is kept to one thread a process, and numpy's products
-release the GIL); on the H100 host's 16 cores one event at 1M x 1000 x 100
-spent 4.7 s splitting 20 clusters one after the other. A cluster of more than
-:data:`SPLIT_POINT_FRAMES` / T
-vertices is split on evenly spaced members only: the split is a proposal that
-the trial rounds judge, and on a 1M-vertex, 300-frame sequence whole
-clusters (tens of thousands of vertices) made the host spend 22.5 s of a
-31 s solve here.
+The splits run on the solver's device, all of one event in the same launches
+(:mod:`warpskin.ssdr.kernels_rebalance`); the host only picks each split's
+members and starting halves. Done in host numpy, one cluster a thread, the 20
+splits of one event at 1M x 1000 x 100 took 0.5 s of the H100 host's 16 cores
+(``benchmarks/results/gpu_h100_s16``). A cluster of more than
+:data:`SPLIT_POINT_FRAMES` / T vertices is split on evenly spaced members
+only: the split is a proposal that the trial rounds judge, and on a
+1M-vertex, 300-frame sequence whole clusters (tens of thousands of vertices)
+made the host spend 22.5 s of a 31 s solve here.
 """
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
+import warp as wp
 
-from ..resources import thread_map
+from ..kernels.launch import launch
+from . import kernels_rebalance as kr
 
 SPLIT_POINT_FRAMES = 1 << 17
 """The most (vertex, frame) pairs a split looks at (131 vertices of a 1000-frame cluster).
@@ -36,85 +35,6 @@ At 1M x 1000 x 100 on the H100's host one event took 1.66 s at 2^20 (1.11 s of i
 splits), 0.90 s at 2^18 and 0.67 s at 2^17 (``benchmarks/results/gpu_h100_s15``); on the
 2-core CPU, horse_gallop and samba ended at the same E_RMS and synthetic rigs up to
 60k x 300 x 100 within 0.12% (``benchmarks/split_cap.py``)."""
-
-
-def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Best rigid transform per frame taking rest points ``p`` [n, 3] to ``q`` [T, n, 3],
-    weighted by ``w`` [n]; returns [T, 4, 4]."""
-    return _kabsch_t(p, np.ascontiguousarray(q.transpose(0, 2, 1)), w)
-
-
-def rigid_errors(m: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Per point, the squared error of one rigid bone ``m`` [T, 4, 4] over all frames, [n]."""
-    return _errors_t(m, p, np.ascontiguousarray(q.transpose(0, 2, 1)))
-
-
-# The two below take the frames as ``qt`` [T, 3, n]: every product over the frames is then one
-# matrix product ([T*3, n] against [n, 3] or [3, n]), not T small ones.
-
-
-def _kabsch_t(p: np.ndarray, qt: np.ndarray, w: np.ndarray) -> np.ndarray:
-    t, n = qt.shape[0], qt.shape[2]
-    w = w / max(float(w.sum()), 1e-300)
-    flat = qt.reshape(t * 3, n)
-    pc_mean = w @ p
-    qc_mean = (flat @ w).reshape(t, 3)
-    # sum_i w_i (q_i - qbar)(p_i - pbar)^T = sum_i q_i (w_i (p_i - pbar))^T: the weighted p are centred.
-    h = (flat @ ((p - pc_mean) * w[:, None])).reshape(t, 3, 3)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(u @ vt))
-    d[d == 0] = 1.0
-    u[:, :, 2] *= d[:, None]
-    r = u @ vt
-    out = np.zeros((t, 4, 4))
-    out[:, :3, :3] = r
-    out[:, :3, 3] = qc_mean - r @ pc_mean
-    out[:, 3, 3] = 1.0
-    return out
-
-
-def _errors_t(m: np.ndarray, p: np.ndarray, qt: np.ndarray) -> np.ndarray:
-    t = m.shape[0]
-    d = (np.ascontiguousarray(m[:, :3, :3]).reshape(t * 3, 3) @ p.T).reshape(t, 3, -1)
-    d += m[:, :3, 3, None]
-    d -= qt
-    d *= d
-    return d.sum(axis=(0, 1))
-
-
-def split_cluster(m: np.ndarray, p: np.ndarray, q: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """Two rigid bones for one cluster: (refit of the kept half, motion of the split-off half).
-
-    Starts the new bone on the quarter of the points nearest (at rest) to the
-    worst-fitted point, then alternates assignment (each point to the bone that
-    fits its trajectory better) and Kabsch refits.
-    """
-    return _split_t(m, p, np.ascontiguousarray(q.transpose(0, 2, 1)), rounds)
-
-
-def _split_t(m: np.ndarray, p: np.ndarray, qt: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    n = p.shape[0]
-    e_old = _errors_t(m, p, qt)
-    worst = int(np.argmax(e_old))
-    near = np.argsort(((p - p[worst]) ** 2).sum(axis=1), kind="stable")[: max(4, n // 4)]
-    group = np.zeros(n, bool)
-    group[near] = True
-    keep = m
-    # A half is fitted as all points with 0/1 weights: no copy of its frames.
-    new = _kabsch_t(p, qt, group.astype(np.float64))
-    fitted = None
-    for _ in range(rounds):
-        e_new = _errors_t(new, p, qt)
-        e_keep = _errors_t(keep, p, qt)
-        group = e_new < e_keep
-        if group.sum() < 3 or (~group).sum() < 3:
-            break
-        if fitted is not None and np.array_equal(group, fitted):
-            break  # the halves the two bones were fitted on: the refits, and all rounds after, are the same
-        new = _kabsch_t(p, qt, group.astype(np.float64))
-        keep = _kabsch_t(p, qt, (~group).astype(np.float64))
-        fitted = group
-    return keep, new
 
 
 def plan_moves(
@@ -152,33 +72,100 @@ def plan_moves(
     return pairs
 
 
+def split_members(indices: np.ndarray, weights: np.ndarray, pairs: list[tuple[int, int]],
+                  frame_count: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The vertices each pair's split looks at: its target's cluster (vertices by dominant
+    bone), evenly spaced members only beyond :data:`SPLIT_POINT_FRAMES` / T of them
+    (deterministic). Returns ``(members [M] int32, starts [S + 1])``, pair s owning
+    ``members[starts[s]:starts[s + 1]]``."""
+    dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
+    limit = max(64, SPLIT_POINT_FRAMES // max(int(frame_count), 1))
+    lists = []
+    for _, target in pairs:
+        members = np.flatnonzero(dominant == target)
+        if members.size > limit:
+            members = members[np.linspace(0, members.size - 1, limit).astype(np.int64)]
+        lists.append(members.astype(np.int32))
+    starts = np.zeros(len(pairs) + 1, np.int64)
+    starts[1:] = np.cumsum([m.size for m in lists])
+    return (np.concatenate(lists) if lists else np.zeros(0, np.int32)), starts
+
+
 def apply_moves(
     transforms: np.ndarray, indices: np.ndarray, weights: np.ndarray, rest: np.ndarray,
-    frames: np.ndarray | Callable[[np.ndarray], np.ndarray], pairs: list[tuple[int, int]],
-    threads: int | None = None,
+    frames: wp.array, pairs: list[tuple[int, int]], rounds: int = 4,
 ) -> np.ndarray:  # fmt: skip
     """``transforms`` [T, B, 4, 4] with each pair's freed bone on the split-off half of its target.
 
-    ``frames``: the frames [T, N, 3], or a function giving those of some vertices (an index
-    array) as [T, n, 3], so that only the target clusters' frames need be on the host.
-    ``threads``: splits run at once (default :func:`~warpskin.resources.cpu_threads`); the
-    result does not depend on it (each split reads and writes only its own two bones)."""
+    A rigid 2-means on each target cluster's trajectories (``frames``: the [T, N] vec3 array
+    the solver fits, on its device): the new bone starts on the quarter of the members nearest
+    (at rest, ``rest`` [N, 3]) to the worst-fitted one, then each member goes to the bone that
+    fits it better and both bones are refitted (Kabsch per frame), up to ``rounds`` times or
+    until the halves stop changing. All pairs run in the same launches; each split reads only
+    its own members, so its result does not depend on the others."""
     out = transforms.copy()
-    dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
-    limit = max(64, SPLIT_POINT_FRAMES // max(int(transforms.shape[0]), 1))
+    if not pairs:
+        return out
+    device = frames.device
+    members_np, starts_np = split_members(indices, weights, pairs, transforms.shape[0])
+    count, slots = len(pairs), members_np.size
+    points_np = np.ascontiguousarray(rest[members_np], dtype=np.float64)
+    keep_np = np.ascontiguousarray(transforms[:, [t for _, t in pairs]].transpose(1, 0, 2, 3))
+    members = wp.array(members_np, dtype=wp.int32, device=device)
+    points = wp.array(points_np, dtype=wp.vec3d, device=device)
+    owner = np.repeat(np.arange(count, dtype=np.int32), np.diff(starts_np))
+    split_of = wp.array(owner, dtype=wp.int32, device=device)
+    starts = wp.array(starts_np.astype(np.int32), dtype=wp.int32, device=device)
+    keep = wp.array(keep_np, dtype=wp.mat44d, device=device)
+    fresh = wp.clone(keep)
+    keep_err = wp.empty(slots, dtype=wp.float64, device=device)
+    fresh_err = wp.empty(slots, dtype=wp.float64, device=device)
+    group_np = np.zeros(slots, np.int32)
+    group = wp.zeros(slots, dtype=wp.int32, device=device)
+    refit = wp.zeros(count, dtype=wp.int32, device=device)
+    t_count = frames.shape[0]
 
-    def split(pair: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        target = pair[1]
-        members = np.flatnonzero(dominant == target)
-        if members.size > limit:  # evenly spaced over the cluster's vertex order: deterministic
-            members = members[np.linspace(0, members.size - 1, limit).astype(np.int64)]
-        p = rest[members].astype(np.float64)
-        q = frames(members) if callable(frames) else frames[:, members]
-        qt = q.astype(np.float64).transpose(0, 2, 1).copy()
-        return _split_t(transforms[:, target], p, qt)
+    def errors() -> tuple[np.ndarray, np.ndarray]:
+        inputs = [split_of, members, points, frames, keep, fresh, keep_err, fresh_err]
+        launch(kr._slot_errors, slots, inputs, device, min_chunk=8)
+        return keep_err.numpy(), fresh_err.numpy()
 
-    splits = thread_map(split, pairs, threads, "warpskin-split")
-    for (victim, target), (keep, new) in zip(pairs, splits):
-        out[:, target] = keep
-        out[:, victim] = new
+    def fit(mode: np.ndarray) -> None:
+        group.assign(group_np)
+        refit.assign(mode)
+        inputs = [starts, members, points, group, frames, refit, keep, fresh]
+        launch(kr._fit_halves, (t_count, count), inputs, device, min_chunk=8)
+
+    e_old, _ = errors()
+    for s in range(count):  # the fresh bone's start: the quarter nearest the worst-fitted member
+        lo, hi = int(starts_np[s]), int(starts_np[s + 1])
+        p = points_np[lo:hi]
+        worst = int(np.argmax(e_old[lo:hi]))
+        near = np.argsort(((p - p[worst]) ** 2).sum(axis=1), kind="stable")[: max(4, (hi - lo) // 4)]
+        group_np[lo + near] = 1
+    fit(np.ones(count, np.int32))
+    settled = np.zeros(count, bool)
+    fitted = np.zeros(count, bool)  # whether both bones were fitted on the current halves
+    for _ in range(rounds):
+        e_keep, e_fresh = errors()
+        halves = (e_fresh < e_keep).astype(np.int32)
+        mode = np.zeros(count, np.int32)
+        for s in np.flatnonzero(~settled):
+            lo, hi = int(starts_np[s]), int(starts_np[s + 1])
+            side = halves[lo:hi]
+            taken = int(side.sum())
+            # Too few on one side, or the halves the bones were fitted on: every later round is the same.
+            if taken < 3 or hi - lo - taken < 3 or (fitted[s] and np.array_equal(side, group_np[lo:hi])):
+                settled[s] = True
+                continue
+            group_np[lo:hi] = side
+            fitted[s] = True
+            mode[s] = 2
+        if not mode.any():
+            break
+        fit(mode)
+    keep_np, fresh_np = keep.numpy(), fresh.numpy()
+    for s, (victim, target) in enumerate(pairs):
+        out[:, target] = keep_np[s]
+        out[:, victim] = fresh_np[s]
     return out

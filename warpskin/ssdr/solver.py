@@ -24,7 +24,8 @@ from ..metrics import e_rms_from_sum, stats_from_sums
 from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, to_world, upload
 from ..report import Report
-from . import kernels_clustering, kernels_moments, kernels_subspace, kernels_transforms, kernels_weights
+from . import kernels_clustering, kernels_moments, kernels_rebalance, kernels_subspace, kernels_transforms
+from . import kernels_weights
 from . import kernels_correctives as kc
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import best_clustering
@@ -129,7 +130,7 @@ class SSDRSolver:
         # one at a time at their first launches (the same modules either way); longest first.
         weights_kernel = kernels_weights.weight_kernel(self.max_influences, by_bone=self.device.is_cuda)
         preload([weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
-                 kernels_clustering, kc], self.device)  # fmt: skip
+                 kernels_clustering, kc, *([kernels_rebalance] if self.reseed_every else [])], self.device)  # fmt: skip
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
         if not 0.0 < self.rest_pull < np.inf:  # at 0 a vertex whose blended bones collapse has no solution
@@ -324,7 +325,7 @@ class SSDRSolver:
         saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
         saved_rhs = wp.clone(kept_rhs) if kept_rhs is not None else None
         old = self.transforms.numpy().copy()
-        moved = apply_moves(old, idx, w, rest, self._frames_of, pairs)
+        moved = apply_moves(old, idx, w, rest, self.data.frames, pairs)
         self.transforms.assign(moved)
         self.moves_tried += len(pairs)
         screen = self.global_candidates > 0
@@ -366,13 +367,6 @@ class SSDRSolver:
         self.transforms.assign(old)
         self._beta = beta0
         return "rejected", rounds
-
-    def _frames_of(self, members: np.ndarray) -> np.ndarray:
-        """The normalised frames [T, n, 3] of vertices ``members``, from the host animation: no
-        copy of the device's [T, N, 3]. Bit for bit those on the device (the same float32
-        ``(p - center) * inv_scale`` as :func:`warpskin.problem.upload`)."""
-        center = np.asarray(self.data.center, np.float32)
-        return (np.asarray(self.anim.frames[:, members], np.float32) - center) * np.float32(1.0 / self.data.scale)
 
     def result(self, *, rounds: int, tolerance: float, seed: int, seconds: float) -> Decomposition:
         """The current model in world units, with its report."""
