@@ -2,7 +2,7 @@
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
 # 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
-# horse: where one horse solve spends its time; bounds: register-cap variants; upload: the frames' copy). The first
+# horse: where one horse solve spends its time; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -27,6 +27,9 @@ case "$1" in
     timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/profile_horse.json > $R/profile_horse.txt 2>&1; head -30 $R/profile_horse.txt; pack ;;
   bounds)  # bounds [variant ...]: those of bounds.sh only
     shift; BOUNDS="$*" . benchmarks/gpu/bounds.sh; pack ;;
+  tree)  # tree DIR: the 1M case (30 rounds) with the package in DIR/warpskin (an older commit's, carried): A/B on one host
+    rm -rf /tmp/v_tree && mkdir -p /tmp/v_tree && cp -r $2/warpskin benchmarks /tmp/v_tree/
+    (cd /tmp/v_tree && PYTHONPATH=/tmp/site:/tmp/v_tree timeout 300 python3 benchmarks/scale.py --device cuda:0 --only 1000000x1000x100 --out $R/scale_1m_tree.json 2>&1 | tail -6 | tee $R/scale_1m_tree_log.txt); pack ;;
   upload)
     timeout 120 python3 benchmarks/upload.py --device cuda:0 --out $R/upload 2>&1 | tail -3; pack ;;
   cold)
