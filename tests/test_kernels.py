@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from warpskin import problem
-from warpskin.ssdr.subspace import build_subspace
+from warpskin import synthetic
+from warpskin.ssdr.subspace import build_subspace, sample_vertices, trajectory_basis
 from warpskin.ssdr import kernels_clustering as kc
 from warpskin.ssdr import kernels_moments as km
 from warpskin.kernels import common as prep
@@ -448,6 +449,23 @@ def test_build_subspace_finds_the_motion_subspace(device):
     x = frames.transpose(1, 0, 2).reshape(n, 3 * t).astype(np.float64)
     np.testing.assert_allclose(x @ u @ u.T, x, atol=1e-3 * np.abs(x).max())
     np.testing.assert_allclose(sub.coeffs.numpy(), x @ u, atol=1e-3 * np.abs(x).max())
+
+
+def test_the_host_sample_and_basis_are_the_device_ones_bit_for_bit(device):
+    # The solver finds the subspace's basis on the host while the frames go up: from
+    # normalised_frames, which must be what upload() leaves on the device, bit for bit,
+    # so that the subspace is the one gathered on the device.
+    anim, _, _ = synthetic.articulated(3000, 11, 4, seed=3, max_influences=2)
+    data = problem.upload(anim, device)
+    picks = sample_vertices(anim.vertex_count, samples=500)
+    host = problem.normalised_frames(anim, picks)
+    np.testing.assert_array_equal(host, data.frames.numpy()[:, picks])
+    for keep in (None, "auto", 3):
+        gathered = build_subspace(data, samples=500, keep=keep)
+        given_basis = build_subspace(data, basis=trajectory_basis(host, keep=keep))
+        np.testing.assert_array_equal(given_basis.basis.numpy(), gathered.basis.numpy())
+        np.testing.assert_array_equal(given_basis.coeffs.numpy(), gathered.coeffs.numpy())
+        assert given_basis.screen_rank == gathered.screen_rank
 
 
 def test_project_and_bone_basis_match_numpy(device):

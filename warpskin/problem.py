@@ -154,6 +154,15 @@ def upload(anim: MeshAnimation, device) -> DeviceAnimation:
     return _device_animation(frames, rest, offsets, neighbours, center, scale)
 
 
+def normalised_frames(anim: MeshAnimation, vertices: np.ndarray) -> np.ndarray:
+    """The frames [T, n, 3] of ``vertices`` as :func:`upload` puts them on the device, bit for
+    bit (the same float32 ``(p - center) * inv_scale``), from the host's copy: for host work
+    on a few vertices that need not wait for, or copy back, the device's frames."""
+    center, scale = normalisation(anim.rest)
+    inv_scale = np.float32(1.0 / scale)
+    return (np.asarray(anim.frames[:, vertices], np.float32) - center.astype(np.float32)) * inv_scale
+
+
 #: Bytes of one pinned staging buffer of :func:`frames_to_device` (three are used).
 UPLOAD_CHUNK_BYTES = 1 << 27
 #: Smaller frames go up in one plain copy.

@@ -30,8 +30,8 @@ case "$1" in
   tree)  # tree DIR: the 1M case (30 rounds) with the package in DIR/warpskin (an older commit's, carried): A/B on one host
     rm -rf /tmp/v_tree && mkdir -p /tmp/v_tree && cp -r $2/warpskin benchmarks /tmp/v_tree/
     (cd /tmp/v_tree && PYTHONPATH=/tmp/site:/tmp/v_tree timeout 300 python3 benchmarks/scale.py --device cuda:0 --only 1000000x1000x100 --out $R/scale_1m_tree.json 2>&1 | tail -6 | tee $R/scale_1m_tree_log.txt); pack ;;
-  upload)
-    timeout 120 python3 benchmarks/upload.py --device cuda:0 --out $R/upload 2>&1 | tail -3; pack ;;
+  upload)  # upload [MIB ...]: more staging buffer sizes to time beside the default
+    shift; timeout 200 python3 benchmarks/upload.py --device cuda:0 ${1:+--chunk-mib $*} --out $R/upload 2>&1 | tail -3; pack ;;
   cold)
     # Twice: the first run on a fresh machine paid ~34 s more than the second (session 13).
     for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;

@@ -9,6 +9,7 @@ Data flows one way: MeshAnimation -> device problem (:mod:`warpskin.problem`)
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
@@ -22,7 +23,7 @@ from ..kernels.common import skin_errors
 from ..kernels.launch import preload
 from ..metrics import e_rms_from_sum, stats_from_sums
 from ..model import Decomposition, Skeleton, Skinning
-from ..problem import check_problem, to_world, upload
+from ..problem import check_problem, normalised_frames, to_world, upload
 from ..report import Report
 from . import kernels_clustering, kernels_moments, kernels_rebalance, kernels_subspace, kernels_transforms
 from . import kernels_weights
@@ -33,7 +34,7 @@ from .rebalance import apply_moves, plan_moves
 from .memory import check_decompose_memory
 from .rounds import RoundRunner
 from .steps import TransformFitter, WeightStep
-from .subspace import SCREEN_RANK, build_subspace
+from .subspace import SCREEN_RANK, Basis, build_subspace, sample_vertices, trajectory_basis
 
 #: ``callback(iteration, e_rms)`` after every round.
 ProgressCallback = Callable[[int, float], None]
@@ -137,14 +138,19 @@ class SSDRSolver:
             raise InputError(f"`rest_pull` must be a positive number, got {rest_pull}")
         self.rest_from = None if rest_from is None else int(rest_from)
         mark = time.perf_counter()
-        with wp.ScopedDevice(self.device):
+        self.subspace_fits = fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7
+        # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
+        keep = None if self.subspace_fits else self.screen_rank or "auto"
+        picks = sample_vertices(anim.vertex_count)
+        with wp.ScopedDevice(self.device), ThreadPoolExecutor(1, thread_name_prefix="warpskin-subspace") as pool:
+            # The subspace's randomised SVD is host work (0.2-0.4 s at 1M x 1000 on the H100's
+            # host): done on the host's copy of the sampled frames while the frames go up.
+            basis = pool.submit(_host_basis, anim, picks, keep)
             self.data = upload(anim, self.device)
             # The input's rest points: what the fitted rest is pulled towards.
             self.prior_rest = wp.clone(self.data.rest) if self.fit_rest else self.data.rest
             self.fitter = TransformFitter(self.data, self.bones)
-            self.subspace_fits = fast_init if fast_init is not None else anim.vertex_count * anim.frame_count > 2e7
-            # Rankings need only screen_rank directions; subspace fits want all that hold the energy.
-            self.subspace = build_subspace(self.data, keep=None if self.subspace_fits else self.screen_rank or "auto")
+            self.subspace = build_subspace(self.data, basis=basis.result())
             # The clustering ranks bones in more directions where the trajectories need them (many
             # independent bones over many frames); the rounds' screening keeps SCREEN_RANK.
             self.cluster_rank = self.screen_rank or self.subspace.screen_rank
@@ -529,6 +535,13 @@ def rest_shift(rest: np.ndarray, given: np.ndarray, diagonal: float) -> dict:
     vertex distance, 1000 x distance / diagonal (the E_RMS scale)."""
     distance = np.linalg.norm(rest - given, axis=1) * (1000.0 / diagonal) if len(rest) else np.zeros(1)
     return {"rest_shift": float(distance.mean()), "rest_shift_max": float(distance.max())}
+
+
+def _host_basis(anim: MeshAnimation, picks: np.ndarray, keep) -> Basis | None:
+    """The trajectory basis from the host's copy of the sampled frames; None where they are
+    not finite (upload() then refuses the frames, naming the first bad one)."""
+    sample = normalised_frames(anim, picks)
+    return trajectory_basis(sample, keep=keep) if np.isfinite(sample).all() else None
 
 
 def bone_centers(skinning: Skinning) -> np.ndarray:

@@ -45,23 +45,35 @@ class Subspace:
         return self.basis.shape[1]
 
 
-def build_subspace(
-    data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048,
-    keep: int | str | None = None,
-) -> Subspace:  # fmt: skip
-    """Smallest basis keeping all but ``residual`` of the trajectory energy (at most ``max_rank``).
+def sample_vertices(vertex_count: int, samples: int = 2048) -> np.ndarray:
+    """The evenly spaced vertices whose trajectories the subspace is found from, int32."""
+    n = int(vertex_count)
+    return np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
 
-    Principal directions of the stacked trajectories of ``samples`` evenly
-    spaced vertices, by a randomised SVD (only the leading directions are
+
+@dataclass
+class Basis:
+    """The subspace's directions on the host: ``directions`` [T, r, 3] float32 and the
+    screening rank (see :func:`trajectory_basis`)."""
+
+    directions: np.ndarray
+    screen_rank: int
+
+
+def trajectory_basis(
+    sample: np.ndarray, max_rank: int = 48, residual: float = 1e-5, keep: int | str | None = None,
+) -> Basis:  # fmt: skip
+    """Smallest basis keeping all but ``residual`` of the energy of ``sample`` [T, P, 3]
+    (the normalised frames of :func:`sample_vertices`), at most ``max_rank`` directions.
+
+    A randomised SVD of the stacked trajectories (only the leading directions are
     needed, and 3T can be in the thousands). ``keep`` returns only that many
     leading directions (the sketch is the same, so they are too); ``"auto"``:
     :data:`SCREEN_RANK`, or more where the energy needs them (see
-    :data:`SCREEN_RESIDUAL`).
+    :data:`SCREEN_RESIDUAL`). Host numpy only: it can run while the frames go up.
     """
-    n, t = data.vertex_count, data.frame_count
-    picks = np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
-    sample = kss.gather(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
-    x = sample.astype(np.float64).transpose(1, 0, 2).reshape(picks.size, 3 * t)
+    t, count = sample.shape[0], sample.shape[1]
+    x = sample.astype(np.float64).transpose(1, 0, 2).reshape(count, 3 * t)
     width = min(max_rank + 10, *x.shape)
     rng = np.random.default_rng(0)
     y = x @ rng.standard_normal((3 * t, width))
@@ -80,8 +92,21 @@ def build_subspace(
         rank = screen
     elif keep is not None:
         rank = max(1, min(rank, int(keep)))
-    basis_np = vt[:rank].T.reshape(t, 3, rank).transpose(0, 2, 1)
-    basis = wp.array(np.ascontiguousarray(basis_np, dtype=np.float32), dtype=wp.vec3, device=data.device)
-    return Subspace(basis=basis, coeffs=kss.project(data.frames, basis), screen_rank=min(screen, rank))
+    directions = vt[:rank].T.reshape(t, 3, rank).transpose(0, 2, 1)
+    return Basis(np.ascontiguousarray(directions, dtype=np.float32), min(screen, rank))
 
 
+def build_subspace(
+    data: DeviceAnimation, max_rank: int = 48, residual: float = 1e-5, samples: int = 2048,
+    keep: int | str | None = None, basis: Basis | None = None,
+) -> Subspace:  # fmt: skip
+    """The subspace of ``data``'s trajectories (:func:`trajectory_basis` of the frames of
+    ``samples`` evenly spaced vertices, gathered on the device), and every vertex's
+    coefficients in it. ``basis``: that basis already found (from the same frames, e.g.
+    on the host while they were uploaded); the other arguments are then unused."""
+    if basis is None:
+        picks = sample_vertices(data.vertex_count, samples)
+        sample = kss.gather(data.frames, wp.array(picks, dtype=wp.int32, device=data.device)).numpy()
+        basis = trajectory_basis(sample, max_rank, residual, keep)
+    directions = wp.array(basis.directions, dtype=wp.vec3, device=data.device)
+    return Subspace(basis=directions, coeffs=kss.project(data.frames, directions), screen_rank=basis.screen_rank)
