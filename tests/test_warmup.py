@@ -7,6 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+import warp as wp
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "usd_samples" / "creature.usdc"
 
@@ -57,3 +60,22 @@ def test_the_solver_preloads_every_module_its_solve_uses(tmp_path):
                             "--bones", "6", "--iterations", "3", "--quiet"], env=env, capture_output=True, text=True)  # fmt: skip
     assert again.returncode == 0, again.stderr[-2000:]
     assert {p.name for p in cache.rglob("*") if p.is_file()} == files
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA GPU")
+def test_warmup_on_cuda_builds_every_module_not_only_those_its_runs_launch(tmp_path):
+    # On CUDA a module is built at its first launch: warmup's tiny runs never reach a
+    # split/merge event, so its kernels must be built by warmup itself.
+    cache = tmp_path / "kernels"
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache), "WARPSKIN_KERNELS": str(tmp_path / "none")}
+    subprocess.run([sys.executable, "-m", "warpskin", "warmup", "--device", "cuda:0", "--quiet"], check=True, env=env)
+    ahead = {p.name for p in cache.rglob("wp_*") if p.is_dir()}
+    assert any("kernels_rebalance" in name for name in ahead), sorted(ahead)
+    code = (
+        "import warp as wp\n"
+        "from warpskin.device import init_warp\n"
+        "from warpskin.warmup import kernel_modules\n"
+        "wp.force_load(device=init_warp('cuda:0'), modules=kernel_modules())\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
+    assert {p.name for p in cache.rglob("wp_*") if p.is_dir()} == ahead

@@ -163,8 +163,10 @@ def normalised_frames(anim: MeshAnimation, vertices: np.ndarray) -> np.ndarray:
     return (np.asarray(anim.frames[:, vertices], np.float32) - center.astype(np.float32)) * inv_scale
 
 
-#: Bytes of one pinned staging buffer of :func:`frames_to_device` (three are used).
-UPLOAD_CHUNK_BYTES = 1 << 27
+#: Bytes of one pinned staging buffer of :func:`frames_to_device` (three, allocated by each call:
+#: 3 x 128 MiB took 0.31 s to pin on session 16's H100 host, 3 x 64 MiB 0.09 s; 11.2 GiB then went
+#: up in 0.76 s at 64 MiB, 0.80 s at 32, 0.82 s at 128, 0.92 s at 16: ``benchmarks/results/gpu_h100_s16/upload``).
+UPLOAD_CHUNK_BYTES = 1 << 26
 #: Smaller frames go up in one plain copy.
 UPLOAD_STAGED_BYTES = 1 << 29
 
@@ -175,7 +177,7 @@ def frames_to_device(frames: np.ndarray, device) -> wp.array:
     Big frames go to a CUDA device through pinned buffers that the host's cores fill
     side by side while the card copies the last one: a copy from pageable memory is
     staged by the driver on one thread. 11.2 GiB on the H100's host: 1.21 s plain,
-    0.54 s staged (``benchmarks/upload.py``).
+    0.54 s staged in session 14; 1.91 s and 0.76 s on session 16's (``benchmarks/upload.py``).
     """
     device = wp.get_device(device)
     frames = np.ascontiguousarray(frames, dtype=np.float32)

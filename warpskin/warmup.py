@@ -59,6 +59,8 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
     Returns:
         ``{device: seconds}`` spent on each device.
     """
+    import warp as wp
+
     from . import synthetic
     from .compression import compress, reduce_weights
     from .device import init_warp
@@ -72,8 +74,13 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
         dev = init_warp(device)
         start = time.perf_counter()
         # Every module at once (shipped, or compiled side by side on the CPU); the runs below
-        # build whatever per-size kernel is left.
-        preload(kernel_modules(max_influences), dev)
+        # build whatever per-size kernel is left. On CUDA a solve loads modules at their first
+        # launch, so those the tiny runs never launch (the split/merge event's) are loaded here.
+        modules = kernel_modules(max_influences)
+        if dev.is_cuda:
+            wp.force_load(device=dev, modules=modules)
+        else:
+            preload(modules, dev)
         for k in max_influences:
             # Sizes that take both the one-thread-per-bone and the chunked paths of the moments.
             decompose(anim, 4, max_influences=k, iterations=2, device=device)

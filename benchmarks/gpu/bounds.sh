@@ -42,7 +42,7 @@ variant split18 warpskin/ssdr/rebalance.py "SPLIT_POINT_FRAMES = 1 << 17" "SPLIT
 # Session 15: decompose's frames checked on the host again (validate()'s own pass) rather than in
 # the upload's normalising kernel.
 variant hostcheck warpskin/ssdr/solver.py "anim = as_animation(anim).validate(frames=False)" "anim = as_animation(anim).validate()"
-# Session 16: the upload's pinned staging buffers (three, allocated by each upload: 0.13-0.21 s
-# for 3 x 128 MiB under cProfile at 1M) at 32 MiB, and filled by all the host's cores, not 8.
-variant chunk32 warpskin/problem.py "UPLOAD_CHUNK_BYTES = 1 << 27" "UPLOAD_CHUNK_BYTES = 1 << 25"
+# Session 16: the upload's pinned staging buffers (three, allocated by each upload) back at
+# 128 MiB (64 MiB since: upload/upload.json), and filled by all the host's cores, not 8.
+variant chunk128 warpskin/problem.py "UPLOAD_CHUNK_BYTES = 1 << 26" "UPLOAD_CHUNK_BYTES = 1 << 27"
 variant fillall warpskin/problem.py "pieces = max(1, min(threads, 8))" "pieces = max(1, threads)"
