@@ -64,7 +64,7 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
     from . import synthetic
     from .compression import compress, reduce_weights
     from .device import init_warp
-    from .kernels.launch import preload
+    from .kernels.launch import cpu_threads, preload
     from .skeleton import extract_skeleton
     from .ssdr import decompose
 
@@ -78,7 +78,9 @@ def warmup(devices: Sequence[str] = ("cpu",), *, max_influences: Sequence[int] =
         # launch, so those the tiny runs never launch (the split/merge event's) are loaded here.
         modules = kernel_modules(max_influences)
         if dev.is_cuda:
-            wp.force_load(device=dev, modules=modules)
+            # Side by side on every core: with Warp's default of 4 at a time, an empty cache
+            # with nothing shipped took 109 s here on the H100's 16-core host.
+            wp.force_load(device=dev, modules=modules, max_workers=cpu_threads())
         else:
             preload(modules, dev)
         for k in max_influences:
