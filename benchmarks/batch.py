@@ -34,9 +34,12 @@ import argparse
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 
 
 def make_items(folder: Path, which: str, count: int) -> tuple[list[Path], dict]:

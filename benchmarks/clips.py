@@ -16,6 +16,7 @@ skinning (``UsdSkel.BakeSkinning``) of the file warpskin wrote.
 
 from __future__ import annotations
 
+import sys
 import argparse
 import json
 import platform
@@ -27,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 DATA = HERE.parents[1] / "shared" / "data"
 
 

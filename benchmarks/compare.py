@@ -48,6 +48,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 DATA = HERE.parents[1] / "shared" / "data"
 SETS = ("horse_gallop", "samba", "dembones_bone")
 BONES = (10, 20, 30, 50, 100)

@@ -49,7 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     for target in ("cpu", str(args.arch)):
         for adjoints in ("1", "0"):
             with tempfile.TemporaryDirectory() as cache:
-                env = {**os.environ, "WARP_CACHE_PATH": cache}
+                # This checkout's warpskin, not an installed copy.
+                path = os.pathsep.join(filter(None, [str(Path(__file__).resolve().parent.parent), os.environ.get("PYTHONPATH")]))
+                env = {**os.environ, "WARP_CACHE_PATH": cache, "PYTHONPATH": path}
                 done = subprocess.run([sys.executable, "-c", CHILD, adjoints, target], env=env, capture_output=True,
                                       text=True, check=True)  # fmt: skip
             seconds = float(done.stdout.strip().splitlines()[-1])

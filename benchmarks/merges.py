@@ -21,6 +21,8 @@ from pathlib import Path
 
 
 HERE = Path(__file__).resolve().parent
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 sys.path.insert(0, str(HERE))
 import compare  # noqa: E402
 from quality import sequence  # noqa: E402

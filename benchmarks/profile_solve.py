@@ -25,6 +25,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scale import ProfileWindow, _kernel_table  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+
 
 def phases(report: dict) -> dict:
     """The phase seconds of a decompose report."""

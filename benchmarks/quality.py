@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 sys.path.insert(0, str(HERE))
 import compare  # noqa: E402  (the shared measurement functions)
 

@@ -28,6 +28,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+
 HEADLINE = (1_000_000, 1000, 100)
 # Around a 100k-vertex, 100-frame, 50-bone base: each sweep varies one of N, T, B
 # (the headline case is the 1M x 1000 x 100 corner).

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 DEFAULT_CONFIGS = ['cap_30={"iterations": 30, "tolerance": 0.001}', "default={}"]
 
 

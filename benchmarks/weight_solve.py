@@ -24,6 +24,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from command_time import tree_arguments  # noqa: E402  (the A/B options shared with command_time.py)
 
