@@ -15,7 +15,7 @@ import warp as wp
 from warpskin import synthetic
 from warpskin.ssdr import decompose
 from warpskin.ssdr import rebalance
-from warpskin.ssdr.rebalance import apply_moves, plan_moves, split_members
+from warpskin.ssdr.rebalance import apply_moves, dominant_bones, plan_moves, split_members
 from warpskin.ssdr.solver import SSDRSolver
 
 
@@ -99,7 +99,7 @@ def test_a_split_on_the_device_matches_the_numpy_split(device):
     p, q, indices, weights, transforms = two_part_cluster(5, 80)
     # One bone fitted to the whole cluster explains neither part.
     assert rigid_errors(transforms[:, 0], p, q).sum() > 1.0
-    got = apply_moves(transforms, indices, weights, p, on(device, q), [(1, 0)])
+    got = apply_moves(transforms, dominant_bones(indices, weights), p, on(device, q), [(1, 0)])
     keep, new = split_reference(transforms[:, 0], p, q)
     np.testing.assert_allclose(got[:, 0], keep, atol=1e-9)
     np.testing.assert_allclose(got[:, 1], new, atol=1e-9)
@@ -118,9 +118,9 @@ def test_splits_in_one_launch_give_what_each_gives_alone(device):
     transforms = np.concatenate([part[4] for part in parts], axis=1)
     pairs = [(1, 0), (3, 2), (5, 4)]
     frames = on(device, q)
-    together = apply_moves(transforms, indices, weights, p, frames, pairs)
+    together = apply_moves(transforms, dominant_bones(indices, weights), p, frames, pairs)
     for c, pair in enumerate(pairs):
-        alone = apply_moves(transforms, indices, weights, p, frames, [pair])
+        alone = apply_moves(transforms, dominant_bones(indices, weights), p, frames, [pair])
         np.testing.assert_array_equal(together[:, 2 * c : 2 * c + 2], alone[:, 2 * c : 2 * c + 2])
         rows = slice(80 * c, 80 * (c + 1))  # and the cluster came apart: each point carried by one bone
         errors = np.minimum(rigid_errors(together[:, 2 * c], p[rows], q[:, rows]),
@@ -132,10 +132,10 @@ def test_a_big_cluster_is_split_on_evenly_spaced_members_and_still_separates(mon
     # 400 vertices x 6 frames against a budget of 600 (vertex, frame) pairs: 100 members are read.
     monkeypatch.setattr(rebalance, "SPLIT_POINT_FRAMES", 600)
     p, q, indices, weights, transforms = two_part_cluster(6, 400)
-    members, starts = split_members(indices, weights, [(1, 0)], 6)
+    members, starts = split_members(dominant_bones(indices, weights), [(1, 0)], 6)
     assert starts.tolist() == [0, 100] and members[0] == 0 and members[-1] == 399
     np.testing.assert_array_equal(members, np.linspace(0, 399, 100).astype(np.int64))
-    got = apply_moves(transforms, indices, weights, p, on("cpu", q), [(1, 0)])
+    got = apply_moves(transforms, dominant_bones(indices, weights), p, on("cpu", q), [(1, 0)])
     # Fitted on a quarter of the vertices, the two bones still carry every vertex.
     errors = np.minimum(rigid_errors(got[:, 0], p, q), rigid_errors(got[:, 1], p, q))
     assert errors.max() < 1e-10

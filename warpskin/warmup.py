@@ -39,7 +39,8 @@ def kernel_modules(max_influences: Sequence[int] = (4,)) -> list:
     weights = [kernels_weights.weight_kernel(k, by_bone=b) for k in max_influences for b in (False, True)]
     items = [*weights, kernels_transforms, kernels_subspace,
              kernels_bonemodels, common, kernels_moments, kernels_twolayer, kernels_clustering, kernels_correctives,
-             kernels_smoothness, kernels_rebalance, *kernels_twolayer.sized_kernels(), *kernels_reduce.sized_kernels()]  # fmt: skip
+             kernels_smoothness, kernels_rebalance, *kernels_twolayer.sized_kernels(),
+             *kernels_reduce.sized_kernels()]  # fmt: skip
     modules = []
     for item in items:
         module = module_of(item)

@@ -51,7 +51,7 @@ def plan_moves(
     """
     b, exclude = int(bone_count), exclude or set()
     mass = np.bincount(indices.ravel(), weights=(weights * weights).ravel(), minlength=b)
-    dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
+    dominant = dominant_bones(indices, weights)
     share = np.bincount(dominant, weights=errors, minlength=b)
     size = np.bincount(dominant, minlength=b)
     targets = [int(j) for j in np.argsort(-share, kind="stable") if size[j] >= 12 and int(j) not in exclude]
@@ -72,13 +72,18 @@ def plan_moves(
     return pairs
 
 
-def split_members(indices: np.ndarray, weights: np.ndarray, pairs: list[tuple[int, int]],
-                  frame_count: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """The vertices each pair's split looks at: its target's cluster (vertices by dominant
-    bone), evenly spaced members only beyond :data:`SPLIT_POINT_FRAMES` / T of them
-    (deterministic). Returns ``(members [M] int32, starts [S + 1])``, pair s owning
+def dominant_bones(indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Each vertex's bone of largest weight: the clusters that moves split, [N]."""
+    return indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
+
+
+def split_members(
+    dominant: np.ndarray, pairs: list[tuple[int, int]], frame_count: int,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The vertices each pair's split looks at: its target's cluster (``dominant``: each vertex's
+    bone, :func:`dominant_bones`), evenly spaced members only beyond :data:`SPLIT_POINT_FRAMES` / T
+    of them (deterministic). Returns ``(members [M] int32, starts [S + 1])``, pair s owning
     ``members[starts[s]:starts[s + 1]]``."""
-    dominant = indices[np.arange(indices.shape[0]), np.argmax(weights, axis=1)]
     limit = max(64, SPLIT_POINT_FRAMES // max(int(frame_count), 1))
     lists = []
     for _, target in pairs:
@@ -92,12 +97,13 @@ def split_members(indices: np.ndarray, weights: np.ndarray, pairs: list[tuple[in
 
 
 def apply_moves(
-    transforms: np.ndarray, indices: np.ndarray, weights: np.ndarray, rest: np.ndarray,
-    frames: wp.array, pairs: list[tuple[int, int]], rounds: int = 4,
+    transforms: np.ndarray, dominant: np.ndarray, rest: np.ndarray, frames: wp.array,
+    pairs: list[tuple[int, int]], rounds: int = 4,
 ) -> np.ndarray:  # fmt: skip
     """``transforms`` [T, B, 4, 4] with each pair's freed bone on the split-off half of its target.
 
-    A rigid 2-means on each target cluster's trajectories (``frames``: the [T, N] vec3 array
+    A rigid 2-means on each target cluster (``dominant``: each vertex's bone,
+    :func:`dominant_bones`) over its trajectories (``frames``: the [T, N] vec3 array
     the solver fits, on its device): the new bone starts on the quarter of the members nearest
     (at rest, ``rest`` [N, 3]) to the worst-fitted one, then each member goes to the bone that
     fits it better and both bones are refitted (Kabsch per frame), up to ``rounds`` times or
@@ -107,7 +113,7 @@ def apply_moves(
     if not pairs:
         return out
     device = frames.device
-    members_np, starts_np = split_members(indices, weights, pairs, transforms.shape[0])
+    members_np, starts_np = split_members(dominant, pairs, transforms.shape[0])
     count, slots = len(pairs), members_np.size
     points_np = np.ascontiguousarray(rest[members_np], dtype=np.float64)
     keep_np = np.ascontiguousarray(transforms[:, [t for _, t in pairs]].transpose(1, 0, 2, 3))

@@ -30,7 +30,7 @@ from . import kernels_weights
 from . import kernels_correctives as kc
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import best_clustering
-from .rebalance import apply_moves, plan_moves
+from .rebalance import apply_moves, dominant_bones, plan_moves
 from .memory import check_decompose_memory
 from .rounds import RoundRunner
 from .steps import TransformFitter, WeightStep
@@ -326,12 +326,12 @@ class SSDRSolver:
             self._rejected.update(t for _, t in pairs)
             return "skipped", rounds
         rest = self.data.rest.numpy()
-        dominant = idx[np.arange(idx.shape[0]), np.argmax(w, axis=1)]
+        dominant = dominant_bones(idx, w)
         kept_rhs = step.rest_rhs
         saved = [wp.clone(a) for a in (step.indices, step.weights, step.errors, step.extra)]
         saved_rhs = wp.clone(kept_rhs) if kept_rhs is not None else None
         old = self.transforms.numpy().copy()
-        moved = apply_moves(old, idx, w, rest, self.data.frames, pairs)
+        moved = apply_moves(old, dominant, rest, self.data.frames, pairs)
         self.transforms.assign(moved)
         self.moves_tried += len(pairs)
         screen = self.global_candidates > 0
