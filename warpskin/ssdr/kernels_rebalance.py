@@ -76,7 +76,7 @@ def _slot_errors(
     keep: wp.array2d(dtype=wp.mat44d),
     fresh: wp.array2d(dtype=wp.mat44d),
     keep_err: wp.array(dtype=wp.float64),
-    new_err: wp.array(dtype=wp.float64),
+    fresh_err: wp.array(dtype=wp.float64),
 ):
     """Slot m's squared error over all frames under its split's two bones."""
     m = wp.tid() + offset
@@ -93,4 +93,4 @@ def _slot_errors(
         ek += wp.dot(dk, dk)
         en += wp.dot(dn, dn)
     keep_err[m] = ek
-    new_err[m] = en
+    fresh_err[m] = en
