@@ -279,3 +279,16 @@ def test_closest_rotation_matches_numpy_svd_on_every_path(device):
     np.testing.assert_allclose(got[unique], truth[unique], atol=1e-9)
     # Where it does not (rank <= 1), the answer still attains the optimum tr(R^T h).
     np.testing.assert_allclose(np.einsum("nij,nij->n", got, h), np.einsum("nij,nij->n", truth, h), rtol=1e-9, atol=1e-12)
+
+
+def test_point_rows_are_the_three_point_rows_bone_major(device):
+    # What the weight solve reads instead of the [T, B] table: the same values, bone-major,
+    # and only the first out.shape[0] bones when the table holds more.
+    rng = np.random.default_rng(7)
+    m = rigid(5, 6, rng)
+    table = wp.array(m, dtype=wp.mat44d, device=device)
+    rows = kt.point_rows(table).numpy()
+    np.testing.assert_array_equal(rows, m[:, :, :3, :].transpose(1, 0, 2, 3))
+    fewer = wp.zeros((4, 5, 3), dtype=wp.vec4d, device=device)
+    kt.point_rows(table, out=fewer)
+    np.testing.assert_array_equal(fewer.numpy(), m[:, :4, :3, :].transpose(1, 0, 2, 3))

@@ -527,3 +527,30 @@ def extrapolate_rigid_by(fitted, old, beta: wp.array, out):
     so that a captured graph takes a new fraction each time it is replayed."""
     launch(_extrapolate_rigid_by, dim=out.shape, inputs=[fitted, old, beta, out], device=out.device, min_chunk=1)
     return out
+
+
+@wp.kernel
+def _point_rows(transforms: wp.array2d(dtype=wp.mat44d), out: wp.array3d(dtype=wp.vec4d)):
+    t, j = wp.tid()
+    m = transforms[t, j]
+    out[j, t, 0] = m[0]
+    out[j, t, 1] = m[1]
+    out[j, t, 2] = m[2]
+
+
+def point_rows(transforms, out=None):
+    """The three point rows of every ``[R | T]``, bone-major: [B, T, 3] of vec4d.
+
+    What the weight solve's pass over a vertex's frames reads: one bone's frames are
+    then contiguous (a CPU thread streams them; on CUDA a thread's loads are 96 bytes
+    apart rather than B x 128), and the homogeneous row is not stored. The same values:
+    the solve's sums are bit for bit those from the [T, B] table.
+    """
+    t, b = transforms.shape
+    if out is None:
+        out = wp.empty((b, t, 3), dtype=wp.vec4d, device=transforms.device)
+    # The first out.shape[0] bones (a solve over fewer bones than the table holds).
+    b = min(b, out.shape[0])
+    if t and b:
+        wp.launch(_point_rows, dim=(t, b), inputs=[transforms, out], device=transforms.device)
+    return out

@@ -32,6 +32,7 @@ from ..kernels.binaries import OPTIONS
 from ..kernels.common import simplex_funcs, simplex_qp_from_func, swap_search_func
 from ..kernels.launch import launch
 from .kernels_subspace import single_bone_errors
+from .kernels_transforms import point_rows
 
 wp.set_module_options(OPTIONS)
 
@@ -323,7 +324,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
         offset: int,
         frames: wp.array2d(dtype=wp.vec3),
         rest: wp.array(dtype=wp.vec3d),
-        transforms: wp.array2d(dtype=wp.mat44d),
+        rows: wp.array3d(dtype=wp.vec4d),
         gram_q: wp.array2d(dtype=wp.mat44d),
         coeffs: wp.array2d(dtype=wp.float32),
         bone_basis: wp.array2d(dtype=wp.vec4),
@@ -368,8 +369,8 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
             for t in range(frames.shape[0]):
                 p = wp.vec3d(frames[t, i])
                 for r in range(S):
-                    m = transforms[t, order[r]]
-                    hs[r] = hs[r] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
+                    b = order[r]
+                    hs[r] = hs[r] + (rows[b, t, 0] * p[0] + rows[b, t, 1] * p[1] + rows[b, t, 2] * p[2])
             for a in range(S):
                 for r in range(S):
                     if places[a] == r:
@@ -378,8 +379,8 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
             for t in range(frames.shape[0]):
                 p = wp.vec3d(frames[t, i])
                 for a in range(S):
-                    m = transforms[t, bones[a]]
-                    h[a] = h[a] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
+                    b = bones[a]
+                    h[a] = h[a] + (rows[b, t, 0] * p[0] + rows[b, t, 1] * p[1] + rows[b, t, 2] * p[2])
         solve_picked(i, h, bones, n_pick, n_own, vh, gram_q, traj_sq, adj_offsets, adj, old_indices, old_weights,
                      adj_weights, alive, ridge_rel, swaps, new_indices, new_weights, errors, rest_rhs)  # fmt: skip
 
@@ -414,6 +415,7 @@ def solve_weights(
     new_weights,
     errors,
     rest_rhs=None,
+    rows=None,
     ridge_rel: float = 1e-10,
     cand_size: int = 24,
     rank: int | None = None,
@@ -430,6 +432,8 @@ def solve_weights(
     what :func:`~warpskin.ssdr.kernels_correctives.fit_rest` reads instead of the frames.
     ``by_bone``: the pass over the frames takes each vertex's bones in bone order (default: on
     CUDA, where that is faster); the results are the same bit for bit either way.
+    ``rows`` ([B, T, 3] vec4d, optional): scratch for :func:`~warpskin.ssdr.kernels_transforms.point_rows`
+    of ``transforms``, what that pass reads.
     """
     device = rest.device
     if alive is None:
@@ -438,11 +442,12 @@ def solve_weights(
         rest_rhs = wp.empty(rest.shape[0], dtype=wp.vec3d, device=device)
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     by_bone = device.is_cuda if by_bone is None else bool(by_bone)
+    rows = point_rows(transforms, out=rows)
     launch(
         weight_kernel(old_indices.shape[1], cand_size, by_bone),
         dim=rest.shape[0],
         inputs=[
-            frames, rest, transforms, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
+            frames, rest, rows, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
             old_indices, old_weights, adj_weights, alive, rank, ridge_rel, int(swaps),
             new_indices, new_weights, errors, rest_rhs,
         ],

@@ -159,6 +159,7 @@ class WeightStep:
         self.gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
         self._all_alive = wp.ones(bone_count, dtype=wp.int32, device=d)
         self._basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
+        self._rows = wp.empty((bone_count, data.frame_count, 3), dtype=wp.vec4d, device=d)
 
     def start_from_labels(self, labels: wp.array) -> None:
         """Every vertex wholly on its cluster's bone (the clustering's answer)."""
@@ -220,7 +221,8 @@ class WeightStep:
         kw.solve_weights(
             data.frames, data.rest, transforms, self.gram_q, sub.coeffs, self._basis, data.traj_sq,
             data.adj_offsets, data.adj, self.extra, self.indices, self.weights, self.neighbour_weights,
-            self._next_indices, self._next_weights, self.errors, rest_rhs=self._rest_rhs, rank=self.screen_rank,
+            self._next_indices, self._next_weights, self.errors, rest_rhs=self._rest_rhs, rows=self._rows,
+            rank=self.screen_rank,
             alive=alive, swaps=self.swap_passes,
         )  # fmt: skip
         self.rest_rhs = self._rest_rhs
