@@ -4,7 +4,8 @@
     python benchmarks/profile_solve.py 1000000x100 --bones 50 --device cuda:0   # synthetic N x T
 
 Runs the same seeded decompose three times in one process:
-1. cold: includes the one-off costs of a process (module loads, CUDA context);
+1. cold: includes the one-off costs of a process (module loads, CUDA context), under
+   cProfile (by cumulative time: where the first solve's extra time goes);
 2. warm, with Warp's CUDA kernel timing: per-kernel time of the upload +
    initialisation window and of the rounds, against the window's wall time
    (a GPU that is mostly idle means the host is the bottleneck);
@@ -58,8 +59,14 @@ def main(argv: list[str] | None = None) -> None:
                 device=args.device)
 
     start = time.perf_counter()
+    first = cProfile.Profile()
+    first.enable()
     cold = warpskin.decompose(anim, **opts).report.to_dict()
+    first.disable()
     out = {"cold": phases(cold), "cold_wall": time.perf_counter() - start, "e_rms": cold["e_rms"]}
+    text = io.StringIO()
+    pstats.Stats(first, stream=text).sort_stats("cumulative").print_stats(args.top + 15)
+    out["cold_host_top"] = text.getvalue()
 
     cuda = wp.get_device(args.device).is_cuda
     if cuda:
@@ -96,6 +103,8 @@ def main(argv: list[str] | None = None) -> None:
         for row in out["round_kernels"]:
             print(f"  round {row['kernel'][:60]:60s} {row['launches_per_round']:6.1f} x  {row['ms_per_round']:8.3f} ms")
     print(out["host_top"])
+    print("cold (the process's first solve), by cumulative time:")
+    print(out["cold_host_top"])
     if args.out:
         Path(args.out).write_text(json.dumps(out, indent=1))
 

@@ -2,7 +2,7 @@
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
 # 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
-# horse: where one horse solve spends its time; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
+# horse: where one horse solve spends its time; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -25,6 +25,8 @@ case "$1" in
       python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 4 --out $R/scale_ncu.json > $R/ncu.txt 2>&1; tail -5 $R/ncu.txt; pack ;;
   horse)
     timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/profile_horse.json > $R/profile_horse.txt 2>&1; head -30 $R/profile_horse.txt; pack ;;
+  first)  # where the first solve of a process loses time: modules lazy, preloaded serially, preloaded on 16 threads
+    timeout 200 python3 benchmarks/first_solve.py --device cuda:0 --data $D --files horse_gallop --repeats 2 --workers 16 --out $R/first_solve 2>&1 | tail -6 | tee $R/first_solve_log.txt; pack ;;
   bounds)  # bounds [variant ...]: those of bounds.sh only
     shift; BOUNDS="$*" . benchmarks/gpu/bounds.sh; pack ;;
   tree)  # tree DIR: the 1M case (30 rounds) with the package in DIR/warpskin (an older commit's, carried): A/B on one host
