@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
 
 from .errors import InputError
 from .stderr import silenced_stderr
@@ -37,3 +39,28 @@ def init_warp(device: str = "cpu"):
     if name != "cpu":
         raise InputError(f"unknown device {name!r}: use cpu or cuda:N")
     return wp.get_device("cpu")
+
+
+@contextlib.contextmanager
+def context_beside(device):
+    """Create a CUDA device's context on a thread while the block runs; waits for it at exit.
+
+    Warp creates a device's context at its first use, which on the H100 is the solve's
+    first allocation: 0.23-0.33 s of driver start-up (benchmarks/first_solve.py) inside the
+    solve. Its driver calls run outside the GIL, so imports in the block go on meanwhile.
+    A failure is left to that first use, which raises it. Nothing on the CPU.
+    """
+    if not getattr(device, "is_cuda", False):
+        yield
+        return
+
+    def create():
+        with contextlib.suppress(Exception):
+            device.context
+
+    thread = threading.Thread(target=create, name="warpskin-cuda-context", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        thread.join()

@@ -227,20 +227,25 @@ def decompose_file(
 
         check_output_path(job.output, inputs=(*sources, rig))  # OUT may not overwrite the RIG either
 
-    from .animation import join_clips
-    from .device import init_warp
-    from .io import load_animation, write_usd
-    from .problem import check_problem
-    from .resources import address_space_limit
+    from .device import context_beside, init_warp
 
+    device = init_warp(job.device)
     # USD stages keep their layout (takes, corrective shapes and given rigs too).
     production = all(_is_usd(s) for s in sources)
+    # Before the address-space cap below: a CUDA context maps far more than it touches.
+    with context_beside(device):
+        from .animation import join_clips
+        from .io import load_animation, write_usd
+        from .problem import check_problem
+        from .resources import address_space_limit
+
+        if production:
+            from .io import usd_read  # noqa: F401  (OpenUSD's libraries load beside the context)
     if job.layer:
         from .io.usd_production import relative_source_path
 
         relative_source_path(sources[0], out)  # no relative path: an error before any work
 
-    init_warp(job.device)
     # Capped: a damaged file that claims huge arrays fails with an error instead
     # of meeting the OOM killer.
     cap = address_space_limit() if exclusive else contextlib.nullcontext()

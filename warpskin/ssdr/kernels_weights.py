@@ -324,6 +324,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
         offset: int,
         frames: wp.array2d(dtype=wp.vec3),
         rest: wp.array(dtype=wp.vec3d),
+        transforms: wp.array2d(dtype=wp.mat44d),
         rows: wp.array3d(dtype=wp.vec4d),
         gram_q: wp.array2d(dtype=wp.mat44d),
         coeffs: wp.array2d(dtype=wp.float32),
@@ -362,20 +363,24 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
             # pass waits on those loads). Each row sums the same products in the same order
             # whatever its slot, so h is bit for bit the picked order's. Not on the CPU, where a
             # thread's transforms stay in L1 anyway and the reordering cost 10%; a compile-time
-            # switch, as even the unused branch cost the CPU kernel 10%.
+            # switch, as even the unused branch cost the CPU kernel 10%. From the [T, B] table:
+            # the bone-major rows below made the H100's 1M case 3% slower (a warp's threads
+            # read one bone's rows at once either way; the rows cost more address arithmetic).
             places = slot_ranks(bones)
             order = in_rank_order(bones, places)
             hs = mat_h()
             for t in range(frames.shape[0]):
                 p = wp.vec3d(frames[t, i])
                 for r in range(S):
-                    b = order[r]
-                    hs[r] = hs[r] + (rows[b, t, 0] * p[0] + rows[b, t, 1] * p[1] + rows[b, t, 2] * p[2])
+                    m = transforms[t, order[r]]
+                    hs[r] = hs[r] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
             for a in range(S):
                 for r in range(S):
                     if places[a] == r:
                         h[a] = hs[r]
         else:
+            # From the point rows, bone-major (kernels_transforms.point_rows): a CPU thread
+            # streams each of its bones' frames, 11-22% off the CPU solve.
             for t in range(frames.shape[0]):
                 p = wp.vec3d(frames[t, i])
                 for a in range(S):
@@ -390,6 +395,16 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
 def weight_kernel(max_influences: int, cand_size: int = 24, by_bone: bool = False):
     """The weight-solve kernel for K = ``max_influences`` (built once per size and order, in its own module)."""
     return _weight_kernel(solve_size_for(max_influences), cand_size, bool(by_bone))
+
+
+_NO_ROWS: dict = {}
+
+
+def _no_rows(device):
+    # The point rows where the kernel reads the [T, B] table instead: an empty array, one a device.
+    if device.alias not in _NO_ROWS:
+        _NO_ROWS[device.alias] = wp.empty((0, 0, 3), dtype=wp.vec4d, device=device)
+    return _NO_ROWS[device.alias]
 
 
 def solve_size_for(max_influences: int) -> int:
@@ -433,7 +448,7 @@ def solve_weights(
     ``by_bone``: the pass over the frames takes each vertex's bones in bone order (default: on
     CUDA, where that is faster); the results are the same bit for bit either way.
     ``rows`` ([B, T, 3] vec4d, optional): scratch for :func:`~warpskin.ssdr.kernels_transforms.point_rows`
-    of ``transforms``, what that pass reads.
+    of ``transforms``, what the pass in slot order reads (by bone, it reads ``transforms``).
     """
     device = rest.device
     if alive is None:
@@ -442,12 +457,16 @@ def solve_weights(
         rest_rhs = wp.empty(rest.shape[0], dtype=wp.vec3d, device=device)
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     by_bone = device.is_cuda if by_bone is None else bool(by_bone)
-    rows = point_rows(transforms, out=rows)
+    if by_bone:
+        rows = _no_rows(device)
+    else:
+        # (A given scratch covers the bones the candidates can name: the caller's bone count.)
+        rows = point_rows(transforms, out=None if rows is None or rows.shape[0] == 0 else rows)
     launch(
         weight_kernel(old_indices.shape[1], cand_size, by_bone),
         dim=rest.shape[0],
         inputs=[
-            frames, rest, rows, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
+            frames, rest, transforms, rows, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
             old_indices, old_weights, adj_weights, alive, rank, ridge_rel, int(swaps),
             new_indices, new_weights, errors, rest_rhs,
         ],

@@ -58,7 +58,7 @@ def estimate_decompose_memory(
         # the states after up to 2 merge-split moves (labels, transforms), kept until each is scored.
         + 56 * n + _MAT44D * (t * b + b * b) + 16 * b * r + 32 * b * r + 2 * (4 * n + _MAT44D * t * b)
         # Alternation: indices/weights x2, errors, global candidates, neighbour weights, Gram, bone basis,
-        # the transforms' point rows bone-major.
+        # the transforms' point rows bone-major (the CPU's; counted everywhere, 9.6 MB at 1000 x 100).
         + 24 * n * k + 8 * n + 4 * n * g + 8 * e + _MAT44D * b * b + 16 * b * r + 96 * b * t
     )
     if str(device).startswith("cuda"):

@@ -159,7 +159,8 @@ class WeightStep:
         self.gram_q = wp.empty((bone_count, bone_count), dtype=wp.mat44d, device=d)
         self._all_alive = wp.ones(bone_count, dtype=wp.int32, device=d)
         self._basis = wp.empty((bone_count, subspace.rank), dtype=wp.vec4, device=d)
-        self._rows = wp.empty((bone_count, data.frame_count, 3), dtype=wp.vec4d, device=d)
+        # The transforms' point rows that the CPU's weight solve reads (CUDA's reads the table).
+        self._rows = wp.empty((bone_count, data.frame_count, 3) if d.is_cpu else (0, 0, 3), dtype=wp.vec4d, device=d)
 
     def start_from_labels(self, labels: wp.array) -> None:
         """Every vertex wholly on its cluster's bone (the clustering's answer)."""
