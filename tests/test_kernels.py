@@ -468,9 +468,10 @@ def test_the_host_sample_and_basis_are_the_device_ones_bit_for_bit(device):
         assert given_basis.screen_rank == gathered.screen_rank
 
 
-def test_project_and_bone_basis_match_numpy(device):
+@pytest.mark.parametrize("r", [1, 4, 7])  # a thread sums four directions: fewer, exactly, a part block
+def test_project_and_bone_basis_match_numpy(device, r):
     rng = np.random.default_rng(8)
-    t, n, b, r = 6, 25, 4, 7
+    t, n, b = 6, 25, 4
     frames = rng.normal(size=(t, n, 3)).astype(np.float32)
     basis = orthonormal_basis(t, r, rng)
     transforms = rigid_transforms(t, b, rng)

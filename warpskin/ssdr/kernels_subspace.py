@@ -23,14 +23,38 @@ def _gather(frames: wp.array2d(dtype=wp.vec3), samples: wp.array(dtype=wp.int32)
     out[t, e] = frames[t, samples[e]]
 
 
+#: Directions a thread of :func:`project` sums.
+PROJECT_BLOCK = 4
+
+
 @wp.kernel
 def _project(offset: int, frames: wp.array2d(dtype=wp.vec3), basis: wp.array2d(dtype=wp.vec3), out: wp.array2d(dtype=wp.float32)):
-    i, k = wp.tid()
+    # Four directions a thread: the vertex's frames are read once for the four (a thread a
+    # direction read them r times); each coefficient sums the same terms in the same order.
+    i, kb = wp.tid()
     i += offset
-    acc = float(0.0)
+    last = basis.shape[1] - 1
+    k0 = kb * 4
+    k1 = wp.min(k0 + 1, last)
+    k2 = wp.min(k0 + 2, last)
+    k3 = wp.min(k0 + 3, last)
+    a0 = float(0.0)
+    a1 = float(0.0)
+    a2 = float(0.0)
+    a3 = float(0.0)
     for t in range(frames.shape[0]):
-        acc += wp.dot(frames[t, i], basis[t, k])
-    out[i, k] = acc
+        p = frames[t, i]
+        a0 += wp.dot(p, basis[t, k0])
+        a1 += wp.dot(p, basis[t, k1])
+        a2 += wp.dot(p, basis[t, k2])
+        a3 += wp.dot(p, basis[t, k3])
+    out[i, k0] = a0
+    if k0 + 1 <= last:
+        out[i, k1] = a1
+    if k0 + 2 <= last:
+        out[i, k2] = a2
+    if k0 + 3 <= last:
+        out[i, k3] = a3
 
 
 @wp.kernel
@@ -310,7 +334,9 @@ def project(frames, basis, out=None):
     r = basis.shape[1]
     if out is None:
         out = wp.empty((n, r), dtype=wp.float32, device=frames.device)
-    launch(_project, dim=(n, r), inputs=[frames, basis, out], device=frames.device)
+    if n and r:
+        launch(_project, dim=(n, (r + PROJECT_BLOCK - 1) // PROJECT_BLOCK), inputs=[frames, basis, out],
+               device=frames.device)  # fmt: skip
     return out
 
 
