@@ -541,10 +541,10 @@ def _point_rows(transforms: wp.array2d(dtype=wp.mat44d), out: wp.array3d(dtype=w
 def point_rows(transforms, out=None):
     """The three point rows of every ``[R | T]``, bone-major: [B, T, 3] of vec4d.
 
-    What the weight solve's pass over a vertex's frames reads: one bone's frames are
-    then contiguous (a CPU thread streams them; on CUDA a thread's loads are 96 bytes
-    apart rather than B x 128), and the homogeneous row is not stored. The same values:
-    the solve's sums are bit for bit those from the [T, B] table.
+    What the CPU's weight solve reads in its pass over a vertex's frames: one bone's
+    frames are then contiguous, so that a thread streams them (CUDA's, in bone order,
+    reads the [T, B] table: faster there), and the homogeneous row is not stored. The
+    same values: the solve's sums are bit for bit those from the table.
     """
     t, b = transforms.shape
     if out is None:
