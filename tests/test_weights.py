@@ -473,8 +473,9 @@ def test_float64_error_bookkeeping_on_an_exact_rig(device):
 def test_the_frame_pass_in_bone_order_gives_the_picked_order_bit_for_bit(device, k):
     # CUDA takes each vertex's bones in bone order (a warp's loads then share lines); the sums per
     # bone are the same products in the same order, so weights, indices and errors are identical.
-    # Many candidates per vertex (own, neighbours', extra) so that the picks come unsorted.
-    n = 60
+    # Many candidates per vertex (own, neighbours', extra) so that the picks come unsorted. The
+    # CPU's pass in slot order takes 3 vertices a thread: 61 leaves its last thread one.
+    n = 61
     adj = [[(i + 1) % n, (i + 7) % n] for i in range(n)]
     runs = [random_problem(device, 3, n=n, b=12, k=k, own=k, extra=4, adj=adj, by_bone=flag) for flag in (False, True)]
     plain, ordered = runs

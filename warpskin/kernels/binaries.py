@@ -59,6 +59,19 @@ if (_flags := _portable_cpu_flags()) is not None:
     OPTIONS["cpu_compiler_flags"] = _flags
 
 
+def fused(options: dict) -> dict:
+    """``options`` with the CPU compiler fusing multiplies into adds across statements (FMA).
+
+    Warp's code is one statement an operation, so its CPU objects fuse none by default (NVRTC
+    fuses on CUDA). Only for modules whose sums are plain multiply-add streams and measured
+    faster that way: the last bits of their results change (deterministically, one target).
+    """
+    flags = options.get("cpu_compiler_flags") or getattr(wp.config, "cpu_compiler_flags", None)
+    if not flags:
+        return dict(options)
+    return {**options, "cpu_compiler_flags": f"{flags} -ffp-contract=fast"}
+
+
 def shipped_archive() -> Path:
     """The shipped binaries for this Warp version: ``<version>.zip`` in the package, or in ``WARPSKIN_KERNELS``."""
     root = os.environ.get("WARPSKIN_KERNELS")

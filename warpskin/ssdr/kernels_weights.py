@@ -11,7 +11,8 @@ optional extra bones per vertex, e.g. the best single-bone fits); the solve
 keeps the vertex's current bones and fills up with the best single-bone fits.
 The constrained problem is solved exactly by an active-set method
 (Lawson-Hanson with the affinity constraint carried by a Lagrange multiplier),
-so the KKT conditions hold to round-off. One thread per vertex; neighbours'
+so the KKT conditions hold to round-off. One thread per vertex (on CUDA; on
+the CPU a few consecutive vertices, see the kernel); neighbours'
 old weights are read, new ones written elsewhere (Jacobi), so the result does
 not depend on thread order.
 
@@ -38,19 +39,24 @@ wp.set_module_options(OPTIONS)
 
 
 @functools.cache
-def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
+def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
     """The per-vertex kernel for at most ``solve_size`` unknowns and ``cand_size`` candidates.
 
-    ``by_bone``: its pass over the frames takes the bones in bone order (see the kernel).
+    ``by_bone``: its pass over the frames takes the bones in bone order, a vertex a thread;
+    otherwise in slot order, ``group`` consecutive vertices a thread (see the kernel).
     """
     S = solve_size
     C = cand_size
+    G = 1 if by_bone else group
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
     swap_search = swap_search_func(S, "unique")
     simplex_qp_from = simplex_qp_from_func(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
     mat_h = wp.types.matrix(shape=(S, 4), dtype=wp.float64)  # h_a, a row per picked bone
+    ivec_gs = wp.types.vector(length=G * S, dtype=wp.int32)  # a thread's vertices' picks, S a vertex
+    ivec_g = wp.types.vector(length=G, dtype=wp.int32)
+    mat_gh = wp.types.matrix(shape=(G * S, 4), dtype=wp.float64)  # their h_a, S rows a vertex
 
     @wp.func
     def add_unique(cand: ivec_c, n: int, b: int):
@@ -345,27 +351,25 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
         errors: wp.array(dtype=wp.float64),
         rest_rhs: wp.array(dtype=wp.vec3d),
     ):
-        i = wp.tid() + offset
-        v = rest[i]
-        vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-        bones, n_pick, n_own = pick_bones(i, coeffs, bone_basis, gram_q, adj_offsets, adj, extra, old_indices,
-                                          old_weights, alive, rank, vh)  # fmt: skip
         # g_a = sum_t (M_t,a ṽ) . v'_t for the picked bones: the one pass over frames.
         # g_a = h_a . ṽ with h_a = sum_t M_ta^T [v'_t; 0]: 12 FMAs a frame and bone into a
         # local [S, 4] table. Frames outside, bones inside: each frame is read once for all S
         # bones (S reads of the whole [T, N] array a solve otherwise). M^T [p; 0] is taken as
         # p_0 row_0 + p_1 row_1 + p_2 row_2: three 4-wide operations (one vector register
         # each on the CPU) instead of four dot products of scalars.
-        h = mat_h()
         if wp.static(by_bone):
-            # The slots in bone order: neighbouring threads then mostly read the same bone's
-            # transform at once (on CUDA a warp's load touches one line, not up to 32, and the
-            # pass waits on those loads). Each row sums the same products in the same order
-            # whatever its slot, so h is bit for bit the picked order's. Not on the CPU, where a
-            # thread's transforms stay in L1 anyway and the reordering cost 10%; a compile-time
-            # switch, as even the unused branch cost the CPU kernel 10%. From the [T, B] table:
-            # the bone-major rows below made the H100's 1M case 3% slower (a warp's threads
-            # read one bone's rows at once either way; the rows cost more address arithmetic).
+            # One vertex a thread, its slots in bone order: neighbouring threads then mostly read
+            # the same bone's transform at once (on CUDA a warp's load touches one line, not up
+            # to 32, and the pass waits on those loads). Each row sums the same products in the
+            # same order whatever its slot, so h is bit for bit the picked order's. From the
+            # [T, B] table: the bone-major rows made the H100's 1M case 3% slower (a warp's
+            # threads read one bone's rows at once either way; the rows cost more address
+            # arithmetic). Not on the CPU, where the reordering cost 10%.
+            i = wp.tid() + offset
+            v = rest[i]
+            vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+            bones, n_pick, n_own = pick_bones(i, coeffs, bone_basis, gram_q, adj_offsets, adj, extra, old_indices,
+                                              old_weights, alive, rank, vh)  # fmt: skip
             places = slot_ranks(bones)
             order = in_rank_order(bones, places)
             hs = mat_h()
@@ -374,27 +378,71 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool):
                 for r in range(S):
                     m = transforms[t, order[r]]
                     hs[r] = hs[r] + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2])
+            h = mat_h()
             for a in range(S):
                 for r in range(S):
                     if places[a] == r:
                         h[a] = hs[r]
+            solve_picked(i, h, bones, n_pick, n_own, vh, gram_q, traj_sq, adj_offsets, adj, old_indices,
+                         old_weights, adj_weights, alive, ridge_rel, swaps, new_indices, new_weights, errors,
+                         rest_rhs)  # fmt: skip
         else:
-            # From the point rows, bone-major (kernels_transforms.point_rows): a CPU thread
-            # streams each of its bones' frames, 11-22% off the CPU solve.
-            for t in range(frames.shape[0]):
-                p = wp.vec3d(frames[t, i])
+            # G consecutive vertices a thread (the CPU's), in slot order, from the point rows
+            # (bone-major, kernels_transforms.point_rows: a thread streams each bone's frames).
+            # Mesh neighbours mostly share bones, so a frame's rows, loaded for the first vertex,
+            # are in L1 for the others: the pass over samba's 175 frames took 11% less at G = 3
+            # (5% at 2 or 4; benchmarks/weight_solve.py). The same sums in the same order: h is
+            # bit for bit the one-vertex pass's. The picks and the solves loop over a runtime
+            # count, not unrolled (one copy of their code each); the pass is unrolled, its
+            # table in registers, a short last group reading its last vertex again.
+            n = rest.shape[0]
+            first = (wp.tid() + offset) * G
+            count = wp.min(G, n - first)
+            picks = ivec_gs()
+            n_picks = ivec_g()
+            n_owns = ivec_g()
+            for u in range(count):
+                v = rest[first + u]
+                vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+                bones, n_pick, n_own = pick_bones(first + u, coeffs, bone_basis, gram_q, adj_offsets, adj, extra,
+                                                  old_indices, old_weights, alive, rank, vh)  # fmt: skip
                 for a in range(S):
-                    b = bones[a]
-                    h[a] = h[a] + (rows[b, t, 0] * p[0] + rows[b, t, 1] * p[1] + rows[b, t, 2] * p[2])
-        solve_picked(i, h, bones, n_pick, n_own, vh, gram_q, traj_sq, adj_offsets, adj, old_indices, old_weights,
-                     adj_weights, alive, ridge_rel, swaps, new_indices, new_weights, errors, rest_rhs)  # fmt: skip
+                    picks[u * S + a] = bones[a]
+                n_picks[u] = n_pick
+                n_owns[u] = n_own
+            hg = mat_gh()
+            for t in range(frames.shape[0]):
+                for u in range(G):
+                    p = wp.vec3d(frames[t, wp.min(first + u, n - 1)])
+                    for a in range(S):
+                        b = picks[u * S + a]
+                        hg[u * S + a] = hg[u * S + a] + (rows[b, t, 0] * p[0] + rows[b, t, 1] * p[1] + rows[b, t, 2] * p[2])
+            for u in range(count):
+                v = rest[first + u]
+                vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+                h = mat_h()
+                bones = ivec_s()
+                for a in range(S):
+                    h[a] = hg[u * S + a]
+                    bones[a] = picks[u * S + a]
+                solve_picked(first + u, h, bones, n_picks[u], n_owns[u], vh, gram_q, traj_sq, adj_offsets, adj,
+                             old_indices, old_weights, adj_weights, alive, ridge_rel, swaps, new_indices,
+                             new_weights, errors, rest_rhs)  # fmt: skip
 
     return solve_weights
 
 
-def weight_kernel(max_influences: int, cand_size: int = 24, by_bone: bool = False):
-    """The weight-solve kernel for K = ``max_influences`` (built once per size and order, in its own module)."""
-    return _weight_kernel(solve_size_for(max_influences), cand_size, bool(by_bone))
+#: Vertices a thread of the pass in slot order (the CPU's): see the kernel.
+GROUP = 3
+
+
+def weight_kernel(max_influences: int, cand_size: int = 24, by_bone: bool = False, group: int = GROUP):
+    """The weight-solve kernel for K = ``max_influences`` (built once per size and order, in its own module).
+
+    ``by_bone``: a vertex a thread, its bones in bone order (CUDA's); otherwise ``group``
+    vertices a thread in slot order (the CPU's). The same weights bit for bit either way.
+    """
+    return _weight_kernel(solve_size_for(max_influences), cand_size, bool(by_bone), 1 if by_bone else int(group))
 
 
 _NO_ROWS: dict = {}
@@ -445,8 +493,9 @@ def solve_weights(
     truncation (0: truncate and re-solve only).
     ``rest_rhs`` ([N] vec3d, optional): gets ``sum_t A_t^T v'_t`` for the new weights,
     what :func:`~warpskin.ssdr.kernels_correctives.fit_rest` reads instead of the frames.
-    ``by_bone``: the pass over the frames takes each vertex's bones in bone order (default: on
-    CUDA, where that is faster); the results are the same bit for bit either way.
+    ``by_bone``: the pass over the frames takes each vertex's bones in bone order, a vertex a
+    thread (default: on CUDA, where that is faster); otherwise :data:`GROUP` vertices a thread
+    in slot order. The results are the same bit for bit either way.
     ``rows`` ([B, T, 3] vec4d, optional): scratch for :func:`~warpskin.ssdr.kernels_transforms.point_rows`
     of ``transforms``, what the pass in slot order reads (by bone, it reads ``transforms``).
     """
@@ -462,9 +511,10 @@ def solve_weights(
     else:
         # (A given scratch covers the bones the candidates can name: the caller's bone count.)
         rows = point_rows(transforms, out=None if rows is None or rows.shape[0] == 0 else rows)
+    group = 1 if by_bone else GROUP
     launch(
-        weight_kernel(old_indices.shape[1], cand_size, by_bone),
-        dim=rest.shape[0],
+        weight_kernel(old_indices.shape[1], cand_size, by_bone, group),
+        dim=(rest.shape[0] + group - 1) // group,
         inputs=[
             frames, rest, transforms, rows, gram_q, coeffs, bone_basis, traj_sq, adj_offsets, adj, extra,
             old_indices, old_weights, adj_weights, alive, rank, ridge_rel, int(swaps),
