@@ -34,6 +34,18 @@ def tree_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--repeats", type=int, default=3, help="processes a tree and file, alternated")
 
 
+def compile_bytecode(tree: str | Path) -> None:
+    """Write the bytecode of ``tree``'s warpskin package, as installing it does (pip compiles it).
+
+    A checkout keeps none where ``PYTHONDONTWRITEBYTECODE`` is set (this sandbox sets it), and
+    its every command then compiled warpskin's modules from source: 0.06-0.09 s a command on
+    the 2-core machine, which no installed copy pays.
+    """
+    import compileall
+
+    compileall.compile_dir(str(Path(tree) / "warpskin"), quiet=1)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     tree_arguments(ap)
@@ -41,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     trees = [str(Path(t).resolve()) for t in args.trees]
+    for tree in trees:
+        compile_bytecode(tree)
     runs: dict = {f: {t: [] for t in trees} for f in args.files}
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
     with tempfile.TemporaryDirectory() as tmp:

@@ -406,9 +406,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=HERE / "results")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    import warpskin
+    from command_time import compile_bytecode
     from warpskin.io import load_animation
 
-    # One throw-away run so that Warp's kernel cache is warm, as for any installed user.
+    # The command's package with its bytecode written and Warp's kernel cache warm, as for
+    # any installed user (command_time.compile_bytecode); then one throw-away run.
+    compile_bytecode(Path(warpskin.__file__).resolve().parent.parent)
     first = args.data / f"{args.sets[0]}.usdc"
     with tempfile.TemporaryDirectory() as tmp:
         run_warpskin(first, min(args.bones), args.max_influences, 2, args.device, Path(tmp))

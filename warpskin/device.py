@@ -42,23 +42,31 @@ def init_warp(device: str = "cpu"):
 
 
 @contextlib.contextmanager
-def context_beside(device):
-    """Create a CUDA device's context on a thread while the block runs; waits for it at exit.
+def context_beside(device, modules=()):
+    """Get ``device`` ready on a thread while the block runs: its CUDA context, then ``modules``
+    loaded on it (see :func:`warpskin.kernels.launch.preload`); waits for both at exit.
 
     Warp creates a device's context at its first use, which on the H100 is the solve's
     first allocation: 0.23-0.33 s of driver start-up (benchmarks/first_solve.py) inside the
-    solve. Its driver calls run outside the GIL, so imports in the block go on meanwhile.
-    A failure is left to that first use, which raises it. Nothing on the CPU.
+    solve; a module then loads at its first launch (hashing its kernels, Python work, and
+    loading its binary, the driver's). The driver calls run outside the GIL, so imports in
+    the block go on meanwhile. A failure is left to the first use, which raises it. On the
+    CPU only the modules (compiled outside the GIL where the cache lacks them).
     """
-    if not getattr(device, "is_cuda", False):
+    if not getattr(device, "is_cuda", False) and not modules:
         yield
         return
 
-    def create():
+    def ready():
         with contextlib.suppress(Exception):
-            device.context
+            if device.is_cuda:
+                device.context
+            if modules:
+                from .kernels.launch import preload
 
-    thread = threading.Thread(target=create, name="warpskin-cuda-context", daemon=True)
+                preload(modules, device)
+
+    thread = threading.Thread(target=ready, name="warpskin-device", daemon=True)
     thread.start()
     try:
         yield

@@ -229,11 +229,15 @@ def decompose_file(
 
     from .device import context_beside, init_warp
 
+    from .ssdr.solver import solve_modules
+
     device = init_warp(job.device)
     # USD stages keep their layout (takes, corrective shapes and given rigs too).
     production = all(_is_usd(s) for s in sources)
-    # Before the address-space cap below: a CUDA context maps far more than it touches.
-    with context_beside(device):
+    # Before the address-space cap below: a CUDA context maps far more than it touches. The
+    # solve's modules load meanwhile too (every decompose runs the SSDR solver's).
+    influences = min(job.max_influences, job.bones or job.max_influences)
+    with context_beside(device, modules=solve_modules(influences, device)):
         from .animation import join_clips
         from .io import load_animation, write_usd
         from .problem import check_problem

@@ -34,11 +34,10 @@ def preload(modules, device) -> None:
     per-size weight solve alone. Warp compiles outside the GIL, so threads overlap the compiles
     (the longest one then sets the time); modules already in the cache just load.
     ``modules``: Python modules holding Warp code, or kernels (for a per-size kernel
-    that has a module of its own). On CUDA, modules load lazily as before.
+    that has a module of its own). Safe to call from a thread while no other thread
+    launches kernels (the command line loads them beside the CUDA context's creation).
     """
     device = wp.get_device(device)
-    if not device.is_cpu:
-        return
     targets = []
     for item in modules:
         module = module_of(item)

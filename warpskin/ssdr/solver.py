@@ -39,6 +39,16 @@ from .subspace import SCREEN_RANK, Basis, build_subspace, sample_vertices, traje
 #: ``callback(iteration, e_rms)`` after every round.
 ProgressCallback = Callable[[int, float], None]
 
+
+def solve_modules(max_influences: int, device, moves: bool = True) -> list:
+    """The Warp modules (and the per-size weight kernel) an :class:`SSDRSolver` runs, longest to build first.
+
+    ``moves``: with the split/merge moves' module (``reseed_every`` > 0, the default).
+    """
+    weights_kernel = kernels_weights.weight_kernel(max_influences, by_bone=wp.get_device(device).is_cuda)
+    return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
+            kernels_clustering, kc, *([kernels_rebalance] if moves else [])]  # fmt: skip
+
 #: Default stop of the free-bone solve: a round that lowers the squared error by less
 #: than TOLERANCE of it ends the run (on the 20 shared runs, 4 sequences x 10-100 bones,
 #: after 21-45 rounds: benchmarks/results/cpu_stopping); ROUND_CAP only bounds a run
@@ -128,10 +138,9 @@ class SSDRSolver:
         self.device = init_warp(device)
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
-        # one at a time at their first launches (the same modules either way); longest first.
-        weights_kernel = kernels_weights.weight_kernel(self.max_influences, by_bone=self.device.is_cuda)
-        preload([weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
-                 kernels_clustering, kc, *([kernels_rebalance] if self.reseed_every else [])], self.device)  # fmt: skip
+        # one at a time at their first launches (the same modules either way). Loaded already
+        # where the command line loaded them beside the CUDA context (pipeline.decompose_file).
+        preload(solve_modules(self.max_influences, self.device, moves=bool(self.reseed_every)), self.device)
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
         if not 0.0 < self.rest_pull < np.inf:  # at 0 a vertex whose blended bones collapse has no solution
