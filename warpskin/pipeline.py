@@ -235,9 +235,10 @@ def decompose_file(
     # USD stages keep their layout (takes, corrective shapes and given rigs too).
     production = all(_is_usd(s) for s in sources)
     # Before the address-space cap below: a CUDA context maps far more than it touches. The
-    # solve's modules load meanwhile too (every decompose runs the SSDR solver's).
+    # solve's modules load meanwhile too (every decompose runs the SSDR solver's), unless other
+    # jobs of this process may be launching kernels (Warp's module loads are not made to race).
     influences = min(job.max_influences, job.bones or job.max_influences)
-    with context_beside(device, modules=solve_modules(influences, device)):
+    with context_beside(device, modules=solve_modules(influences, device) if exclusive else ()):
         from .animation import join_clips
         from .io import load_animation, write_usd
         from .problem import check_problem
