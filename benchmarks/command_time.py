@@ -57,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         compile_bytecode(tree)
     runs: dict = {f: {t: [] for t in trees} for f in args.files}
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    # The tree first; what the environment had after it (where a machine keeps its site packages).
+    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != ROOT]
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeats):
             for name in args.files:
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                            str(Path(tmp) / "out.usdc"), "--bones", str(args.bones), "--quiet", "--report", str(report),
                            "--device", args.device]  # fmt: skip
                     mark = time.perf_counter()
-                    subprocess.run(cmd, check=True, env={**env, "PYTHONPATH": tree}, cwd=tmp)
+                    subprocess.run(cmd, check=True, env={**env, "PYTHONPATH": os.pathsep.join([tree, *paths])}, cwd=tmp)
                     wall = time.perf_counter() - mark
                     r = json.loads(report.read_text())
                     row = {"command_seconds": wall, "e_rms": r["e_rms"], "iterations": r["iterations"]}

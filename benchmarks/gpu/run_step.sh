@@ -2,7 +2,7 @@
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
 # 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
-# horse: where one horse solve spends its time; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
+# horse: where one horse solve spends its time; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -37,6 +37,8 @@ case "$1" in
   cold)
     # Twice: the first run on a fresh machine paid ~34 s more than the second (session 13).
     for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;
+  ab)  # ab DIR: whole decompose commands on cuda:0, DIR's package (an older commit's, carried) against this one, alternated
+    timeout 200 python3 benchmarks/command_time.py --trees $2 . --device cuda:0 --data $D --repeats 3 --out $R/command_ab 2>&1 | tail -8 | tee $R/command_ab_log.txt; pack ;;
   compare)
     timeout 100 python3 benchmarks/compare.py --device cuda:0 --data $D --sets horse_gallop samba --bones 30 --out $R/compare30 2>&1 | tail -8 | tee $R/compare_log.txt; pack ;;
   atsize)  # atsize [NxTxB ...] (default 50000x200x50; Dem Bones took 28.8 s there, so give a larger case time)
