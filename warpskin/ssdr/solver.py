@@ -138,9 +138,12 @@ class SSDRSolver:
         self.device = init_warp(device)
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
-        # one at a time at their first launches (the same modules either way). Loaded already
-        # where the command line loaded them beside the CUDA context (pipeline.decompose_file).
-        preload(solve_modules(self.max_influences, self.device, moves=bool(self.reseed_every)), self.device)
+        # one at a time at their first launches (the same modules either way). On CUDA they load
+        # at their first launches: loaded here, the horse's first solve took 0.35 s against
+        # 0.30 s (benchmarks/first_solve.py, H100); the command line loads them beside the
+        # context's creation instead (pipeline.decompose_file).
+        if self.device.is_cpu:
+            preload(solve_modules(self.max_influences, self.device, moves=bool(self.reseed_every)), self.device)
         self.phases: dict[str, float] = {}
         self.fit_rest, self.rest_pull = bool(fit_rest), float(rest_pull)
         if not 0.0 < self.rest_pull < np.inf:  # at 0 a vertex whose blended bones collapse has no solution
