@@ -139,9 +139,9 @@ class SSDRSolver:
         check_decompose_memory(anim, self.bones, self.max_influences, self.device, global_candidates=global_candidates)
         # On a fresh kernel cache, the solve's modules compile side by side here rather than
         # one at a time at their first launches (the same modules either way). On CUDA they load
-        # at their first launches: loaded here, the horse's first solve took 0.35 s against
-        # 0.30 s (benchmarks/first_solve.py, H100); the command line loads them beside the
-        # context's creation instead (pipeline.decompose_file).
+        # at their first launches: loaded here, the horse's first solve was no faster (0.348-0.361
+        # s against 0.342-0.343 s, benchmarks/first_solve.py on the H100); the command line loads
+        # them beside the context's creation instead (pipeline.decompose_file).
         if self.device.is_cpu:
             preload(solve_modules(self.max_influences, self.device, moves=bool(self.reseed_every)), self.device)
         self.phases: dict[str, float] = {}
