@@ -48,7 +48,10 @@ class Subspace:
 def sample_vertices(vertex_count: int, samples: int = 2048) -> np.ndarray:
     """The evenly spaced vertices whose trajectories the subspace is found from, int32."""
     n = int(vertex_count)
-    return np.unique(np.linspace(0, n - 1, min(n, samples)).astype(np.int32))
+    picks = np.linspace(0, n - 1, min(n, samples)).astype(np.int32)
+    # Ascending already: drop the repeats without np.unique, whose first call imports numpy.ma
+    # (16-20 ms of a process's first solve).
+    return picks[np.r_[True, picks[1:] != picks[:-1]]] if picks.size else picks
 
 
 @dataclass
