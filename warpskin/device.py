@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
 import threading
 
 from .errors import InputError
@@ -42,32 +43,44 @@ def init_warp(device: str = "cpu"):
 
 
 @contextlib.contextmanager
-def context_beside(device, modules=()):
-    """Get ``device`` ready on a thread while the block runs: its CUDA context, then ``modules``
-    loaded on it (see :func:`warpskin.kernels.launch.preload`); waits for both at exit.
+def context_beside(device, modules=None):
+    """Get ``device`` ready on a thread while the block runs: its CUDA context, then the
+    kernel modules loaded on it (see :func:`warpskin.kernels.launch.preload`); waits for both at exit.
 
     Warp creates a device's context at its first use, which on the H100 is the solve's
     first allocation: 0.23-0.33 s of driver start-up (benchmarks/first_solve.py) inside the
     solve; a module then loads at its first launch (hashing its kernels, Python work, and
     loading its binary, the driver's). The driver calls run outside the GIL, so imports in
-    the block go on meanwhile. A failure is left to the first use, which raises it. On the
-    CPU only the modules (compiled outside the GIL where the cache lacks them).
+    the block go on meanwhile. ``modules``: a callable returning what to load, called here
+    once the thread has started (building a per-size kernel is Python work too, which then
+    overlaps the driver's). A failure on the thread is left to the first use, which raises
+    it. On the CPU only the modules (compiled outside the GIL where the cache lacks them).
     """
-    if not getattr(device, "is_cuda", False) and not modules:
+    if not getattr(device, "is_cuda", False) and modules is None:
         yield
         return
+    handoff: queue.SimpleQueue = queue.SimpleQueue()
 
     def ready():
         with contextlib.suppress(Exception):
             if device.is_cuda:
                 device.context
-            if modules:
+        wanted = handoff.get()
+        if wanted:
+            with contextlib.suppress(Exception):
                 from .kernels.launch import preload
 
-                preload(modules, device)
+                preload(wanted, device)
 
     thread = threading.Thread(target=ready, name="warpskin-device", daemon=True)
     thread.start()
+    try:
+        wanted = modules() if modules is not None else ()
+    except BaseException:
+        handoff.put(())
+        thread.join()
+        raise
+    handoff.put(wanted)
     try:
         yield
     finally:

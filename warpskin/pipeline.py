@@ -238,7 +238,7 @@ def decompose_file(
     # solve's modules load meanwhile too (every decompose runs the SSDR solver's), unless other
     # jobs of this process may be launching kernels (Warp's module loads are not made to race).
     influences = min(job.max_influences, job.bones or job.max_influences)
-    with context_beside(device, modules=solve_modules(influences, device) if exclusive else ()):
+    with context_beside(device, modules=(lambda: solve_modules(influences, device)) if exclusive else None):
         from .animation import join_clips
         from .io import load_animation, write_usd
         from .problem import check_problem
