@@ -234,11 +234,15 @@ def decompose_file(
     device = init_warp(job.device)
     # USD stages keep their layout (takes, corrective shapes and given rigs too).
     production = all(_is_usd(s) for s in sources)
-    # Before the address-space cap below: a CUDA context maps far more than it touches. The
-    # solve's modules load meanwhile too (every decompose runs the SSDR solver's), unless other
-    # jobs of this process may be launching kernels (Warp's module loads are not made to race).
+    # Before the address-space cap below: a CUDA context maps far more than it touches. On CUDA
+    # the solve's modules load meanwhile too (every decompose runs the SSDR solver's): the horse's
+    # first solve in the command 0.35 -> 0.30 s on the H100 (benchmarks/command_time.py). Not
+    # where other jobs of this process may be launching kernels (Warp's module loads are not
+    # made to race), nor on the CPU, where loading them is Python work like the imports beside
+    # it: the solver loads them there, and the horse's command took as long either way.
     influences = min(job.max_influences, job.bones or job.max_influences)
-    with context_beside(device, modules=(lambda: solve_modules(influences, device)) if exclusive else None):
+    beside = exclusive and device.is_cuda
+    with context_beside(device, modules=(lambda: solve_modules(influences, device)) if beside else None):
         from .animation import join_clips
         from .io import load_animation, write_usd
         from .problem import check_problem
