@@ -228,7 +228,6 @@ def decompose_file(
         check_output_path(job.output, inputs=(*sources, rig))  # OUT may not overwrite the RIG either
 
     from .device import context_beside, init_warp
-
     from .ssdr.solver import solve_modules
 
     device = init_warp(job.device)

@@ -49,6 +49,7 @@ def solve_modules(max_influences: int, device, moves: bool = True) -> list:
     return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
             kernels_clustering, kc, *([kernels_rebalance] if moves else [])]  # fmt: skip
 
+
 #: Default stop of the free-bone solve: a round that lowers the squared error by less
 #: than TOLERANCE of it ends the run (on the 20 shared runs, 4 sequences x 10-100 bones,
 #: after 21-45 rounds: benchmarks/results/cpu_stopping); ROUND_CAP only bounds a run
