@@ -80,10 +80,10 @@ def machine(device: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from command_time import data_arguments  # the options shared with the other benchmarks on the shared data
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
-    ap.add_argument("--files", nargs="+", default=["horse_gallop"])
-    ap.add_argument("--bones", type=int, default=30)
+    data_arguments(ap, ["horse_gallop"])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--trees", nargs="+", help="checkouts to compare on step 1 (empty cache) alone")
     ap.add_argument("--repeats", type=int, default=3, help="with --trees: alternated runs per tree and file")

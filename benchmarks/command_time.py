@@ -25,12 +25,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def data_arguments(ap: argparse.ArgumentParser, files: list[str]) -> None:
+    """The options every benchmark on the shared sequences takes: data folder, files, bones."""
+    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
+    ap.add_argument("--files", nargs="+", default=files)
+    ap.add_argument("--bones", type=int, default=30)
+
+
 def tree_arguments(ap: argparse.ArgumentParser) -> None:
     """The options every A/B over checkouts takes: trees, files, data folder, bones, repeats."""
     ap.add_argument("--trees", nargs="+", default=[str(ROOT)], help="checkouts to put on PYTHONPATH, in turn")
-    ap.add_argument("--files", nargs="+", default=["horse_gallop", "samba"])
-    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
-    ap.add_argument("--bones", type=int, default=30)
+    data_arguments(ap, ["horse_gallop", "samba"])
     ap.add_argument("--repeats", type=int, default=3, help="processes a tree and file, alternated")
 
 

@@ -54,10 +54,10 @@ def one_run(path: str, bones: int, device: str, workers: int | None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from command_time import data_arguments  # the options shared with the other benchmarks on the shared data
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", default=os.environ.get("WARPSKIN_DATA", str(ROOT.parent / "shared" / "data")))
-    ap.add_argument("--files", nargs="+", default=["horse_gallop"])
-    ap.add_argument("--bones", type=int, default=30)
+    data_arguments(ap, ["horse_gallop"])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=2, help="fresh processes per variant and file, alternated")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="threads of the parallel preload")
