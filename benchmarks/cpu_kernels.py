@@ -43,11 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     local = threading.local()
     split, plain = kl.launch, wp.launch
 
-    def timed_split(kernel, dim, inputs, device, min_chunk=kl._MIN_CHUNK):
+    def timed_split(kernel, *a, **k):
         local.inside = True
         start = time.perf_counter()
         try:
-            split(kernel, dim, inputs, device, min_chunk)
+            split(kernel, *a, **k)
         finally:
             local.inside = False
         entry = stats[kernel.key]

@@ -303,7 +303,7 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         for outer in range(2 * S + 2):
             if settled == 0:
                 for inner in range(S + 1):
-                    z, lam_z = equality_solve(gram, rhs, passive, ridge)
+                    z, _ = equality_solve(gram, rhs, passive, ridge)
                     feasible = int(1)
                     alpha = wp.float64(1.0)
                     for c in range(S):
