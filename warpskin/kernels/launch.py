@@ -8,6 +8,11 @@ write disjoint outputs, so results do not depend on the split. On CUDA it is
 one ordinary launch with offset 0, in blocks of the kernel module's
 ``block_dim`` (the weight solve's are smaller), and so is a launch inside a
 graph capture.
+
+Handing a chunk to a pool thread costs about 0.1 ms on the 2-core machine
+(a wake-up, and the arguments packed again), so the calling thread runs the
+first chunk itself rather than wait, and launches whose whole work is about
+that small are not split (callers size ``min_chunk`` from their work).
 """
 
 from __future__ import annotations
@@ -53,12 +58,14 @@ def preload(modules, device) -> None:
         _loaded.update((m.name, device.alias) for m in targets)
 
 
-def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
+def launch(kernel, dim, inputs, device, min_chunk: int | None = None) -> None:
     """``wp.launch(kernel, dim, [offset] + inputs)``, split over CPU threads on the CPU.
 
-    A 1-D launch is split only into chunks of at least ``min_chunk`` threads
-    (cheap per-vertex threads are not worth a pool hand-off); kernels whose
-    every thread is heavy (a frame's whole transform update) pass a small one.
+    A launch is split only into chunks of at least ``min_chunk`` entries of its first
+    dimension (default: 64 threads of a 1-D launch, where cheap per-vertex threads are not
+    worth a pool hand-off; any row of a 2-D or 3-D one); kernels whose every thread is
+    heavy (a frame's whole transform update) pass a small one, kernels with little work
+    in all a larger one.
     """
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     first = dims[0]
@@ -66,7 +73,9 @@ def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
     device = wp.get_device(device)
     if first == 0:
         return
-    small = len(dims) == 1 and first < 2 * min_chunk
+    if min_chunk is None:
+        min_chunk = _MIN_CHUNK if len(dims) == 1 else 1
+    small = first < 2 * min_chunk
     # A CPU graph capture records this thread's launches only: no pool then.
     if device.is_cuda:
         # The kernel's module may set its block size (wp.launch would take the default 256).
@@ -76,8 +85,8 @@ def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
         wp.launch(kernel, dim=dims, inputs=[0, *inputs], device=device)
         return
     global _pool
-    if _pool is None or _pool._max_workers != threads:
-        _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="warpskin")
+    if _pool is None or _pool._max_workers != threads - 1:
+        _pool = ThreadPoolExecutor(max_workers=threads - 1, thread_name_prefix="warpskin")
     # Compile/load once here: module loading is not something to race on.
     key = (kernel.module.name, device.alias)
     if key not in _loaded:
@@ -85,9 +94,14 @@ def launch(kernel, dim, inputs, device, min_chunk: int = _MIN_CHUNK) -> None:
         _loaded.add(key)
     step = (first + threads - 1) // threads
     chunks = [(s, min(first, s + step)) for s in range(0, first, step)]
+    # The pool runs all chunks but the first; this thread runs that one meanwhile.
     futures = [
         _pool.submit(wp.launch, kernel, dim=(e - s, *dims[1:]), inputs=[s, *inputs], device=device)
-        for s, e in chunks
+        for s, e in chunks[1:]
     ]
-    for f in futures:
-        f.result()
+    s, e = chunks[0]
+    try:
+        wp.launch(kernel, dim=(e - s, *dims[1:]), inputs=[s, *inputs], device=device)
+    finally:
+        for f in futures:
+            f.result()

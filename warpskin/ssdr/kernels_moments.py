@@ -284,6 +284,10 @@ def pair_neighbours(pair, counts=None, neighbours=None):
     return counts, neighbours
 
 
+#: Matrix products a chunk of a split transform Gram holds at least (see transform_gram).
+GRAM_CHUNK = 32768
+
+
 def transform_gram(transforms, bone_count: int | None = None, out=None, diagonal: bool = False):
     """``Q[j, k] = sum_t M_tj^T M_tk`` for the first ``bone_count`` bones, [B, B] of mat44d.
 
@@ -294,7 +298,9 @@ def transform_gram(transforms, bone_count: int | None = None, out=None, diagonal
     if out is None:
         out = wp.empty((transforms.shape[1], transforms.shape[1]), dtype=wp.mat44d, device=transforms.device)
     entries = b if diagonal else b * (b + 1) // 2
-    # Each entry sums T matrix products: worth splitting over the cores even when few.
+    # Each entry sums T matrix products: split over the cores only in chunks of at least
+    # GRAM_CHUNK products (the pool's hand-off costs about as much as 30k of them on the 2-core
+    # machine: the horse's 465 x 48 took 0.19 ms split against 0.07 ms on one thread).
     launch(_transform_gram, dim=entries, inputs=[transforms, b, int(diagonal), out], device=transforms.device,
-           min_chunk=8)
+           min_chunk=max(8, -(-GRAM_CHUNK // transforms.shape[0])))
     return out
