@@ -751,6 +751,73 @@ def test_cpu_launches_split_over_threads_give_the_same_results(monkeypatch, thre
     np.testing.assert_array_equal(exact.numpy()[:, 0], best)
 
 
+def _count_launches(monkeypatch):
+    # How many wp.launch calls (chunks) the launcher makes, by kernel name.
+    from warpskin.kernels import launch as kl
+
+    counts: dict = {}
+    plain = wp.launch
+
+    def counted(kernel, *a, **k):
+        counts[kernel.key] = counts.get(kernel.key, 0) + 1
+        return plain(kernel, *a, **k)
+
+    monkeypatch.setattr(kl.wp, "launch", counted)
+    return counts
+
+
+def test_the_transform_gram_and_extrapolation_split_only_when_their_work_pays(monkeypatch):
+    # Long sequences: split over the threads (the calling thread runs one chunk), the same
+    # sums bit for bit as on one thread; a short one's few products stay on one thread.
+    from warpskin.ssdr import kernels_transforms as kt
+
+    device = wp.get_device("cpu")
+    rng = np.random.default_rng(5)
+    b = 8
+    results = {}
+    for threads in ("1", "3"):
+        monkeypatch.setenv("WARPSKIN_THREADS", threads)
+        counts = _count_launches(monkeypatch)
+        long_m = rigid_transforms(2000, b, rng=np.random.default_rng(1))
+        old = rigid_transforms(2000, b, rng=np.random.default_rng(2))
+        m_d = wp_mat44d(long_m, device)
+        gram = km.transform_gram(m_d).numpy()
+        out = wp.empty_like(m_d)
+        kt.extrapolate_rigid(m_d, wp_mat44d(old, device), 0.5, out)
+        short_m = rigid_transforms(10, b, rng=np.random.default_rng(4))
+        short = km.transform_gram(wp_mat44d(short_m, device)).numpy()
+        results[threads] = (gram, out.numpy(), dict(counts), short, short_m)
+        monkeypatch.undo()
+    gram, extrapolated, counts, short, short_m = results["3"]
+    for got, m in ((gram, long_m), (short, short_m)):
+        expected = np.einsum("tjab,tkac->jkbc", m, m)
+        expected[:, :, 3, 3] -= m.shape[0]  # the homogeneous row's 1 * 1 per frame is dropped
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-8)
+    np.testing.assert_array_equal(gram, results["1"][0])
+    np.testing.assert_array_equal(extrapolated, results["1"][1])
+    gram_key = km._transform_gram.key
+    assert counts[gram_key] == 3 + 1  # the long Gram in three chunks, the short one whole
+    assert counts[kt._extrapolate_rigid.key] == 3
+
+
+def test_a_launch_of_several_dimensions_keeps_its_min_chunk(monkeypatch):
+    # Rows of the first dimension are the unit of a split: fewer than two chunks' worth
+    # of them run on one thread.
+    from warpskin.kernels.launch import launch
+    from warpskin.ssdr import kernels_transforms as kt
+
+    monkeypatch.setenv("WARPSKIN_THREADS", "2")
+    counts = _count_launches(monkeypatch)
+    device = wp.get_device("cpu")
+    m = wp_mat44d(rigid_transforms(6, 3, np.random.default_rng(3)), device)
+    out = wp.empty_like(m)
+    launch(kt._extrapolate_rigid, dim=out.shape, inputs=[m, m, 0.0, out], device=device, min_chunk=4)
+    assert counts[kt._extrapolate_rigid.key] == 1
+    launch(kt._extrapolate_rigid, dim=out.shape, inputs=[m, m, 0.0, out], device=device)
+    assert counts[kt._extrapolate_rigid.key] == 3  # default for several dimensions: any row
+    np.testing.assert_allclose(out.numpy(), m.numpy(), atol=1e-12)
+
+
 @pytest.mark.parametrize("staged", [False, True])
 def test_frames_reach_the_device_bit_for_bit(device, staged, monkeypatch):
     # Staged: through pinned buffers of 1000 points (on CUDA; the CPU always copies plainly),
