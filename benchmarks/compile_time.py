@@ -13,7 +13,6 @@ module's ``enable_backward`` option, which warpskin now turns off
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -44,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).parent))
     import compare
+    from command_time import write_results
 
     rows = []
     for target in ("cpu", str(args.arch)):
@@ -58,16 +58,12 @@ def main(argv: list[str] | None = None) -> int:
             rows.append({"target": "cpu" if target == "cpu" else f"sm_{target} cubin (NVRTC)",
                          "adjoints": adjoints == "1", "seconds": seconds})  # fmt: skip
             print(f"{rows[-1]['target']}, adjoints {'on' if adjoints == '1' else 'off'}: {seconds:.2f} s", flush=True)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     command = "python benchmarks/compile_time.py " + " ".join(sys.argv[1:] if argv is None else argv)
     meta = {"command": command, "machine": compare.machine(), "rows": rows}
-    (out / "results.json").write_text(json.dumps(meta, indent=1))
-    lines = [f"# Compiling the weight solve (K=4); {meta['machine']}", "", f"`{command}`", "",
-             "| target | adjoints | seconds |", "|---|---|---|"]  # fmt: skip
-    lines += [f"| {r['target']} | {'on' if r['adjoints'] else 'off'} | {r['seconds']:.2f} |" for r in rows]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'results.md'}")
+    title = f"Compiling the weight solve (K=4); {meta['machine']}"
+    table = ["| target | adjoints | seconds |", "|---|---|---|"]
+    table += [f"| {r['target']} | {'on' if r['adjoints'] else 'off'} | {r['seconds']:.2f} |" for r in rows]
+    print(f"wrote {write_results(args.out, meta, title, table)}")
     return 0
 
 

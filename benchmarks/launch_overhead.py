@@ -13,7 +13,6 @@ that callers keep whole (``min_chunk``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -21,8 +20,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warp as wp  # noqa: E402
+from command_time import write_results  # noqa: E402  (the results files every benchmark writes)
 
 from warpskin.kernels.launch import cpu_threads, launch  # noqa: E402
 
@@ -66,16 +67,12 @@ def main(argv: list[str] | None = None) -> int:
 
     command = "python benchmarks/launch_overhead.py " + " ".join(sys.argv[1:] if argv is None else argv)
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {cpu_threads()} threads"
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"command": command, "machine": machine, "vertices": n,
-                                                  "calls": args.calls, "rows": rows}, indent=1))  # fmt: skip
-    lines = [f"# One CPU launch over {n} threads, one thread against split ({machine})", "", f"`{command}`", "",
-             "Best of 3 interleaved rounds of the calls, microseconds a launch; `work`: sines a thread.", "",
+    meta = {"command": command, "machine": machine, "vertices": n, "calls": args.calls, "rows": rows}
+    title = f"One CPU launch over {n} threads, one thread against split ({machine})"
+    table = ["Best of 3 interleaved rounds of the calls, microseconds a launch; `work`: sines a thread.", "",
              "| work | one thread us | split us |", "|---|---|---|"]  # fmt: skip
-    lines += [f"| {r['work']} | {r['one_thread_us']:.1f} | {r['split_us']:.1f} |" for r in rows]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'results.md'}")
+    table += [f"| {r['work']} | {r['one_thread_us']:.1f} | {r['split_us']:.1f} |" for r in rows]
+    print(f"wrote {write_results(args.out, meta, title, table)}")
     return 0
 
 
