@@ -24,7 +24,7 @@ import warp as wp
 from ..resources import cpu_threads
 from .binaries import module_of
 
-__all__ = ["cpu_threads", "launch", "preload"]
+__all__ = ["cpu_threads", "launch", "min_rows", "preload"]
 
 _pool: ThreadPoolExecutor | None = None
 _loaded: set = set()
@@ -56,6 +56,12 @@ def preload(modules, device) -> None:
         if len(targets) > 1:
             wp.force_load(device=device, modules=targets[:-1], max_workers=min(len(targets) - 1, cpu_threads()))
         _loaded.update((m.name, device.alias) for m in targets)
+
+
+def min_rows(row_work: int, chunk_work: int) -> int:
+    """A ``min_chunk`` for :func:`launch` from the work: the rows (entries of the first
+    dimension) that hold at least ``chunk_work`` units when each holds ``row_work``."""
+    return max(1, -(-int(chunk_work) // max(int(row_work), 1)))
 
 
 def launch(kernel, dim, inputs, device, min_chunk: int | None = None) -> None:

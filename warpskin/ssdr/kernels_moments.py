@@ -16,7 +16,7 @@ import warp as wp
 
 from ..kernels.binaries import OPTIONS, fused
 from ..kernels.common import chunk_count, scratch_array, sum_chunks
-from ..kernels.launch import launch
+from ..kernels.launch import launch, min_rows
 
 # Fused multiply-adds on the CPU: the frame moments took 22% less on samba (10.0 -> 8.0 ms on
 # 2 cores), the same E_RMS to 4 digits on the shared sequences at seeds 0-3.
@@ -300,7 +300,8 @@ def transform_gram(transforms, bone_count: int | None = None, out=None, diagonal
     entries = b if diagonal else b * (b + 1) // 2
     # Each entry sums T matrix products: split over the cores only in chunks of at least
     # GRAM_CHUNK products (the pool's hand-off costs about as much as 30k of them on the 2-core
-    # machine: the horse's 465 x 48 took 0.19 ms split against 0.07 ms on one thread).
+    # machine: the horse's 465 x 48 took 0.12 ms split against 0.06 ms on one thread,
+    # benchmarks/results/cpu_kernels_s20*).
     launch(_transform_gram, dim=entries, inputs=[transforms, b, int(diagonal), out], device=transforms.device,
-           min_chunk=max(8, -(-GRAM_CHUNK // transforms.shape[0])))
+           min_chunk=max(8, min_rows(transforms.shape[0], GRAM_CHUNK)))
     return out

@@ -18,7 +18,7 @@ import numpy as np
 import warp as wp
 
 from ..kernels.binaries import OPTIONS
-from ..kernels.launch import launch
+from ..kernels.launch import launch, min_rows
 
 wp.set_module_options(OPTIONS)
 
@@ -498,19 +498,19 @@ def _extrapolate_rigid(
     out[t, j] = compose(closest_rotation(linear_part(m)), wp.vec3d(m[0, 3], m[1, 3], m[2, 3]))
 
 
-def svd_chunk(bone_count: int) -> int:
-    """Frames a chunk of a split [T, B] launch of one SVD a thread holds at least: about
-    4096 SVDs (the pool's hand-off costs about as much as 1000 on the 2-core machine)."""
-    return max(1, -(-4096 // max(int(bone_count), 1)))
+#: SVDs a chunk of a split [T, B] launch of one SVD a thread holds at least (the pool's
+#: hand-off costs about as much as 1000 of them on the 2-core machine).
+SVD_CHUNK = 4096
 
 
 def extrapolate_rigid(fitted, old, beta: float, out):
     """``out = fitted + beta (fitted - old)`` per frame and bone, rotations kept rigid (the
     alternation's momentum step); all [T, B] mat44d."""
     # An SVD per frame and bone: 40k of them on a long sequence, worth every core; a
-    # short one's (the horse's 1440: 0.18 ms on one thread, 0.30 ms split) are not.
+    # short one's are not (the horse's 1440: 0.18 ms on one thread against 0.19 ms split,
+    # benchmarks/results/cpu_kernels_s20*).
     launch(_extrapolate_rigid, dim=out.shape, inputs=[fitted, old, float(beta), out], device=out.device,
-           min_chunk=svd_chunk(out.shape[1]))
+           min_chunk=min_rows(out.shape[1], SVD_CHUNK))
     return out
 
 
@@ -534,7 +534,7 @@ def extrapolate_rigid_by(fitted, old, beta: wp.array, out):
     """:func:`extrapolate_rigid` with the fraction in ``beta`` ([1] float64 on the device),
     so that a captured graph takes a new fraction each time it is replayed."""
     launch(_extrapolate_rigid_by, dim=out.shape, inputs=[fitted, old, beta, out], device=out.device,
-           min_chunk=svd_chunk(out.shape[1]))
+           min_chunk=min_rows(out.shape[1], SVD_CHUNK))
     return out
 
 
