@@ -39,14 +39,14 @@ def tree_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--repeats", type=int, default=3, help="processes a tree and file, alternated")
 
 
-def write_results(out: str | Path, meta: dict, title: str, lines: list[str]) -> Path:
-    """``meta`` as ``results.json``, and as ``results.md`` the ``title``, ``meta["command"]`` and
+def write_results(out: str | Path, meta: dict, title: str, lines: list[str], stem: str = "results") -> Path:
+    """``meta`` as ``STEM.json``, and as ``STEM.md`` the ``title``, ``meta["command"]`` and
     ``lines``, in the folder ``out`` (made if missing); returns the Markdown file's path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(meta, indent=1))
-    (out / "results.md").write_text("\n".join([f"# {title}", "", f"`{meta['command']}`", "", *lines]) + "\n")
-    return out / "results.md"
+    (out / f"{stem}.json").write_text(json.dumps(meta, indent=1))
+    (out / f"{stem}.md").write_text("\n".join([f"# {title}", "", f"`{meta['command']}`", "", *lines]) + "\n")
+    return out / f"{stem}.md"
 
 
 def compile_bytecode(tree: str | Path) -> None:

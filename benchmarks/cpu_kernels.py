@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import platform
 import sys
@@ -22,6 +21,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from command_time import write_results  # noqa: E402  (the results files every benchmark writes)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,18 +81,12 @@ def main(argv: list[str] | None = None) -> int:
             "file": Path(args.path).name, "bones": args.bones, "e_rms": result.report.e_rms,
             "rounds": result.report.iterations, "wall_seconds": wall, "solve_seconds": result.report.seconds,
             "kernel_ms": total, "kernels": rows}  # fmt: skip
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    stem = f"{Path(args.path).stem}_{args.bones}"
-    (out / f"{stem}.json").write_text(json.dumps(meta, indent=1))
-    lines = [f"# Kernel time of one warm decompose, {meta['file']}, {args.bones} bones ({meta['cpu']}, {meta['cpu_count']} cores)",
-             "", f"`{command}`", "",
-             f"Wall {wall:.3f} s (the report's {result.report.seconds:.3f} s), kernels {total / 1e3:.3f} s; "
+    title = f"Kernel time of one warm decompose, {meta['file']}, {args.bones} bones ({meta['cpu']}, {meta['cpu_count']} cores)"
+    lines = [f"Wall {wall:.3f} s (the report's {result.report.seconds:.3f} s), kernels {total / 1e3:.3f} s; "
              f"E_RMS {result.report.e_rms:.4f}, {result.report.iterations} rounds.", "",
              "| kernel | calls | ms | ms a call |", "|---|---|---|---|"]  # fmt: skip
     lines += [f"| {r['kernel']} | {r['calls']} | {r['ms']:.1f} | {r['ms_per_call']:.3f} |" for r in rows[: args.top]]
-    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    print(write_results(args.out, meta, title, lines, stem=f"{Path(args.path).stem}_{args.bones}").read_text())
     return 0
 
 
