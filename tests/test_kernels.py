@@ -829,3 +829,68 @@ def test_frames_reach_the_device_bit_for_bit(device, staged, monkeypatch):
     got = problem.frames_to_device(frames, device)
     assert got.shape == (7, 1234) and got.device == wp.get_device(device)
     np.testing.assert_array_equal(got.numpy(), frames)
+
+
+def test_removal_bounds_match_one_solve_per_swap(device):
+    # The swap search's bounds for every kept a from one factorisation of keep + c against
+    # numpy: the ridged affine-only optimum on keep - a + c, its objective taken with the
+    # Gram alone. Near-collinear columns too (bones that move alike), where the ridge matters.
+    from warpskin.kernels import common
+
+    S = 8
+    common.simplex_funcs(S, "unique")
+    bounds_func = common._REMOVAL_BOUNDS[(S, "unique")]
+    vec_s, ivec_s, mat_s = (wp.types.vector(S, wp.float64), wp.types.vector(S, wp.int32),
+                            wp.types.matrix((S, S), wp.float64))  # fmt: skip
+
+    # Plain arrays in the signature: this file's annotations are strings, read in its globals.
+    @wp.kernel(module="unique")
+    def bounds_kernel(gram: wp.array3d(dtype=wp.float64), rhs: wp.array2d(dtype=wp.float64),
+                      keep: wp.array2d(dtype=wp.int32), c: wp.array(dtype=wp.int32), ridge: wp.float64,
+                      out: wp.array2d(dtype=wp.float64)):  # fmt: skip
+        i = wp.tid()
+        g = mat_s()
+        r = vec_s()
+        k = ivec_s()
+        for p in range(S):
+            r[p] = rhs[i, p]
+            k[p] = keep[i, p]
+            for q in range(S):
+                g[p, q] = gram[i, p, q]
+        b = bounds_func(g, r, k, c[i], ridge, S)
+        for p in range(S):
+            out[i, p] = b[p]
+
+    rng = np.random.default_rng(11)
+    count = 40
+    grams, rhss, keeps, cs = [], [], [], []
+    for i in range(count):
+        a = rng.normal(size=(30, S))
+        if i % 2:
+            a[:, 1] = a[:, 0] + 1e-4 * rng.normal(size=30)
+        grams.append(a.T @ a)
+        rhss.append(a.T @ rng.normal(size=30))
+        kept = rng.choice(S, size=int(rng.integers(1, 6)), replace=False)
+        keep = np.zeros(S, np.int32)
+        keep[kept] = 1
+        keeps.append(keep)
+        cs.append(int(rng.choice(np.flatnonzero(keep == 0))))
+    ridge = 1e-10 * float(np.mean([np.trace(g) / S for g in grams]))
+    out = wp.zeros((count, S), dtype=wp.float64, device=device)
+    inputs = [wp.array(np.array(x), dtype=dtype, device=device)
+              for x, dtype in ((grams, wp.float64), (rhss, wp.float64), (keeps, wp.int32), (cs, wp.int32))]  # fmt: skip
+    wp.launch(bounds_kernel, dim=count, inputs=[*inputs, ridge, out], device=device)
+    got = out.numpy()
+    checked = 0
+    for i in range(count):
+        for a in np.flatnonzero(keeps[i]):
+            support = sorted(set(np.flatnonzero(keeps[i])) - {a} | {cs[i]})
+            g, r = grams[i][np.ix_(support, support)], rhss[i][support]
+            m = len(support)
+            kkt = np.block([[g + ridge * np.eye(m), np.ones((m, 1))], [np.ones((1, m)), np.zeros((1, 1))]])
+            z = np.linalg.solve(kkt, np.concatenate([r, [1.0]]))[:m]
+            want = z @ g @ z - 2 * r @ z
+            assert got[i][a] == pytest.approx(want, rel=1e-7, abs=1e-9 * np.abs(r).max())
+            checked += 1
+        assert np.all(got[i][keeps[i] == 0] == 0.0)  # only kept unknowns get a bound
+    assert checked > count

@@ -2,7 +2,7 @@
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
 # 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
-# horse: where one horse solve spends its time; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
+# horse: where one horse solve spends its time; kab DIR: per-kernel A/B of the horse and the 1M case; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
 . benchmarks/gpu/common.sh
@@ -37,6 +37,15 @@ case "$1" in
   cold)
     # Twice: the first run on a fresh machine paid ~34 s more than the second (session 13).
     for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;
+  kab)  # kab DIR: per-kernel A/B, DIR's package (an older commit's, carried) against this one: the horse's
+    # profile twice each, alternated, then the profiled 1M case once each (kernel ms a round beside each other)
+    rm -rf /tmp/v_kab && mkdir -p /tmp/v_kab && cp -r $2/warpskin benchmarks /tmp/v_kab/
+    for run in 1 2; do for tree in /tmp/v_kab .; do tag=$(basename $(cd $tree && pwd))_$run
+      (cd $tree && PYTHONPATH=/tmp/site:$(pwd) timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/kab_horse_$tag.json > $R/kab_horse_$tag.txt 2>&1)
+      echo "$tag: $(grep -E '^warm|solve_weights|update_transforms' $R/kab_horse_$tag.txt | tr -s ' ' | tr '\n' ';')"; pack; done; done
+    for tree in /tmp/v_kab .; do tag=$(basename $(cd $tree && pwd))
+      (cd $tree && PYTHONPATH=/tmp/site:$(pwd) timeout 150 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/kab_1m_$tag.json > $R/kab_1m_$tag.txt 2>&1)
+      echo "$tag 1M: $(grep -E 'solve_weights|e_rms' $R/kab_1m_$tag.txt | head -2 | cut -c1-220 | tr '\n' ';')"; pack; done ;;
   ab)  # ab DIR: whole decompose commands on cuda:0, DIR's package (an older commit's, carried) against this one, alternated
     timeout 200 python3 benchmarks/command_time.py --trees $2 . --device cuda:0 --data $D --repeats 3 --out $R/command_ab 2>&1 | tail -8 | tee $R/command_ab_log.txt; pack ;;
   compare)

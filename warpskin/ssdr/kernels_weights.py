@@ -30,7 +30,7 @@ import functools
 import warp as wp
 
 from ..kernels.binaries import OPTIONS
-from ..kernels.common import simplex_funcs, simplex_qp_from_func, swap_search_func
+from ..kernels.common import simplex_funcs, simplex_qp_from_func, support_bound_func, swap_search_func
 from ..kernels.launch import launch
 from .kernels_subspace import single_bone_errors
 from .kernels_transforms import point_rows
@@ -51,6 +51,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
     swap_search = swap_search_func(S, "unique")
     simplex_qp_from = simplex_qp_from_func(S, "unique")
+    support_bound = support_bound_func(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
     mat_h = wp.types.matrix(shape=(S, 4), dtype=wp.float64)  # h_a, a row per picked bone
@@ -293,9 +294,15 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
                 if (w[a] > wp.float64(0.0)) != (own[a] != 0):
                     same = 0
             if n_own > 0 and same == 0:
-                w_own = simplex_qp_from(gram, rhs, own, start, ridge, tol) if start_sum > wp.float64(0.0) else simplex_qp(gram, rhs, own, ridge, tol)
-                if objective(gram, rhs, w_own) < objective(gram, rhs, w):
-                    w = w_own
+                # The old support's QP only where its lower bound (one solve) does not already
+                # rule it out by a clear slack: the same choice, without an active-set run
+                # where the bound decides.
+                current = objective(gram, rhs, w)
+                slack = wp.float64(1e-9) * wp.abs(current) + tol * wp.float64(1e-3)
+                if support_bound(gram, rhs, own, ridge) < current + slack:
+                    w_own = simplex_qp_from(gram, rhs, own, start, ridge, tol) if start_sum > wp.float64(0.0) else simplex_qp(gram, rhs, own, ridge, tol)
+                    if objective(gram, rhs, w_own) < current:
+                        w = w_own
 
         # Write the K largest weights, largest first; renormalise against round-off.
         total = wp.float64(0.0)
