@@ -240,17 +240,10 @@ def simplex_funcs(solve_size: int, module: str | None = None):
     mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
 
     @wp.func(module=module)
-    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64):
-        # min x^T H x - 2 h^T x  s.t. sum(x) = 1 on the passive set: x = H^-1 (h - lam 1),
-        # by a Cholesky factorisation of the passive block; returns (x, lam). The factor's
-        # diagonal is kept as reciprocals: one division a column, not one a use (divisions
-        # are the long latencies of this chain; the weight solve took 5% less on the CPU).
-        idx = ivec_s()
-        m = int(0)
-        for r in range(S):
-            if passive[r] != 0:
-                idx[m] = r
-                m += 1
+    def cholesky(gram: mat_s, idx: ivec_s, m: int, ridge: wp.float64) -> mat_s:
+        # The lower factor of (gram + ridge) on the rows and columns idx[:m], its diagonal
+        # kept as reciprocals: one division a column, not one a use (divisions are the long
+        # latencies of this chain; the weight solve took 5% less on the CPU).
         low = mat_s()
         for c in range(m):
             d = gram[idx[c], idx[c]] + ridge
@@ -264,6 +257,19 @@ def simplex_funcs(solve_size: int, module: str | None = None):
                 for k in range(c):
                     x -= low[r, k] * low[c, k]
                 low[r, c] = x * inv
+        return low
+
+    @wp.func(module=module)
+    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64):
+        # min x^T H x - 2 h^T x  s.t. sum(x) = 1 on the passive set: x = H^-1 (h - lam 1),
+        # by a Cholesky factorisation of the passive block; returns (x, lam).
+        idx = ivec_s()
+        m = int(0)
+        for r in range(S):
+            if passive[r] != 0:
+                idx[m] = r
+                m += 1
+        low = cholesky(gram, idx, m, ridge)
         y1 = vec_s()
         y2 = vec_s()
         for r in range(m):
@@ -399,21 +405,8 @@ def simplex_funcs(solve_size: int, module: str | None = None):
             if keep[r] != 0 or r == c:
                 idx[m] = r
                 m += 1
-        # Cholesky with reciprocal diagonal (as equality_solve), then L^-1 column by column.
-        low = mat_s()
-        for q in range(m):
-            d = gram[idx[q], idx[q]] + ridge
-            for k in range(q):
-                d -= low[q, k] * low[q, k]
-            d = wp.sqrt(wp.max(d, ridge))
-            inv = wp.float64(1.0) / d
-            low[q, q] = inv
-            for r in range(q + 1, m):
-                x = gram[idx[r], idx[q]]
-                for k in range(q):
-                    x -= low[r, k] * low[q, k]
-                low[r, q] = x * inv
-        linv = mat_s()
+        low = cholesky(gram, idx, m, ridge)
+        linv = mat_s()  # L^-1, column by column (low's diagonal holds 1 / L_qq)
         for q in range(m):
             linv[q, q] = low[q, q]
             for r in range(q + 1, m):
@@ -464,20 +457,44 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return out
 
     @wp.func(module=module)
+    def try_swap(gram: mat_s, rhs: vec_s, keep: ivec_s, x: vec_s, a: int, c: int, best: wp.float64,
+                 margin: wp.float64, ridge: wp.float64, tol: wp.float64, size: int):  # fmt: skip
+        # Kept a out, c in: the simplex QP on the new support where its bound (one solve)
+        # leaves room, taken where it is lower. Returns (x, keep, best, taken).
+        trial = ivec_s()
+        for r in range(size):
+            trial[r] = keep[r]
+        trial[a] = 0
+        trial[c] = 1
+        if support_bound(gram, rhs, trial, ridge) < best - margin:
+            # From x with a's weight handed to c: feasible on the trial support.
+            y0 = x
+            y0[c] = x[a]
+            y0[a] = wp.float64(0.0)
+            y = simplex_qp_from(gram, rhs, trial, y0, ridge, tol)
+            val = objective(gram, rhs, y)
+            if val < best - margin:
+                return y, trial, val, int(1)
+        return x, keep, best, int(0)
+
+    @wp.func(module=module)
     def swap_search(
         gram: mat_s, rhs: vec_s, keep: ivec_s, allowed: ivec_s, x: vec_s, ridge: wp.float64, tol: wp.float64,
         passes: int,
         size: int,
+        columns: int,
     ) -> vec_s:
         # Local search over supports of |keep| unknowns: swap one kept unknown for one
         # allowed outside, keep the swap when the simplex QP on the new support is lower.
         # The affine-only solve on a support bounds its QP from below (it drops x >= 0),
         # so a swap whose bound is no better is skipped without the QP: exact pruning.
-        # The bounds come a column c at a time from removal_bounds (one factorisation for
-        # all kept a; the horse's solves tried 7.7 swaps a searching vertex, about 1.5
-        # columns a pass), recomputed after a swap is taken. A swap that this bound does not
-        # rule out by a clear ``slack`` is bounded again by its own solve, which decides:
-        # the same swaps are tried, in the same order, as with one solve a swap.
+        # ``columns`` (the CPU's): those bounds first a column c at a time from
+        # removal_bounds, one factorisation for all kept a (the horse's solves tried 7.7
+        # swaps a searching vertex, about 1.5 columns a pass), recomputed after a swap is
+        # taken; a swap that this bound does not rule out by a clear ``slack`` goes to
+        # try_swap, whose own bound decides, so the same swaps are tried in the same order.
+        # On CUDA the column table's local memory made the horse's weight solve 20% slower
+        # (1.013 against 0.847 ms a round on the H200, benchmarks/results/gpu_h200_s21).
         # ``size`` (= S) is a run-time bound on purpose: loops over a constant are
         # unrolled, and S x S inlined QP solves took minutes to compile.
         best = objective(gram, rhs, x)
@@ -490,32 +507,22 @@ def simplex_funcs(solve_size: int, module: str | None = None):
                 if keep[a] != 0:
                     for c in range(size):
                         if keep[a] != 0 and keep[c] == 0 and allowed[c] != 0:
-                            if fresh[c] == 0:
-                                col = removal_bounds(gram, rhs, keep, c, ridge, size)
-                                for r in range(size):
-                                    bounds[r, c] = col[r]
-                                fresh[c] = 1
-                            slack = wp.float64(1e-9) * wp.abs(best) + margin
-                            if bounds[a, c] < best - margin + slack:
-                                trial = ivec_s()
-                                for r in range(size):
-                                    trial[r] = keep[r]
-                                trial[a] = 0
-                                trial[c] = 1
-                                # (The kept swaps are checked exactly below.)
-                                if support_bound(gram, rhs, trial, ridge) < best - margin:
-                                    # From x with a's weight handed to c: feasible on the trial support.
-                                    y0 = x
-                                    y0[c] = x[a]
-                                    y0[a] = wp.float64(0.0)
-                                    y = simplex_qp_from(gram, rhs, trial, y0, ridge, tol)
-                                    val = objective(gram, rhs, y)
-                                    if val < best - margin:
-                                        best = val
-                                        x = y
-                                        keep = trial
-                                        improved = 1
-                                        fresh = ivec_s()  # another support: every column is stale
+                            open_swap = int(1)
+                            if columns != 0:
+                                if fresh[c] == 0:
+                                    col = removal_bounds(gram, rhs, keep, c, ridge, size)
+                                    for r in range(size):
+                                        bounds[r, c] = col[r]
+                                    fresh[c] = 1
+                                slack = wp.float64(1e-9) * wp.abs(best) + margin
+                                if bounds[a, c] >= best - margin + slack:
+                                    open_swap = 0
+                            if open_swap != 0:
+                                x, keep, best, taken = try_swap(gram, rhs, keep, x, a, c, best, margin, ridge, tol,
+                                                                size)  # fmt: skip
+                                if taken != 0:
+                                    improved = 1
+                                    fresh = ivec_s()  # another support: every column is stale
             if improved == 0:
                 break
         return x
@@ -552,12 +559,15 @@ def support_bound_func(solve_size: int, module: str | None = None):
 
 
 def swap_search_func(solve_size: int, module: str | None = None):
-    """``swap_search(gram, rhs, keep, allowed, x, ridge, tol, passes, size) -> x`` (size = ``solve_size``) for ``solve_size`` unknowns.
+    """``swap_search(gram, rhs, keep, allowed, x, ridge, tol, passes, size, columns) -> x`` (size =
+    ``solve_size``) for ``solve_size`` unknowns.
 
     From ``x``, the simplex-QP optimum on the support ``keep``, swaps one kept
     unknown for one ``allowed`` outside while that lowers the objective (at
     most ``passes`` sweeps over all swaps): a K-sparse subset choice that ends
-    no worse than where it starts, usually at the best K-subset.
+    no worse than where it starts, usually at the best K-subset. ``columns``
+    (nonzero): bound a column of swaps from one factorisation first (faster on
+    the CPU, slower on CUDA); the same result either way.
     """
     simplex_funcs(solve_size, module)
     return _SWAP_SEARCH[(solve_size, module)]

@@ -50,6 +50,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
     G = 1 if by_bone else group
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
     swap_search = swap_search_func(S, "unique")
+    COLUMNS = 0 if by_bone else 1  # the swap search's column bounds: the CPU's (see there)
     simplex_qp_from = simplex_qp_from_func(S, "unique")
     support_bound = support_bound_func(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
@@ -286,7 +287,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
             w = simplex_qp_from(gram, rhs, keep, kept / kept_sum, ridge, tol)
             # The truncation is a start: swap bones in and out while that lowers the error.
             if swaps > 0:
-                w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S)
+                w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S, COLUMNS)
             # Never end worse than the old support (unless that is the support reached: the
             # same convex problem, the same optimum).
             same = int(1)
