@@ -240,10 +240,17 @@ def simplex_funcs(solve_size: int, module: str | None = None):
     mat_s = wp.types.matrix(shape=(S, S), dtype=wp.float64)
 
     @wp.func(module=module)
-    def cholesky(gram: mat_s, idx: ivec_s, m: int, ridge: wp.float64) -> mat_s:
-        # The lower factor of (gram + ridge) on the rows and columns idx[:m], its diagonal
-        # kept as reciprocals: one division a column, not one a use (divisions are the long
-        # latencies of this chain; the weight solve took 5% less on the CPU).
+    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64):
+        # min x^T H x - 2 h^T x  s.t. sum(x) = 1 on the passive set: x = H^-1 (h - lam 1),
+        # by a Cholesky factorisation of the passive block; returns (x, lam). The factor's
+        # diagonal is kept as reciprocals: one division a column, not one a use (divisions
+        # are the long latencies of this chain; the weight solve took 5% less on the CPU).
+        idx = ivec_s()
+        m = int(0)
+        for r in range(S):
+            if passive[r] != 0:
+                idx[m] = r
+                m += 1
         low = mat_s()
         for c in range(m):
             d = gram[idx[c], idx[c]] + ridge
@@ -257,19 +264,6 @@ def simplex_funcs(solve_size: int, module: str | None = None):
                 for k in range(c):
                     x -= low[r, k] * low[c, k]
                 low[r, c] = x * inv
-        return low
-
-    @wp.func(module=module)
-    def equality_solve(gram: mat_s, rhs: vec_s, passive: ivec_s, ridge: wp.float64):
-        # min x^T H x - 2 h^T x  s.t. sum(x) = 1 on the passive set: x = H^-1 (h - lam 1),
-        # by a Cholesky factorisation of the passive block; returns (x, lam).
-        idx = ivec_s()
-        m = int(0)
-        for r in range(S):
-            if passive[r] != 0:
-                idx[m] = r
-                m += 1
-        low = cholesky(gram, idx, m, ridge)
         y1 = vec_s()
         y2 = vec_s()
         for r in range(m):
@@ -383,160 +377,57 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return wp.dot(x, gram * x) - wp.float64(2.0) * wp.dot(rhs, x)
 
     @wp.func(module=module)
-    def support_bound(gram: mat_s, rhs: vec_s, support: ivec_s, ridge: wp.float64) -> wp.float64:
-        # A lower bound of the simplex QP on ``support``: the objective of its affine-only
-        # optimum (x >= 0 dropped). Without a product by the Gram: at z, (gram + ridge) z =
-        # rhs - lam 1 and sum z = 1, so z^T gram z - 2 rhs^T z = -rhs^T z - lam - ridge |z|^2
-        # (the swaps took a quarter less time on the CPU than with the product).
-        z, lam_z = equality_solve(gram, rhs, support, ridge)
-        return -wp.dot(rhs, z) - lam_z - ridge * wp.dot(z, z)
-
-    @wp.func(module=module)
-    def removal_bounds(gram: mat_s, rhs: vec_s, keep: ivec_s, c: int, ridge: wp.float64, size: int) -> vec_s:
-        # For every kept a at once, the affine-only objective on keep - a + c (the swap
-        # search's bound), from one factorisation of keep + c instead of one per a. With
-        # H = gram + ridge on U = keep + c, z its affine optimum and W = H^-1 - u u^T / 1^T u
-        # (u = H^-1 1), dropping a moves z by -(z_a / W_aa) W e_a and raises the ridged
-        # objective by z_a^2 / W_aa; the gram-only bound then subtracts ridge |z'|^2, as
-        # equality_solve's bound does. Entries of unkept unknowns are left at 0 (unused).
-        idx = ivec_s()
-        m = int(0)
-        for r in range(size):
-            if keep[r] != 0 or r == c:
-                idx[m] = r
-                m += 1
-        low = cholesky(gram, idx, m, ridge)
-        linv = mat_s()  # L^-1, column by column (low's diagonal holds 1 / L_qq)
-        for q in range(m):
-            linv[q, q] = low[q, q]
-            for r in range(q + 1, m):
-                x = wp.float64(0.0)
-                for k in range(q, r):
-                    x -= low[r, k] * linv[k, q]
-                linv[r, q] = x * low[r, r]
-        # hinv = L^-T L^-1 (symmetric; the lower triangle of linv holds L^-1).
-        hinv = mat_s()
-        for q in range(m):
-            for r in range(q + 1):
-                x = wp.float64(0.0)
-                for k in range(q, m):
-                    x += linv[k, q] * linv[k, r]
-                hinv[q, r] = x
-                hinv[r, q] = x
-        u = vec_s()
-        y = vec_s()
-        su = wp.float64(0.0)
-        sy = wp.float64(0.0)
-        for q in range(m):
-            xu = wp.float64(0.0)
-            xy = wp.float64(0.0)
-            for r in range(m):
-                xu += hinv[q, r]
-                xy += hinv[q, r] * rhs[idx[r]]
-            u[q] = xu
-            y[q] = xy
-            su += xu
-            sy += xy
-        lam = (sy - wp.float64(1.0)) / su
-        z = vec_s()
-        base = -lam
-        for q in range(m):
-            z[q] = y[q] - lam * u[q]
-            base -= rhs[idx[q]] * z[q]
-        out = vec_s()
-        for p in range(m):
-            a = idx[p]
-            if a != c:
-                waa = hinv[p, p] - u[p] * u[p] / su
-                f = z[p] / wp.max(waa, wp.float64(1e-300))
-                zz = wp.float64(0.0)
-                for r in range(m):
-                    zr = z[r] - f * (hinv[r, p] - u[r] * u[p] / su)
-                    zz += zr * zr
-                out[a] = base + z[p] * f - ridge * zz
-        return out
-
-    @wp.func(module=module)
-    def try_swap(gram: mat_s, rhs: vec_s, keep: ivec_s, x: vec_s, a: int, c: int, best: wp.float64,
-                 margin: wp.float64, ridge: wp.float64, tol: wp.float64, size: int):  # fmt: skip
-        # Kept a out, c in: the simplex QP on the new support where its bound (one solve)
-        # leaves room, taken where it is lower. Returns (x, keep, best, taken).
-        trial = ivec_s()
-        for r in range(size):
-            trial[r] = keep[r]
-        trial[a] = 0
-        trial[c] = 1
-        if support_bound(gram, rhs, trial, ridge) < best - margin:
-            # From x with a's weight handed to c: feasible on the trial support.
-            y0 = x
-            y0[c] = x[a]
-            y0[a] = wp.float64(0.0)
-            y = simplex_qp_from(gram, rhs, trial, y0, ridge, tol)
-            val = objective(gram, rhs, y)
-            if val < best - margin:
-                return y, trial, val, int(1)
-        return x, keep, best, int(0)
-
-    @wp.func(module=module)
     def swap_search(
         gram: mat_s, rhs: vec_s, keep: ivec_s, allowed: ivec_s, x: vec_s, ridge: wp.float64, tol: wp.float64,
         passes: int,
         size: int,
-        columns: int,
     ) -> vec_s:
         # Local search over supports of |keep| unknowns: swap one kept unknown for one
         # allowed outside, keep the swap when the simplex QP on the new support is lower.
         # The affine-only solve on a support bounds its QP from below (it drops x >= 0),
         # so a swap whose bound is no better is skipped without the QP: exact pruning.
-        # ``columns`` (the CPU's): those bounds first a column c at a time from
-        # removal_bounds, one factorisation for all kept a (the horse's solves tried 7.7
-        # swaps a searching vertex, about 1.5 columns a pass), recomputed after a swap is
-        # taken; a swap that this bound does not rule out by a clear ``slack`` goes to
-        # try_swap, whose own bound decides, so the same swaps are tried in the same order.
-        # On CUDA the column table's local memory made the horse's weight solve 20% slower
-        # (1.013 against 0.847 ms a round on the H200, benchmarks/results/gpu_h200_s21).
         # ``size`` (= S) is a run-time bound on purpose: loops over a constant are
         # unrolled, and S x S inlined QP solves took minutes to compile.
         best = objective(gram, rhs, x)
         margin = wp.float64(1e-12) * wp.abs(best) + tol * wp.float64(1e-3)
-        bounds = mat_s()  # bounds[a, c] for the current keep, column c valid where fresh[c]
-        fresh = ivec_s()
         for it in range(passes):
             improved = int(0)
             for a in range(size):
                 if keep[a] != 0:
                     for c in range(size):
                         if keep[a] != 0 and keep[c] == 0 and allowed[c] != 0:
-                            open_swap = int(1)
-                            if columns != 0:
-                                if fresh[c] == 0:
-                                    col = removal_bounds(gram, rhs, keep, c, ridge, size)
-                                    for r in range(size):
-                                        bounds[r, c] = col[r]
-                                    fresh[c] = 1
-                                slack = wp.float64(1e-9) * wp.abs(best) + margin
-                                if bounds[a, c] >= best - margin + slack:
-                                    open_swap = 0
-                            if open_swap != 0:
-                                x, keep, best, taken = try_swap(gram, rhs, keep, x, a, c, best, margin, ridge, tol,
-                                                                size)  # fmt: skip
-                                if taken != 0:
+                            trial = ivec_s()
+                            for r in range(size):
+                                trial[r] = keep[r]
+                            trial[a] = 0
+                            trial[c] = 1
+                            z, lam_z = equality_solve(gram, rhs, trial, ridge)
+                            # The bound's objective without a product by the Gram: at z,
+                            # (gram + ridge) z = rhs - lam 1 and sum z = 1, so z^T gram z -
+                            # 2 rhs^T z = -rhs^T z - lam - ridge |z|^2 (the swaps took a quarter
+                            # less time on the CPU; the kept swaps are checked exactly below).
+                            if -wp.dot(rhs, z) - lam_z - ridge * wp.dot(z, z) < best - margin:
+                                # From x with a's weight handed to c: feasible on the trial support.
+                                y0 = x
+                                y0[c] = x[a]
+                                y0[a] = wp.float64(0.0)
+                                y = simplex_qp_from(gram, rhs, trial, y0, ridge, tol)
+                                val = objective(gram, rhs, y)
+                                if val < best - margin:
+                                    best = val
+                                    x = y
+                                    keep = trial
                                     improved = 1
-                                    fresh = ivec_s()  # another support: every column is stale
             if improved == 0:
                 break
         return x
 
     _SWAP_SEARCH[(S, module)] = swap_search
-    _REMOVAL_BOUNDS[(S, module)] = removal_bounds
-    _SUPPORT_BOUND[(S, module)] = support_bound
     _WARM_START[(S, module)] = simplex_qp_from
     return simplex_qp, objective, vec_s, ivec_s, mat_s
 
 
 _SWAP_SEARCH: dict = {}
-_REMOVAL_BOUNDS: dict = {}  # (tests: the swap search's bounds against numpy's solves)
-_SUPPORT_BOUND: dict = {}
 
 
 _WARM_START: dict = {}
@@ -551,23 +442,13 @@ def simplex_qp_from_func(solve_size: int, module: str | None = None):
     return _WARM_START[(solve_size, module)]
 
 
-def support_bound_func(solve_size: int, module: str | None = None):
-    """``support_bound(gram, rhs, support, ridge) -> float``: a lower bound of :func:`simplex_funcs`'
-    QP on ``support`` (its affine-only optimum's objective), one Cholesky solve."""
-    simplex_funcs(solve_size, module)
-    return _SUPPORT_BOUND[(solve_size, module)]
-
-
 def swap_search_func(solve_size: int, module: str | None = None):
-    """``swap_search(gram, rhs, keep, allowed, x, ridge, tol, passes, size, columns) -> x`` (size =
-    ``solve_size``) for ``solve_size`` unknowns.
+    """``swap_search(gram, rhs, keep, allowed, x, ridge, tol, passes, size) -> x`` (size = ``solve_size``) for ``solve_size`` unknowns.
 
     From ``x``, the simplex-QP optimum on the support ``keep``, swaps one kept
     unknown for one ``allowed`` outside while that lowers the objective (at
     most ``passes`` sweeps over all swaps): a K-sparse subset choice that ends
-    no worse than where it starts, usually at the best K-subset. ``columns``
-    (nonzero): bound a column of swaps from one factorisation first (faster on
-    the CPU, slower on CUDA); the same result either way.
+    no worse than where it starts, usually at the best K-subset.
     """
     simplex_funcs(solve_size, module)
     return _SWAP_SEARCH[(solve_size, module)]

@@ -30,7 +30,7 @@ import functools
 import warp as wp
 
 from ..kernels.binaries import OPTIONS
-from ..kernels.common import simplex_funcs, simplex_qp_from_func, support_bound_func, swap_search_func
+from ..kernels.common import simplex_funcs, simplex_qp_from_func, swap_search_func
 from ..kernels.launch import launch
 from .kernels_subspace import single_bone_errors
 from .kernels_transforms import point_rows
@@ -50,9 +50,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
     G = 1 if by_bone else group
     simplex_qp, objective, vec_s, ivec_s, mat_s = simplex_funcs(S, "unique")
     swap_search = swap_search_func(S, "unique")
-    COLUMNS = 0 if by_bone else 1  # the swap search's column bounds: the CPU's (see there)
     simplex_qp_from = simplex_qp_from_func(S, "unique")
-    support_bound = support_bound_func(S, "unique")
     vec_c = wp.types.vector(length=C, dtype=wp.float64)
     ivec_c = wp.types.vector(length=C, dtype=wp.int32)
     mat_h = wp.types.matrix(shape=(S, 4), dtype=wp.float64)  # h_a, a row per picked bone
@@ -287,7 +285,7 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
             w = simplex_qp_from(gram, rhs, keep, kept / kept_sum, ridge, tol)
             # The truncation is a start: swap bones in and out while that lowers the error.
             if swaps > 0:
-                w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S, COLUMNS)
+                w = swap_search(gram, rhs, keep, useful, w, ridge, tol, swaps, S)
             # Never end worse than the old support (unless that is the support reached: the
             # same convex problem, the same optimum).
             same = int(1)
@@ -295,15 +293,9 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
                 if (w[a] > wp.float64(0.0)) != (own[a] != 0):
                     same = 0
             if n_own > 0 and same == 0:
-                # The old support's QP only where its lower bound (one solve) does not already
-                # rule it out by a clear slack: the same choice, without an active-set run
-                # where the bound decides.
-                current = objective(gram, rhs, w)
-                slack = wp.float64(1e-9) * wp.abs(current) + tol * wp.float64(1e-3)
-                if support_bound(gram, rhs, own, ridge) < current + slack:
-                    w_own = simplex_qp_from(gram, rhs, own, start, ridge, tol) if start_sum > wp.float64(0.0) else simplex_qp(gram, rhs, own, ridge, tol)
-                    if objective(gram, rhs, w_own) < current:
-                        w = w_own
+                w_own = simplex_qp_from(gram, rhs, own, start, ridge, tol) if start_sum > wp.float64(0.0) else simplex_qp(gram, rhs, own, ridge, tol)
+                if objective(gram, rhs, w_own) < objective(gram, rhs, w):
+                    w = w_own
 
         # Write the K largest weights, largest first; renormalise against round-off.
         total = wp.float64(0.0)
