@@ -42,7 +42,7 @@ case "$1" in
     rm -rf /tmp/v_kab && mkdir -p /tmp/v_kab && cp -r $2/warpskin benchmarks /tmp/v_kab/
     for run in 1 2; do for tree in /tmp/v_kab .; do tag=$(basename $(cd $tree && pwd))_$run
       (cd $tree && PYTHONPATH=/tmp/site:$(pwd) timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/kab_horse_$tag.json > $R/kab_horse_$tag.txt 2>&1)
-      echo "$tag: $(grep -E '^warm|solve_weights|update_transforms' $R/kab_horse_$tag.txt | tr -s ' ' | tr '\n' ';')"; pack; done; done
+      echo "$tag: $(grep -E '^warm|^  round _(weight_kernel|update_transforms)' $R/kab_horse_$tag.txt | tr -s ' ' | tr '\n' ';')"; pack; done; done
     [ "${KAB_1M:-1}" = 0 ] && exit 0  # KAB_1M=0: the horse only
     for tree in /tmp/v_kab .; do tag=$(basename $(cd $tree && pwd))
       (cd $tree && PYTHONPATH=/tmp/site:$(pwd) timeout 150 python3 benchmarks/scale.py --device cuda:0 --profile --only 1000000x1000x100 --out $R/kab_1m_$tag.json > $R/kab_1m_$tag.txt 2>&1)
