@@ -75,7 +75,11 @@ def homogeneous(v: wp.vec3d) -> wp.vec4d:
 # --------------------------------------------------------------- chunked sums
 
 
-@wp.kernel
+# A thread an entry of the summed table (the horse's pair moments: 900 threads of 273 chunks):
+# blocks of 16 spread a small table over the SMs (the horse's two sums a round 0.197 -> 0.065 ms
+# each on an H200, benchmarks/results/gpu_h200_s22; 32 and 64 took longer). Its own module, so
+# that the block size goes with the kernel.
+@wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": 16})
 def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
     # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
     x, y = wp.tid()
@@ -93,7 +97,8 @@ for _element in (wp.float64, wp.vec4d, wp.mat44d):
 
 def sum_chunks(partial, out):
     """``out[x, y] = sum_c partial[c, x, y]`` for the chunked sums' partial tables (any dtype)."""
-    wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device)
+    wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device,
+              block_dim=_sum_chunks.module.options["block_dim"])
     return out
 
 

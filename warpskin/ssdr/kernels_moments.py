@@ -94,7 +94,15 @@ def _frame_moments(
     _store_moment(out, c, t0 + 3, j, d0, d1, d2)
 
 
-@wp.kernel
+# Small launches of long threads (the horse at 30 bones: 30 bones x 273 chunks of pair moments,
+# 465 Gram entries of 48 products each) are latency-bound: in blocks of 256 they ran on a few SMs,
+# in blocks of 32 on a hundred or so. Horse rounds on an H200: the pair moments 0.42 -> 0.22 ms, the
+# Gram 0.17 -> 0.05 ms; the 1M case's 8.4 -> 5.0 and 2.3 -> 0.8 ms (benchmarks/results/gpu_h200_s22;
+# 64 was slower). Their own modules, so that the block size goes with each kernel.
+SMALL_BLOCKS = {**fused(OPTIONS), "block_dim": 32}
+
+
+@wp.kernel(module="unique", module_options=SMALL_BLOCKS)
 def _pair_moments(
     offset: int,
     rest: wp.array(dtype=wp.vec3d),
@@ -172,7 +180,7 @@ def _triangle_start(j: int, b: int) -> int:
     return j * (2 * b - j + 1) // 2
 
 
-@wp.kernel
+@wp.kernel(module="unique", module_options=SMALL_BLOCKS)
 def _transform_gram(
     offset: int,
     transforms: wp.array2d(dtype=wp.mat44d),
@@ -268,7 +276,8 @@ def pair_moments(rest, indices, weights, segments, bone_count: int, out=None, ch
     if chunks is None:
         chunks = pair_chunks(bone_count, indices.shape[0] * indices.shape[1])
     partial = scratch_array(scratch, "pair_moments", (chunks, bone_count, bone_count), wp.mat44d, device)
-    wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device)
+    wp.launch(_pair_moments, dim=(bone_count, chunks), inputs=[0, *inputs, partial], device=device,
+              block_dim=_pair_moments.module.options["block_dim"])
     sum_chunks(partial, out)
     return out
 

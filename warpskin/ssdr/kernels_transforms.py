@@ -135,9 +135,30 @@ def update_bone(
     pjj = pair_mom[j, j]
     if pjj[3, 3] > min_mass:
         x = frame_mom[t, j]
-        for n in range(neighbour_counts[j]):
+        # Four neighbours' products before their four subtractions: their loads go out together
+        # rather than one neighbour's after the other's (on an H100 in blocks of 256, the
+        # horse's transform update 0.854 -> 0.82 ms a round). The same subtractions in the same
+        # order: x is bit for bit the one-at-a-time loop's.
+        count = neighbour_counts[j]
+        n = int(0)
+        while n + 4 <= count:
+            k0 = neighbours[j, n]
+            k1 = neighbours[j, n + 1]
+            k2 = neighbours[j, n + 2]
+            k3 = neighbours[j, n + 3]
+            y0 = transforms[t, k0] * pair_mom[k0, j]
+            y1 = transforms[t, k1] * pair_mom[k1, j]
+            y2 = transforms[t, k2] * pair_mom[k2, j]
+            y3 = transforms[t, k3] * pair_mom[k3, j]
+            x = x - y0
+            x = x - y1
+            x = x - y2
+            x = x - y3
+            n += 4
+        while n < count:
             k = neighbours[j, n]
             x = x - transforms[t, k] * pair_mom[k, j]
+            n += 1
         # Joint constraints (skeleton extraction): joint o of bone j should land
         # where the bone across the joint takes it, M_tj o ~ M_tk o; each is one
         # more weighted correspondence in the absolute orientation.
@@ -158,7 +179,13 @@ def update_bone(
             transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
 
 
-@wp.kernel
+# On CUDA a thread is a frame (the horse: 48 threads), and the threads of one warp read the
+# transforms of one bone at frames B matrices apart: every load is a transaction a thread. In
+# blocks of 256 all of them sat on one SM, whose load unit served those transactions one after
+# the other; blocks of 4 spread them over the SMs (the horse's round 0.854 -> 0.556 ms, the 1M
+# case's 4.55 -> 2.03 ms on an H200, benchmarks/results/gpu_h200_s22; 1, 8, 16 and 32 were no
+# better). Its own module, so that the block size goes with the kernel (the CPU ignores it).
+@wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": 4})
 def _update_transforms(
     offset: int,
     frame_mom: wp.array2d(dtype=wp.mat44d),

@@ -47,7 +47,13 @@ def solve_modules(max_influences: int, device, moves: bool = True) -> list:
     """
     weights_kernel = kernels_weights.weight_kernel(max_influences, by_bone=wp.get_device(device).is_cuda)
     return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
-            kernels_clustering, kc, *([kernels_rebalance] if moves else [])]  # fmt: skip
+            kernels_clustering, kc, *own_module_kernels(), *([kernels_rebalance] if moves else [])]  # fmt: skip
+
+
+def own_module_kernels() -> list:
+    """The solve's kernels that have a Warp module of their own (for their CUDA block size)."""
+    return [kernels_transforms._update_transforms, kernels_moments._pair_moments, kernels_moments._transform_gram,
+            kernels_common._sum_chunks]
 
 
 #: Default stop of the free-bone solve: a round that lowers the squared error by less
