@@ -6,8 +6,9 @@ index), so a launch can be cut into contiguous chunks that run at the same
 time on a thread pool (Warp releases the GIL while a kernel runs). Chunks
 write disjoint outputs, so results do not depend on the split. On CUDA it is
 one ordinary launch with offset 0, in blocks of the kernel module's
-``block_dim`` (smaller for the weight solve and the transform update, which
-have modules of their own for it), and so is a launch inside a graph capture.
+``block_dim`` (smaller for the small, latency-bound launches of kernels that
+have a module of their own for it: the weight solve, the transform update, the
+transform Gram), and so is a launch inside a graph capture.
 
 Handing a chunk to a pool thread costs about 0.1 ms on the 2-core machine
 (a wake-up, and the arguments packed again), so the calling thread runs the
