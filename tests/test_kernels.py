@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from warpskin import problem
 from warpskin import synthetic
+from warpskin.ssdr import subspace as subspace_module
 from warpskin.ssdr.subspace import build_subspace, sample_vertices, trajectory_basis
 from warpskin.ssdr import kernels_clustering as kc
 from warpskin.ssdr import kernels_moments as km
@@ -449,6 +450,30 @@ def test_build_subspace_finds_the_motion_subspace(device):
     x = frames.transpose(1, 0, 2).reshape(n, 3 * t).astype(np.float64)
     np.testing.assert_allclose(x @ u @ u.T, x, atol=1e-3 * np.abs(x).max())
     np.testing.assert_allclose(sub.coeffs.numpy(), x @ u, atol=1e-3 * np.abs(x).max())
+
+
+def test_exact_and_sketched_bases_span_the_same_directions(monkeypatch):
+    # Few frames take the exact eigenvectors, many the randomised sketch: the bones are ranked
+    # by projections onto the basis's span, so both must keep the same span and rank, and the
+    # exact one must be orthonormal and ordered by energy.
+    rng = np.random.default_rng(5)
+    t, p = 16, 600
+    energy = np.geomspace(1.0, 1e-4, 10)
+    modes = np.linalg.qr(rng.normal(size=(3 * t, 10)))[0].T * np.sqrt(energy)[:, None]
+    x = rng.normal(size=(p, 10)) @ modes + 1e-6 * rng.normal(size=(p, 3 * t))
+    sample = x.reshape(p, t, 3).transpose(1, 0, 2).astype(np.float32)
+    assert 3 * t <= subspace_module.EXACT_WIDTHS * (8 + 10)  # the first call takes the exact path
+    exact = trajectory_basis(sample, max_rank=8)
+    monkeypatch.setattr(subspace_module, "EXACT_WIDTHS", 0)
+    sketch = trajectory_basis(sample, max_rank=8)
+    assert exact.directions.shape == sketch.directions.shape == (t, 8, 3)
+    u = exact.directions.transpose(0, 2, 1).reshape(3 * t, -1).astype(np.float64)
+    v = sketch.directions.transpose(0, 2, 1).reshape(3 * t, -1).astype(np.float64)
+    np.testing.assert_allclose(u.T @ u, np.eye(8), atol=1e-5)
+    np.testing.assert_allclose(u @ u.T, v @ v.T, atol=1e-4)
+    captured = np.sum((x @ u) ** 2, axis=0)
+    assert np.all(np.diff(captured) <= 1e-6 * captured[0])
+    assert exact.screen_rank == sketch.screen_rank
 
 
 def test_the_host_sample_and_basis_are_the_device_ones_bit_for_bit(device):

@@ -54,6 +54,22 @@ def sample_vertices(vertex_count: int, samples: int = 2048) -> np.ndarray:
     return picks[np.r_[True, picks[1:] != picks[:-1]]] if picks.size else picks
 
 
+EXACT_WIDTHS = 6
+"""Where the stacked trajectories have at most this many times the sketch's width of
+coordinates (3T), the directions come exactly from the eigenvectors of their 3T x 3T Gram
+matrix instead: on the 2-core VM 3 ms against 20 ms for the horse's 3T = 144, 12 against
+27 ms at 3T = 300, level at 3T = 525 (samba)."""
+
+
+def _exact_directions(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The singular values and right singular vectors (rows, largest first) of ``x``
+    [P, 3T], from the eigen-decomposition of ``x^T x``. The directions rank bones only
+    (every fit kept is exact), so squaring the condition number costs nothing that matters:
+    the directions kept hold all but a small share of the energy, far above round-off."""
+    values, vectors = np.linalg.eigh(x.T @ x)
+    return np.sqrt(np.maximum(values[::-1], 0.0)), np.ascontiguousarray(vectors[:, ::-1].T)
+
+
 @dataclass
 class Basis:
     """The subspace's directions on the host: ``directions`` [T, r, 3] float32 and the
@@ -70,7 +86,7 @@ def trajectory_basis(
     (the normalised frames of :func:`sample_vertices`), at most ``max_rank`` directions.
 
     A randomised SVD of the stacked trajectories (only the leading directions are
-    needed, and 3T can be in the thousands). ``keep`` returns only that many
+    needed, and 3T can be in the thousands); exact where 3T is small (:data:`EXACT_WIDTHS`). ``keep`` returns only that many
     leading directions (the sketch is the same, so they are too); ``"auto"``:
     :data:`SCREEN_RANK`, or more where the energy needs them (see
     :data:`SCREEN_RESIDUAL`). Host numpy only: it can run while the frames go up.
@@ -78,14 +94,17 @@ def trajectory_basis(
     t, count = sample.shape[0], sample.shape[1]
     x = sample.astype(np.float64).transpose(1, 0, 2).reshape(count, 3 * t)
     width = min(max_rank + 10, *x.shape)
-    rng = np.random.default_rng(0)
-    y = x @ rng.standard_normal((3 * t, width))
-    for _ in range(2):
-        # Power iterations sharpen the leading directions; QR keeps them independent.
-        y, _ = np.linalg.qr(y)
-        y = x @ (x.T @ y)
-    q, _ = np.linalg.qr(y)
-    _, sigma, vt = np.linalg.svd(q.T @ x, full_matrices=False)
+    if 3 * t <= EXACT_WIDTHS * width:
+        sigma, vt = _exact_directions(x)
+    else:
+        rng = np.random.default_rng(0)
+        y = x @ rng.standard_normal((3 * t, width))
+        for _ in range(2):
+            # Power iterations sharpen the leading directions; QR keeps them independent.
+            y, _ = np.linalg.qr(y)
+            y = x @ (x.T @ y)
+        q, _ = np.linalg.qr(y)
+        _, sigma, vt = np.linalg.svd(q.T @ x, full_matrices=False)
     energy = max(float(np.sum(x * x)), 1e-300)
     left = 1.0 - np.cumsum(sigma**2) / energy
     rank = int(min(max_rank, sigma.size, 1 + np.searchsorted(-left, -residual)))
