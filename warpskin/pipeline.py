@@ -27,6 +27,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Callable
 
+from . import helper as helper_process
 from .errors import InputError
 from .metrics import world_report
 from .report import Report
@@ -115,7 +116,7 @@ class DecomposeJob:
         """The job with the defaults that depend on other options filled in (free
         bones: 100 rounds at most, tolerance 1e-2; a skeleton: 40 and 1e-3; a given
         rig: 30 and 1e-3; 20 bones without a skeleton or rig), checked."""
-        from .ssdr.solver import ROUND_CAP, TOLERANCE  # the library's own defaults, one place
+        from .ssdr.stopping import ROUND_CAP, TOLERANCE  # the library's own defaults, one place (no Warp)
 
         given = self.skeleton_from or self.weights_from
         free = not (self.skeleton or given)
@@ -227,33 +228,111 @@ def decompose_file(
 
         check_output_path(job.output, inputs=(*sources, rig))  # OUT may not overwrite the RIG either
 
+    # The files' work in a helper process where one can be forked (a fresh process, no other
+    # thread): it imports OpenUSD and loads while this process imports and starts Warp.
+    helper = None
+    if not rig and exclusive and _helper_pays(sources) and helper_process.wanted():
+        helper = helper_process.start(_file_work, job, sources, out, quiet)
+    try:
+        report = _decompose(job, sources, out, start, helper, callback=callback, exclusive=exclusive, quiet=quiet)
+    except BaseException:
+        if helper is not None:
+            helper.close(abort=True)  # no output: the helper's partial files go with it
+        raise
+    if helper is not None:
+        helper.close()
+    return _finish(report, sources if len(sources) > 1 else sources[0], out, report_path, start)
+
+
+#: Inputs up to this size on disk go through a helper process (their animation crosses a
+#: pipe, and the helper keeps its copy for the write); above it the start-up is a small
+#: part of the job anyway.
+HELPER_MAX_BYTES = 128 << 20
+
+
+def _helper_pays(sources) -> bool:
+    try:
+        return sum(Path(str(s)).stat().st_size for s in sources if Path(str(s)).is_file()) <= HELPER_MAX_BYTES and \
+            all(Path(str(s)).is_file() for s in sources)  # fmt: skip
+    except OSError:
+        return False  # the loader names what is wrong with the path
+
+
+def _decompose(job: DecomposeJob, sources, out: Path, start: float, helper, *, callback, exclusive: bool,
+               quiet: bool) -> Report:  # fmt: skip
+    """:func:`decompose_file` from the checked job on: start Warp, take the animation (from
+    ``helper``, or loaded here), solve, write (through ``helper``, or here)."""
     from .device import context_beside, init_warp
     from .ssdr.solver import solve_modules
 
     device = init_warp(job.device)
-    # USD stages keep their layout (takes, corrective shapes and given rigs too).
-    production = all(_is_usd(s) for s in sources)
-    # Before the address-space cap below: a CUDA context maps far more than it touches. On CUDA
-    # the solve's modules load meanwhile too (every decompose runs the SSDR solver's): the horse's
-    # first solve in the command 0.35 -> 0.30 s on the H100 (benchmarks/command_time.py). Not
-    # where other jobs of this process may be launching kernels (Warp's module loads are not
+    # Before the address-space cap of the load: a CUDA context maps far more than it touches. On
+    # CUDA the solve's modules load meanwhile too (every decompose runs the SSDR solver's): the
+    # horse's first solve in the command 0.35 -> 0.30 s on the H100 (benchmarks/command_time.py).
+    # Not where other jobs of this process may be launching kernels (Warp's module loads are not
     # made to race), nor on the CPU, where loading them is Python work like the imports beside
     # it: the solver loads them there, and the horse's command took as long either way.
     influences = min(job.max_influences, job.bones or job.max_influences)
     beside = exclusive and device.is_cuda
     with context_beside(device, modules=(lambda: solve_modules(influences, device)) if beside else None):
-        from .animation import join_clips
-        from .io import load_animation, write_usd
         from .problem import check_problem
-        from .resources import address_space_limit
 
-        if production:
+        if helper is None and all(_is_usd(s) for s in sources):
             from .io import usd_read  # noqa: F401  (OpenUSD's libraries load beside the context)
+        if helper is not None:
+            anim = helper.receive()
+    if helper is None:
+        anim = _load(job, sources, out, exclusive=exclusive, quiet=quiet)
+    options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
+                   device=job.device, seed=job.seed, callback=callback)  # fmt: skip
+    if job.skeleton_from or job.weights_from:
+        from .rigs import decompose_with_rig
+
+        return decompose_with_rig(job, anim, out, callback=callback)
+    if job.skeleton:
+        from .skeleton import default_start_bones, extract_skeleton
+
+        bones = job.bones if job.bones is not None else default_start_bones(anim.vertex_count)
+        check_problem(anim, bones, job.max_influences)
+        result = extract_skeleton(anim, bones, fixed_lengths=job.fixed_lengths, **options)
+    else:
+        from .ssdr import decompose
+
+        check_problem(anim, job.bones, job.max_influences)
+        if job.scaled_bones:
+            options["bone_model"] = "scaled"
+        result = decompose(anim, job.bones, init_seeds=job.init_seeds, fit_rest=not job.keep_rest, **options)
+    if job.correctives:
+        from .ssdr.correctives import fit_correctives
+
+        result = fit_correctives(result, job.correctives, device=job.device)
+    if anim.parts:
+        result = replace(result, report=world_report(result, measured=True))  # the solvers' reports measure the skinning
+    if helper is None:
+        _write(result, out, job)
+    else:
+        # The helper holds the animation already: the result goes without it where it is the same.
+        same = result.animation is anim
+        helper.send((replace(result, animation=None) if same else result, same))
+        helper.receive()
+    report = result.report
+    if anim.clips:
+        report = replace(report, clips=[clip.name for clip in anim.clips])
+    return report
+
+
+def _load(job: DecomposeJob, sources, out: Path, *, exclusive: bool, quiet: bool):
+    """The job's animation: its takes loaded (USD stages with their layout) and joined."""
+    from .animation import join_clips
+    from .io import load_animation
+    from .resources import address_space_limit
+
+    # USD stages keep their layout (takes, corrective shapes and given rigs too).
+    production = all(_is_usd(s) for s in sources)
     if job.layer:
         from .io.usd_production import relative_source_path
 
         relative_source_path(sources[0], out)  # no relative path: an error before any work
-
     # Capped: a damaged file that claims huge arrays fails with an error instead
     # of meeting the OOM killer.
     cap = address_space_limit() if exclusive else contextlib.nullcontext()
@@ -274,41 +353,29 @@ def decompose_file(
             anim = takes[0] if len(takes) == 1 else join_clips(takes, [clip_name(s) for s in sources])
     if job.layer and not anim.parts:
         raise InputError(f"`layer`: the mesh {anim.mesh_path} has no parent prim to become the SkelRoot", str(sources[0]))
-    options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
-                   device=job.device, seed=job.seed, callback=callback)  # fmt: skip
-    if job.skeleton_from or job.weights_from:
-        from .rigs import decompose_with_rig
+    return anim
 
-        report = decompose_with_rig(job, anim, out, callback=callback)
-        return _finish(report, sources if len(sources) > 1 else sources[0], out, report_path, start)
-    if job.skeleton:
-        from .skeleton import default_start_bones, extract_skeleton
 
-        bones = job.bones if job.bones is not None else default_start_bones(anim.vertex_count)
-        check_problem(anim, bones, job.max_influences)
-        result = extract_skeleton(anim, bones, fixed_lengths=job.fixed_lengths, **options)
-    else:
-        from .ssdr import decompose
-
-        check_problem(anim, job.bones, job.max_influences)
-        if job.scaled_bones:
-            options["bone_model"] = "scaled"
-        result = decompose(anim, job.bones, init_seeds=job.init_seeds, fit_rest=not job.keep_rest, **options)
-    if job.correctives:
-        from .ssdr.correctives import fit_correctives
-
-        result = fit_correctives(result, job.correctives, device=job.device)
-    if anim.parts:
+def _write(result, out: Path, job: DecomposeJob) -> None:
+    """OUT from the result: the input's layout kept (a production stage), or a plain rig."""
+    if result.animation.parts:
         from .io.usd_production import write_production
 
-        result = replace(result, report=world_report(result, measured=True))  # the solvers' reports measure the skinning
         write_production(result, out, layer=job.layer, rigid_skeletons=job.rigid_skeletons)
     else:
+        from .io import write_usd
+
         write_usd(result, out)
-    report = result.report
-    if anim.clips:
-        report = replace(report, clips=[clip.name for clip in anim.clips])
-    return _finish(report, sources if len(sources) > 1 else sources[0], out, report_path, start)
+
+
+def _file_work(channel, job: DecomposeJob, sources, out: Path, quiet: bool) -> None:
+    """The helper process's part of :func:`decompose_file`: load and send the animation, then
+    write the result it gets back (see :mod:`warpskin.helper`)."""
+    anim = _load(job, sources, out, exclusive=True, quiet=quiet)
+    channel.send(("ok", anim))
+    result, same = channel.receive()
+    _write(replace(result, animation=anim) if same else result, out, job)
+    channel.send(("ok", None))
 
 
 def clip_name(source: str) -> str:

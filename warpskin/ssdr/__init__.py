@@ -8,11 +8,31 @@
   bones), :func:`fit_rig` (locked bones plus helpers).
 * ``subspace.py`` - the trajectory subspace that ranks bones cheaply.
 * ``memory.py`` - the memory a decomposition needs, checked up front.
+* ``stopping.py`` - the solve's default stop (read by the jobs without importing Warp).
 * ``kernels_*.py`` - their Warp kernels: moments, transforms, weights,
   subspace, clustering.
 """
 
-from .given import RigFit, fit_rig, fit_transforms, fit_weights
-from .solver import SSDRSolver, decompose
+from importlib import import_module
 
-__all__ = ["SSDRSolver", "decompose", "fit_weights", "fit_transforms", "fit_rig", "RigFit"]
+# Imported at first use, as the top-level package does: ``warpskin.ssdr.stopping`` is read
+# before Warp may be imported (see there).
+_LAZY = {
+    "SSDRSolver": "warpskin.ssdr.solver",
+    "decompose": "warpskin.ssdr.solver",
+    "fit_weights": "warpskin.ssdr.given",
+    "fit_transforms": "warpskin.ssdr.given",
+    "fit_rig": "warpskin.ssdr.given",
+    "RigFit": "warpskin.ssdr.given",
+}
+
+__all__ = list(_LAZY)
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'warpskin.ssdr' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value

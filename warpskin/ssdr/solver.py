@@ -34,6 +34,7 @@ from .rebalance import apply_moves, dominant_bones, plan_moves
 from .memory import check_decompose_memory
 from .rounds import RoundRunner
 from .steps import TransformFitter, WeightStep
+from .stopping import REST_FROM, ROUND_CAP, TOLERANCE
 from .subspace import SCREEN_RANK, Basis, build_subspace, sample_vertices, trajectory_basis
 
 #: ``callback(iteration, e_rms)`` after every round.
@@ -56,13 +57,6 @@ def own_module_kernels() -> list:
             kernels_common._sum_chunks]
 
 
-#: Default stop of the free-bone solve: a round that lowers the squared error by less
-#: than TOLERANCE of it ends the run (on the 20 shared runs, 4 sequences x 10-100 bones,
-#: after 21-45 rounds: benchmarks/results/cpu_stopping); ROUND_CAP only bounds a run
-#: that keeps gaining. The rest fit starts at REST_FROM (or at the tolerance, if sooner).
-ROUND_CAP = 100
-TOLERANCE = 1e-2
-REST_FROM = 20
 
 
 class SSDRSolver:

@@ -1,0 +1,150 @@
+"""The helper process that loads and writes a job's files while the job starts Warp."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from warpskin import helper
+
+ROOT = Path(__file__).resolve().parent.parent
+TUBE = ROOT / "usd_samples" / "tube.usdc"
+FAST = ["--bones", "4", "--max-influences", "2", "--iterations", "4", "--quiet"]
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the helper forks on Linux only")
+
+
+def fresh_python(script: str, **env_extra: str) -> subprocess.CompletedProcess:
+    """``script`` in a new interpreter (forking this test process would copy its threads)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **env_extra)
+    env.pop("WARPSKIN_DEBUG", None)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(script)], capture_output=True, text=True, env=env,
+                          timeout=300, cwd=ROOT)  # fmt: skip
+
+
+def run_module(*args: str, **env_extra: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, **env_extra)
+    env.pop("WARPSKIN_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "warpskin", *args], capture_output=True, text=True, env=env,
+                          timeout=300, cwd=ROOT)  # fmt: skip
+
+
+def test_messages_and_errors_cross_between_the_processes():
+    done = fresh_python(
+        """
+        import os, signal
+        import numpy as np
+        from warpskin import helper
+        from warpskin.errors import InputError
+
+        def echo(channel):
+            value = channel.receive()
+            channel.send(("ok", value * 2))
+
+        h = helper.start(echo)
+        h.send(np.arange(5.0))
+        assert (h.receive() == np.arange(5.0) * 2).all()
+        h.close()
+
+        def refuse(channel):
+            raise InputError("no animated mesh", "in.usda")
+
+        h = helper.start(refuse)
+        try:
+            h.receive()
+        except InputError as exc:
+            assert str(exc) == "no animated mesh (in.usda)" and exc.exit_code == 2, exc
+        else:
+            raise AssertionError("no error")
+        h.close()
+
+        class Odd(Exception):
+            def __init__(self, a, b):
+                super().__init__(a)
+
+        def odd(channel):
+            raise Odd("cannot be rebuilt", 1)
+
+        h = helper.start(odd)
+        try:
+            h.receive()
+        except RuntimeError as exc:
+            assert "Odd: cannot be rebuilt" in str(exc), exc
+        h.close()
+
+        def crash(channel):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        h = helper.start(crash)
+        try:
+            h.receive()
+        except helper.HelperError as exc:
+            assert "ended unexpectedly (signal 9)" in str(exc), exc
+        else:
+            raise AssertionError("no error")
+
+        def wait(channel):
+            channel.receive()
+
+        h = helper.start(wait)
+        h.close(abort=True)  # returns once the helper is gone
+        try:
+            os.waitpid(h.pid, os.WNOHANG)
+            raise AssertionError("the helper is still a child")
+        except ChildProcessError:
+            pass
+        print("OK")
+        """
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "OK"
+    assert done.stderr == ""
+
+
+def test_no_helper_once_warp_is_imported():
+    import warp  # noqa: F401  (this test process: forking it would copy a started Warp)
+
+    assert not helper.wanted()
+
+
+def test_the_helper_does_the_usd_work_and_writes_the_same_rig(tmp_path):
+    # The job process of a fresh interpreter never imports OpenUSD with the helper; without
+    # it, it does. Both write the same stage, byte for byte.
+    script = f"""
+        import sys
+        from warpskin.pipeline import DecomposeJob, decompose_file
+        report = decompose_file(DecomposeJob(input={str(TUBE)!r}, output=sys.argv[-1], bones=4, max_influences=2,
+                                             iterations=4))
+        print(report.e_rms, "pxr" in sys.modules)
+        """
+    outs = {}
+    for flag in ("1", "0"):
+        out = tmp_path / f"rig_{flag}.usda"
+        done = fresh_python(script.replace("sys.argv[-1]", repr(str(out))), WARPSKIN_HELPER=flag)
+        assert done.returncode == 0, done.stderr
+        e_rms, pxr_here = done.stdout.split()
+        assert pxr_here == ("False" if flag == "1" else "True")
+        outs[flag] = (float(e_rms), out.read_text())
+    assert outs["1"] == outs["0"]
+
+
+def test_input_errors_come_back_as_one_line(tmp_path):
+    bad = tmp_path / "broken.usda"
+    bad.write_text("#usda 1.0\n(\n  this is not usd\n")
+    for args, expected in (
+        ([str(TUBE), "--mesh", "/Nope"], "/Nope"),
+        ([str(bad)], "broken.usda"),
+    ):
+        out = tmp_path / "rig.usda"
+        done = run_module("decompose", *args, "-o", str(out), *FAST, WARPSKIN_HELPER="1")
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("warpskin: error:") and expected in lines[0], done.stderr
+        assert done.stdout == ""
+        assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usda"]
