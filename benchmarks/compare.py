@@ -20,7 +20,9 @@ Both with the same bone count and K influences. Dem Bones runs ``--iterations``
 (30); warpskin runs its own stopping rule (a round gaining under 1e-2 of the
 squared error ends it, at most 100 rounds) unless ``--warpskin-iterations``
 caps it, and the table says how many rounds each ran; peak memory
-is each subprocess's maximum resident set. Besides the totals, each row has
+is each subprocess's maximum resident set (for the warpskin command, the larger
+of the job's and its helper process's, which loads and writes the files:
+``warpskin.helper``; the two together hold more). Besides the totals, each row has
 the time to quality: Dem Bones' time to its plateau (the first iteration
 within 1% of its final error), warpskin's time to reach Dem Bones' final
 error (upload and initialisation included; for the command, everything but

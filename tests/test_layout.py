@@ -1,6 +1,8 @@
 """The package's layout rules, read from its own source (README, "Architecture").
 
 * Warp kernels (``kernels/`` and every part's ``kernels*.py``) know nothing of USD.
+* ``io/`` never imports Warp; what a job reads before it forks its helper process
+  (``helper.py``, ``ssdr/stopping.py``) imports neither Warp nor OpenUSD.
 * The library never imports the command line (``cli.py``, ``commands/``).
 * No module imports another module's private (underscore) names.
 * No source file is over 700 lines.
@@ -46,6 +48,19 @@ def test_the_rules_see_the_whole_package():
 def test_kernels_know_nothing_of_usd(path):
     modules = [m for m, _ in imported_modules(path)]
     assert not [m for m in modules if m.split(".")[0] == "pxr" or m.startswith("warpskin.io")], modules
+
+
+@pytest.mark.parametrize("path", [p for p in SOURCES if p.parent.name == "io"], ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_io_knows_nothing_of_warp(path):
+    modules = [m for m, _ in imported_modules(path)]
+    assert not [m for m in modules if m.split(".")[0] == "warp"], modules
+
+
+@pytest.mark.parametrize("path", [PACKAGE / "helper.py", PACKAGE / "ssdr" / "stopping.py"],
+                         ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_what_comes_before_the_helper_imports_neither_warp_nor_usd(path):
+    modules = [m.split(".")[0] for m, _ in imported_modules(path)]
+    assert "warp" not in modules and "pxr" not in modules, modules
 
 
 @pytest.mark.parametrize("path", [p for p in SOURCES if p not in COMMAND_LINE], ids=lambda p: str(p.relative_to(PACKAGE)))
