@@ -148,3 +148,28 @@ def test_input_errors_come_back_as_one_line(tmp_path):
         assert done.stdout == ""
         assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usda"]
+
+
+def test_reduce_and_compress_write_the_same_with_and_without_the_helper(tmp_path):
+    rig = tmp_path / "rig.usda"
+    done = run_module("decompose", str(TUBE), "-o", str(rig), *FAST)
+    assert done.returncode == 0, done.stderr
+    for command, options in (("reduce", ["--max-influences", "1"]), ("compress", ["--virtual-bones", "2"])):
+        written = {}
+        for flag in ("1", "0"):
+            out = tmp_path / f"{command}_{flag}.usda"
+            done = run_module(command, str(rig), "-o", str(out), *options, "--quiet", WARPSKIN_HELPER=flag)
+            assert done.returncode == 0, done.stderr
+            written[flag] = out.read_text()
+        assert written["1"] == written["0"], command
+    done = fresh_python(f"""
+        import sys
+        from warpskin.pipeline import ReduceJob, reduce_file
+        reduce_file(ReduceJob(input={str(rig)!r}, output={str(tmp_path / "again.usda")!r}, max_influences=1))
+        print("pxr" in sys.modules)
+        """, WARPSKIN_HELPER="1")  # fmt: skip
+    assert done.returncode == 0 and done.stdout.split() == ["False"], (done.stdout, done.stderr)
+    missing = run_module("reduce", str(tmp_path / "rig.usda"), "-o", str(tmp_path / "r.usda"), "--max-influences", "1",
+                         "--mesh", "/Nope", "--quiet", WARPSKIN_HELPER="1")  # fmt: skip
+    assert missing.returncode == 2 and missing.stderr.count("\n") == 1 and "/Nope" in missing.stderr, missing.stderr
+    assert not (tmp_path / "r.usda").exists()

@@ -9,7 +9,9 @@ One function per job, called by the ``warpskin`` commands and (for
 * :func:`compress_file` - a skinned asset to two-layer skinning.
 
 Options come as a small dataclass (:class:`DecomposeJob`, ...) with the
-command's defaults; every output path is checked before any work, OUT and
+command's defaults; every output path is checked before any work. In a fresh
+process on Linux the load and the write run in a forked helper process
+(:mod:`warpskin.helper`) while the job imports and starts Warp. OUT and
 the report are written atomically, and a :class:`~warpskin.report.Report`
 comes back with ``input``, ``output`` and the job's ``seconds`` set (the
 solver's own seconds as ``solve_seconds``). Errors are
@@ -228,19 +230,9 @@ def decompose_file(
 
         check_output_path(job.output, inputs=(*sources, rig))  # OUT may not overwrite the RIG either
 
-    # The files' work in a helper process where one can be forked (a fresh process, no other
-    # thread): it imports OpenUSD and loads while this process imports and starts Warp.
-    helper = None
-    if not rig and exclusive and _helper_pays(sources) and helper_process.wanted():
-        helper = helper_process.start(_file_work, job, sources, out, quiet)
-    try:
-        report = _decompose(job, sources, out, start, helper, callback=callback, exclusive=exclusive, quiet=quiet)
-    except BaseException:
-        if helper is not None:
-            helper.close(abort=True)  # no output: the helper's partial files go with it
-        raise
-    if helper is not None:
-        helper.close()
+    load = lambda: _load(job, sources, out, exclusive=exclusive, quiet=quiet)  # noqa: E731
+    with _Files(load, lambda result: _write(result, out, job), sources, exclusive=exclusive and not rig) as files:
+        report = _decompose(job, sources, out, files, callback=callback, exclusive=exclusive)
     return _finish(report, sources if len(sources) > 1 else sources[0], out, report_path, start)
 
 
@@ -252,16 +244,66 @@ HELPER_MAX_BYTES = 128 << 20
 
 def _helper_pays(sources) -> bool:
     try:
-        return sum(Path(str(s)).stat().st_size for s in sources if Path(str(s)).is_file()) <= HELPER_MAX_BYTES and \
-            all(Path(str(s)).is_file() for s in sources)  # fmt: skip
+        files = [Path(str(s)) for s in sources]
+        return all(f.is_file() for f in files) and sum(f.stat().st_size for f in files) <= HELPER_MAX_BYTES
     except OSError:
         return False  # the loader names what is wrong with the path
 
 
-def _decompose(job: DecomposeJob, sources, out: Path, start: float, helper, *, callback, exclusive: bool,
-               quiet: bool) -> Report:  # fmt: skip
-    """:func:`decompose_file` from the checked job on: start Warp, take the animation (from
-    ``helper``, or loaded here), solve, write (through ``helper``, or here)."""
+class _Files:
+    """A job's loading and writing: in a helper process (:mod:`warpskin.helper`, forked here
+    where one can be and pays: the helper imports OpenUSD and loads while this process imports
+    and starts Warp), else in this process. ``load()`` returns the input, ``write(result)``
+    writes OUT. A context: an error in the block stops the helper, and its partial outputs
+    go with it."""
+
+    def __init__(self, load: Callable, write: Callable, sources, *, exclusive: bool = True):
+        self._load, self._write = load, write
+        pays = exclusive and _helper_pays(sources) and helper_process.wanted()
+        self.helper = helper_process.start(_file_work, load, write) if pays else None
+        self._data = None
+
+    def __enter__(self) -> "_Files":
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if self.helper is not None:
+            self.helper.close(abort=kind is not None)
+
+    def loaded(self):
+        """The input, loaded here or received from the helper."""
+        self._data = self._load() if self.helper is None else self.helper.receive()
+        return self._data
+
+    def write(self, result) -> None:
+        """Write OUT from ``result`` (a Decomposition), here or in the helper."""
+        if self.helper is None:
+            self._write(result)
+            return
+        # The helper holds the animation already: the result goes without it where it is the same.
+        same = result.animation is _animation_of(self._data)
+        self.helper.send((replace(result, animation=None) if same else result, same))
+        self.helper.receive()
+
+
+def _file_work(channel, load: Callable, write: Callable) -> None:
+    """The helper process's part of a job (see :class:`_Files`): load and send the input,
+    then write the result it gets back."""
+    data = load()
+    channel.send(("ok", data))
+    result, same = channel.receive()
+    write(replace(result, animation=_animation_of(data)) if same else result)
+    channel.send(("ok", None))
+
+
+def _animation_of(data):
+    # An input is an animation (decompose) or a skinned asset holding one (reduce, compress).
+    return getattr(data, "animation", data)
+
+
+def _decompose(job: DecomposeJob, sources, out: Path, files: "_Files", *, callback, exclusive: bool) -> Report:
+    """:func:`decompose_file` from the checked job on: start Warp, take the animation from
+    ``files`` (loaded here or by the helper), solve, write through ``files``."""
     from .device import context_beside, init_warp
     from .ssdr.solver import solve_modules
 
@@ -277,12 +319,12 @@ def _decompose(job: DecomposeJob, sources, out: Path, start: float, helper, *, c
     with context_beside(device, modules=(lambda: solve_modules(influences, device)) if beside else None):
         from .problem import check_problem
 
-        if helper is None and all(_is_usd(s) for s in sources):
+        if files.helper is not None:
+            anim = files.loaded()  # from the helper, which has been loading meanwhile
+        elif all(_is_usd(s) for s in sources):
             from .io import usd_read  # noqa: F401  (OpenUSD's libraries load beside the context)
-        if helper is not None:
-            anim = helper.receive()
-    if helper is None:
-        anim = _load(job, sources, out, exclusive=exclusive, quiet=quiet)
+    if files.helper is None:
+        anim = files.loaded()  # after the context: the load's address-space cap spares it
     options = dict(max_influences=job.max_influences, iterations=job.iterations, tolerance=job.tolerance,
                    device=job.device, seed=job.seed, callback=callback)  # fmt: skip
     if job.skeleton_from or job.weights_from:
@@ -308,13 +350,7 @@ def _decompose(job: DecomposeJob, sources, out: Path, start: float, helper, *, c
         result = fit_correctives(result, job.correctives, device=job.device)
     if anim.parts:
         result = replace(result, report=world_report(result, measured=True))  # the solvers' reports measure the skinning
-    if helper is None:
-        _write(result, out, job)
-    else:
-        # The helper holds the animation already: the result goes without it where it is the same.
-        same = result.animation is anim
-        helper.send((replace(result, animation=None) if same else result, same))
-        helper.receive()
+    files.write(result)
     report = result.report
     if anim.clips:
         report = replace(report, clips=[clip.name for clip in anim.clips])
@@ -368,16 +404,6 @@ def _write(result, out: Path, job: DecomposeJob) -> None:
         write_usd(result, out)
 
 
-def _file_work(channel, job: DecomposeJob, sources, out: Path, quiet: bool) -> None:
-    """The helper process's part of :func:`decompose_file`: load and send the animation, then
-    write the result it gets back (see :mod:`warpskin.helper`)."""
-    anim = _load(job, sources, out, exclusive=True, quiet=quiet)
-    channel.send(("ok", anim))
-    result, same = channel.receive()
-    _write(replace(result, animation=anim) if same else result, out, job)
-    channel.send(("ok", None))
-
-
 def clip_name(source: str) -> str:
     """A take's name: its file's stem (a folder's name for a mesh sequence)."""
     path = Path(str(source).rstrip("/\\") or source)
@@ -393,21 +419,39 @@ def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
     start = time.perf_counter()
     _at_least("max_influences", job.max_influences, 1)
     out, report_path = _check_outputs(job.input, job.output, job.report)
+    with _Files(lambda: _load_skinned(job.input, job.mesh, quiet), lambda result: _write_usd(result, out),
+                [job.input]) as files:  # fmt: skip
+        from .compression import reduce_weights
+        from .device import init_warp
+        from .model import Decomposition
+        from .problem import check_rig
 
-    from .compression import reduce_weights
-    from .device import init_warp
-    from .io import load_skinned, write_usd
-    from .model import Decomposition
-    from .problem import check_rig
-
-    init_warp(job.device)
-    with silenced_stderr(quiet):
-        rig = load_skinned(job.input, mesh=job.mesh)
-    check_rig(rig.skinning, job.input)
-    skinning, report = reduce_weights(rig.skinning, job.max_influences, device=job.device)
-    result = Decomposition(rig.animation, skinning, rig.skeleton, report)
-    write_usd(result, out)
+        init_warp(job.device)
+        rig = files.loaded()
+        check_rig(rig.skinning, job.input)
+        skinning, report = reduce_weights(rig.skinning, job.max_influences, device=job.device)
+        result = Decomposition(rig.animation, skinning, rig.skeleton, report)
+        files.write(result)
     return _finish(result.report, job.input, out, report_path, start)
+
+
+def _load_skinned(path, mesh, quiet: bool):
+    from .io import load_skinned
+
+    with silenced_stderr(quiet):
+        return load_skinned(path, mesh=mesh)
+
+
+def _write_usd(result, out: Path) -> None:
+    from .io import write_usd
+
+    write_usd(result, out)
+
+
+def _write_two_layer(result, out: Path) -> None:
+    from .io import write_two_layer
+
+    write_two_layer(result, out)
 
 
 def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None, quiet: bool = True) -> Report:
@@ -424,24 +468,23 @@ def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None,
     if not job.tolerance >= 0.0:
         raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
     out, report_path = _check_outputs(job.input, job.output, job.report)
+    with _Files(lambda: _load_skinned(job.input, job.mesh, quiet), lambda result: _write_two_layer(result, out),
+                [job.input]) as files:  # fmt: skip
+        from .compression import check_compress, compress
+        from .device import init_warp
+        from .model import Decomposition
 
-    from .compression import check_compress, compress
-    from .device import init_warp
-    from .io import load_skinned, write_two_layer
-    from .model import Decomposition
-
-    init_warp(job.device)
-    with silenced_stderr(quiet):
-        rig = load_skinned(job.input, mesh=job.mesh)
-    check_compress(rig.skinning, job.virtual_bones, job.dictionary_influences, job.input)
-    anim = rig.animation
-    two_layer, report = compress(
-        rig.skinning, job.virtual_bones, faces=(anim.face_counts, anim.face_indices), iterations=job.iterations,
-        tolerance=job.tolerance, device=job.device, seed=job.seed, metric=job.metric,
-        dictionary_influences=job.dictionary_influences, extrapolate=job.extrapolate, callback=callback,
-    )  # fmt: skip
-    result = Decomposition(anim, two_layer.skinning(), rig.skeleton, report, two_layer=two_layer)
-    write_two_layer(result, out)
+        init_warp(job.device)
+        rig = files.loaded()
+        check_compress(rig.skinning, job.virtual_bones, job.dictionary_influences, job.input)
+        anim = rig.animation
+        two_layer, report = compress(
+            rig.skinning, job.virtual_bones, faces=(anim.face_counts, anim.face_indices), iterations=job.iterations,
+            tolerance=job.tolerance, device=job.device, seed=job.seed, metric=job.metric,
+            dictionary_influences=job.dictionary_influences, extrapolate=job.extrapolate, callback=callback,
+        )  # fmt: skip
+        result = Decomposition(anim, two_layer.skinning(), rig.skeleton, report, two_layer=two_layer)
+        files.write(result)
     return _finish(result.report, job.input, out, report_path, start)
 
 
