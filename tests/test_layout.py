@@ -2,7 +2,7 @@
 
 * Warp kernels (``kernels/`` and every part's ``kernels*.py``) know nothing of USD.
 * ``io/`` never imports Warp; what a job reads before it forks its helper process
-  (``helper.py``, ``ssdr/stopping.py``) imports neither Warp nor OpenUSD.
+  (``helper.py``, ``ssdr/stopping.py`` and the packages above them) imports neither Warp nor OpenUSD.
 * The library never imports the command line (``cli.py``, ``commands/``).
 * No module imports another module's private (underscore) names.
 * No source file is over 700 lines.
@@ -56,7 +56,8 @@ def test_io_knows_nothing_of_warp(path):
     assert not [m for m in modules if m.split(".")[0] == "warp"], modules
 
 
-@pytest.mark.parametrize("path", [PACKAGE / "helper.py", PACKAGE / "ssdr" / "stopping.py"],
+@pytest.mark.parametrize("path", [PACKAGE / "helper.py", PACKAGE / "lazy.py", PACKAGE / "__init__.py",
+                                  PACKAGE / "ssdr" / "__init__.py", PACKAGE / "ssdr" / "stopping.py"],
                          ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_what_comes_before_the_helper_imports_neither_warp_nor_usd(path):
     modules = [m.split(".")[0] for m, _ in imported_modules(path)]

@@ -12,7 +12,7 @@ Public API (imported lazily so that ``import warpskin`` stays light):
 
 from __future__ import annotations
 
-from importlib import import_module
+from .lazy import lazy_attributes
 
 from .errors import InputError, OutputError, SolveError, WarpskinError
 
@@ -43,10 +43,4 @@ _LAZY = {
 __all__ = ["InputError", "OutputError", "SolveError", "WarpskinError", *_LAZY]
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'warpskin' has no attribute {name!r}")
-    value = getattr(import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())

@@ -37,7 +37,7 @@ What lives where:
 
 from __future__ import annotations
 
-from importlib import import_module
+from ..lazy import lazy_attributes
 
 from .atomic import atomic_output, check_output_path
 from .load import load_animation
@@ -60,13 +60,7 @@ _LAZY = {
 __all__ = ["load_animation", "atomic_output", "check_output_path", *_LAZY]
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'warpskin.io' has no attribute {name!r}")
-    value = getattr(import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
 
 
 def __dir__() -> list[str]:

@@ -13,7 +13,7 @@
   subspace, clustering.
 """
 
-from importlib import import_module
+from ..lazy import lazy_attributes
 
 # Imported at first use, as the top-level package does: ``warpskin.ssdr.stopping`` is read
 # before Warp may be imported (see there).
@@ -29,10 +29,4 @@ _LAZY = {
 __all__ = list(_LAZY)
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'warpskin.ssdr' has no attribute {name!r}")
-    value = getattr(import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
