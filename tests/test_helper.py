@@ -20,8 +20,10 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="th
 
 
 def fresh_python(script: str, **env_extra: str) -> subprocess.CompletedProcess:
-    """``script`` in a new interpreter (forking this test process would copy its threads)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **env_extra)
+    """``script`` in a new interpreter (forking this test process would copy its threads), with
+    numpy's BLAS on one thread as the command line has it (a BLAS pool's threads keep the helper off)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", **env_extra)  # fmt: skip
     env.pop("WARPSKIN_DEBUG", None)
     return subprocess.run([sys.executable, "-c", textwrap.dedent(script)], capture_output=True, text=True, env=env,
                           timeout=300, cwd=ROOT)  # fmt: skip
@@ -104,6 +106,24 @@ def test_messages_and_errors_cross_between_the_processes():
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "OK"
     assert done.stderr == ""
+
+
+def test_no_helper_beside_other_threads():
+    done = fresh_python(
+        """
+        import threading
+        from warpskin import helper
+        assert helper.wanted()
+        stop = threading.Event()
+        worker = threading.Thread(target=stop.wait)
+        worker.start()
+        assert not helper.wanted()
+        stop.set()
+        worker.join()
+        print("OK")
+        """
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "OK", done.stderr
 
 
 def test_no_helper_once_warp_is_imported():

@@ -39,15 +39,23 @@ class HelperError(WarpskinError):
 
 def wanted() -> bool:
     """Whether a helper can be forked here: Linux, ``WARPSKIN_HELPER`` not off, Warp and
-    OpenUSD not imported yet, and this the only thread (forking copies one thread: a lock
-    another holds, an import's say, would never be released in the helper)."""
+    OpenUSD not imported yet, and this the process's only thread (forking copies one thread:
+    a lock another holds, an import's or a BLAS pool's, would never be released in the helper)."""
     if os.environ.get(ENV, "").strip().lower() in ("0", "off", "false", "no"):
         return False
     if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
         return False
     if "warp" in sys.modules or "pxr" in sys.modules:
         return False
-    return threading.active_count() == 1
+    return _threads() == 1
+
+
+def _threads() -> int:
+    # The process's threads as the kernel counts them: a BLAS pool started by numpy counts too.
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return threading.active_count()
 
 
 class Channel:
