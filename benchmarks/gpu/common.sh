@@ -6,4 +6,4 @@ R=/tmp/res; mkdir -p $R
 pack() { tar -czf $OUT/results.tgz -C $R . ; }
 T() { awk "BEGIN{print $2-$1}"; }
 D=/tmp/data; H=$D/horse_gallop.usdc
-{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; nproc; lscpu | grep "Model name"; python3 -c "import warp; print('warp', warp.__version__)"; } > $R/machine.txt 2>&1; cat $R/machine.txt; pack
+{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; nproc; lscpu | grep "Model name"; python3 -c "import sys, warp; print('warp', warp.__version__, 'dont_write_bytecode', sys.flags.dont_write_bytecode)"; ls /tmp/site/warp/_src/__pycache__ 2>/dev/null | wc -l; } > $R/machine.txt 2>&1; cat $R/machine.txt; pack
