@@ -3,14 +3,15 @@
 A command spends its first half second importing: Warp (~0.2 s on the 2-core VM)
 and starting it, then OpenUSD (~0.1 s) and reading the stage. Imports hold the
 GIL, so a thread cannot overlap them; a process can. A job forks a helper
-before it imports either (:mod:`warpskin.pipeline` does, for decompose,
-reduce and compress): the helper imports OpenUSD and loads the input while the
-job starts Warp, sends it over a pipe, waits for the result and writes it. The job process never imports OpenUSD (``python benchmarks/command_time.py``
-measures both ways; ``WARPSKIN_HELPER=0`` keeps all work in one process).
+before it imports either (:mod:`warpskin.pipeline` does, for decompose, reduce
+and compress): the helper imports OpenUSD and loads the input while the job
+starts Warp, sends it over a pipe, waits for the result and writes it. The job
+process never imports OpenUSD (``python benchmarks/command_time.py`` measures
+both ways). ``WARPSKIN_HELPER=0`` keeps all work in one process, e.g. to profile
+or debug the loaders, whose work a profiler of the job would not see otherwise.
 
 A helper is only started where forking is safe and pays: a fresh process (Warp
-and OpenUSD not yet imported, no other thread running) on a POSIX system
-that forks (Linux). Messages are pickled; an exception raised in the helper
+and OpenUSD not yet imported, no other thread running) on Linux. Messages are pickled; an exception raised in the helper
 travels back and is raised again in the job, so errors read as they would in
 one process. Nothing here knows of Warp or OpenUSD.
 """
