@@ -11,9 +11,10 @@ both ways). ``WARPSKIN_HELPER=0`` keeps all work in one process, e.g. to profile
 or debug the loaders, whose work a profiler of the job would not see otherwise.
 
 A helper is only started where forking is safe and pays: a fresh process (Warp
-and OpenUSD not yet imported, no other thread running) on Linux. Messages are pickled; an exception raised in the helper
-travels back and is raised again in the job, so errors read as they would in
-one process. Nothing here knows of Warp or OpenUSD.
+and OpenUSD not yet imported, no other thread running) on Linux. Messages are
+pickled; an exception raised in the helper travels back and is raised again in
+the job, so errors read as they would in one process. Nothing here knows of
+Warp or OpenUSD.
 """
 
 from __future__ import annotations
