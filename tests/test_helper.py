@@ -193,3 +193,45 @@ def test_reduce_and_compress_write_the_same_with_and_without_the_helper(tmp_path
                          "--mesh", "/Nope", "--quiet", WARPSKIN_HELPER="1")  # fmt: skip
     assert missing.returncode == 2 and missing.stderr.count("\n") == 1 and "/Nope" in missing.stderr, missing.stderr
     assert not (tmp_path / "r.usda").exists()
+
+
+SLOW_LOAD = textwrap.dedent(
+    """
+    import os, sys, time
+    import warpskin.pipeline as pipeline
+    real_load = pipeline._load
+    def slow_load(*args, **kwargs):
+        print("LOADING", os.getpid(), flush=True)  # in the helper (forked after this patch)
+        time.sleep(120)
+        return real_load(*args, **kwargs)
+    pipeline._load = slow_load
+    from warpskin.cli import main
+    sys.exit(main(sys.argv[1:]))
+    """
+)
+
+
+def test_a_signal_while_the_helper_loads_stops_both(tmp_path):
+    import signal
+
+    out = tmp_path / "rig.usda"
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # as the command line has them
+    env.pop("WARPSKIN_DEBUG", None)
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_LOAD, "decompose", str(TUBE), "-o", str(out), *FAST],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)  # fmt: skip
+    try:
+        line = proc.stdout.readline().decode()
+        assert line.startswith("LOADING"), (line, proc.stderr.read().decode() if proc.poll() is not None else "")
+        helper_pid = int(line.split()[1])
+        assert helper_pid != proc.pid
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143
+    assert err.decode().strip() == "warpskin: interrupted; no output written"
+    with pytest.raises(ProcessLookupError):  # stopped and reaped by the job before it left
+        os.kill(helper_pid, 0)
+    assert list(tmp_path.iterdir()) == []
