@@ -26,6 +26,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, fields, replace
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -230,8 +231,8 @@ def decompose_file(
 
         check_output_path(job.output, inputs=(*sources, rig))  # OUT may not overwrite the RIG either
 
-    load = lambda: _load(job, sources, out, exclusive=exclusive, quiet=quiet)  # noqa: E731
-    with _Files(load, lambda result: _write(result, out, job), sources, exclusive=exclusive and not rig) as files:
+    load = partial(_load, job, sources, out, exclusive=exclusive, quiet=quiet)
+    with _Files(load, partial(_write, out=out, job=job), sources, exclusive=exclusive and not rig) as files:
         report = _decompose(job, sources, out, files, callback=callback, exclusive=exclusive)
     return _finish(report, sources if len(sources) > 1 else sources[0], out, report_path, start)
 
@@ -419,8 +420,7 @@ def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
     start = time.perf_counter()
     _at_least("max_influences", job.max_influences, 1)
     out, report_path = _check_outputs(job.input, job.output, job.report)
-    with _Files(lambda: _load_skinned(job.input, job.mesh, quiet), lambda result: _write_usd(result, out),
-                [job.input]) as files:  # fmt: skip
+    with _Files(partial(_load_skinned, job.input, job.mesh, quiet), partial(_write_usd, out=out), [job.input]) as files:
         from .compression import reduce_weights
         from .device import init_warp
         from .model import Decomposition
@@ -468,7 +468,7 @@ def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None,
     if not job.tolerance >= 0.0:
         raise InputError(f"`tolerance` must be 0 or more, got {job.tolerance}")
     out, report_path = _check_outputs(job.input, job.output, job.report)
-    with _Files(lambda: _load_skinned(job.input, job.mesh, quiet), lambda result: _write_two_layer(result, out),
+    with _Files(partial(_load_skinned, job.input, job.mesh, quiet), partial(_write_two_layer, out=out),
                 [job.input]) as files:  # fmt: skip
         from .compression import check_compress, compress
         from .device import init_warp
