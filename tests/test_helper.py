@@ -42,7 +42,7 @@ def test_messages_and_errors_cross_between_the_processes():
         import os, signal
         import numpy as np
         from warpskin import helper
-        from warpskin.errors import InputError
+        from warpskin.errors import InputError, SolveError
 
         def echo(channel):
             value = channel.receive()
@@ -85,7 +85,7 @@ def test_messages_and_errors_cross_between_the_processes():
         h = helper.start(crash)
         try:
             h.receive()
-        except helper.HelperError as exc:
+        except SolveError as exc:
             assert "ended unexpectedly (signal 9)" in str(exc), exc
         else:
             raise AssertionError("no error")

@@ -27,16 +27,10 @@ import threading
 import traceback
 from typing import Any, Callable
 
-from .errors import WarpskinError
+from .errors import SolveError
 
 #: ``WARPSKIN_HELPER=0`` (or ``off``): no helper process, every job's file work in its own process.
 ENV = "WARPSKIN_HELPER"
-
-
-class HelperError(WarpskinError):
-    """The helper process ended without an answer (killed, or a crash in a native library)."""
-
-    exit_code = 1
 
 
 def wanted() -> bool:
@@ -128,15 +122,16 @@ class Helper:
         except ChildProcessError:
             pass
 
-    def _ended(self) -> HelperError:
+    def _ended(self) -> SolveError:
         # The answer is gone: the helper ended (the OOM killer, a crash in a native library).
         self._done = True
+        self.channel.close()
         try:
             _, status = os.waitpid(self.pid, 0)
         except ChildProcessError:
             status = 0
         how = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"status {os.waitstatus_to_exitcode(status)}"
-        return HelperError(f"the process reading and writing the files ended unexpectedly ({how})")
+        return SolveError(f"the process reading and writing the files ended unexpectedly ({how})")
 
 
 def start(target: Callable[..., None], *args) -> Helper:
@@ -146,7 +141,8 @@ def start(target: Callable[..., None], *args) -> Helper:
     as the answer instead. Call only where :func:`wanted` says so.
     """
     for stream in (sys.stdout, sys.stderr):
-        stream.flush()  # buffered text would otherwise be written twice
+        if stream is not None:
+            stream.flush()  # buffered text would otherwise be written twice
     to_child_r, to_child_w = os.pipe()
     to_parent_r, to_parent_w = os.pipe()
     pid = os.fork()

@@ -86,8 +86,9 @@ def trajectory_basis(
     (the normalised frames of :func:`sample_vertices`), at most ``max_rank`` directions.
 
     A randomised SVD of the stacked trajectories (only the leading directions are
-    needed, and 3T can be in the thousands); exact where 3T is small (:data:`EXACT_WIDTHS`). ``keep`` returns only that many
-    leading directions (the sketch is the same, so they are too); ``"auto"``:
+    needed, and 3T can be in the thousands); exact where 3T is small
+    (:data:`EXACT_WIDTHS`). ``keep`` returns only that many leading directions (the
+    decomposition is the same, so they are too); ``"auto"``:
     :data:`SCREEN_RANK`, or more where the energy needs them (see
     :data:`SCREEN_RESIDUAL`). Host numpy only: it can run while the frames go up.
     """
