@@ -19,6 +19,7 @@ Warp or OpenUSD.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import signal
@@ -39,7 +40,7 @@ def wanted() -> bool:
     a lock another holds, an import's or a BLAS pool's, would never be released in the helper)."""
     if os.environ.get(ENV, "").strip().lower() in ("0", "off", "false", "no"):
         return False
-    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
+    if not sys.platform.startswith("linux"):
         return False
     if "warp" in sys.modules or "pxr" in sys.modules:
         return False
@@ -71,10 +72,8 @@ class Channel:
 
     def close(self) -> None:
         for f in (self._out, self._in):
-            try:
+            with contextlib.suppress(OSError):
                 f.close()
-            except OSError:
-                pass
 
 
 class Helper:
@@ -89,7 +88,7 @@ class Helper:
         """Send a message to the helper's target."""
         try:
             self.channel.send(message)
-        except (BrokenPipeError, OSError):
+        except OSError:  # a broken pipe among them
             raise self._ended() from None
 
     def receive(self) -> Any:
@@ -112,15 +111,11 @@ class Helper:
             return
         self._done = True
         if abort:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(self.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
         self.channel.close()
-        try:
+        with contextlib.suppress(ChildProcessError):
             os.waitpid(self.pid, 0)
-        except ChildProcessError:
-            pass
 
     def _ended(self) -> SolveError:
         # The answer is gone: the helper ended (the OOM killer, a crash in a native library).
