@@ -52,6 +52,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+sys.path.insert(0, str(HERE))
+from peak import own_peak_mib, run_measured as peak_run  # noqa: E402
 DATA = HERE.parents[1] / "shared" / "data"
 SETS = ("horse_gallop", "samba", "dembones_bone")
 BONES = (10, 20, 30, 50, 100)
@@ -111,18 +113,15 @@ def gpu_name(device: str) -> str:
 
 
 def run_measured(cmd: list[str]) -> tuple[float, float, str, int]:
-    """Run ``cmd``; returns (wall seconds, its peak RSS in MiB, stdout, exit status)."""
+    """Run ``cmd``; returns (wall seconds, its peak RSS in MiB, stdout, exit status)
+    (measured from a small wrapper process: :mod:`peak`)."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        start = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - start
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall, peak, rc = peak_run(cmd, stdout=out, stderr=err, text=True)
         out.seek(0)
         err.seek(0)
-        if proc.returncode != 0:
+        if rc != 0:
             sys.stderr.write(err.read())
-        return wall, usage.ru_maxrss / 1024.0, out.read(), proc.returncode
+        return wall, peak, out.read(), rc
 
 
 def run_warpskin(path: Path, bones: int, k: int, iterations: int | None, device: str, workdir: Path) -> dict:
@@ -189,12 +188,6 @@ def _run_worker(kind: str, path: Path, *params) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _peak_mib() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
 def worker(argv: list[str]) -> None:
     """Subprocess entry: one measured job (argv[0]: "dembones" or "warm"), one JSON line on stdout."""
     path, bones, k, iterations = Path(argv[1]), int(argv[2]), int(argv[3]), int(argv[4])
@@ -248,7 +241,7 @@ def worker(argv: list[str]) -> None:
     print(json.dumps({
         "seconds": seconds, "e_rms": e[0], "max_error": e[1], "iterations": iterations,
         "bones_used": int((np.abs(result.weights) > 0).any(axis=1).sum()),
-        "history": curve, "history_seconds": clock, "peak_mib": _peak_mib(), "settings": settings,
+        "history": curve, "history_seconds": clock, "peak_mib": own_peak_mib(), "settings": settings,
     }))
 
 

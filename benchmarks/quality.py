@@ -40,6 +40,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from peak import run_measured  # noqa: E402  (wall and peak memory of a command, see there)
 sys.path.insert(0, str(HERE))
 import compare  # noqa: E402  (the shared measurement functions)
 
@@ -67,14 +69,9 @@ def warpskin_once(path: Path, bones: int, k: int, iterations: int | None, workdi
     env = dict(os.environ)
     env["PYTHONPATH"] = str(tree or ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     with tempfile.TemporaryFile("w+") as err:
-        import time
-
-        start = time.perf_counter()
         # cwd: the temporary folder, never a checkout (``-m`` puts the cwd before PYTHONPATH).
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, cwd=workdir)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - start
-        if os.waitstatus_to_exitcode(status) != 0:
+        wall, peak, rc = run_measured(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, cwd=workdir)
+        if rc != 0:
             err.seek(0)
             return {"error": err.read().strip().splitlines()[-1:] or "failed"}
     rep = json.loads(report.read_text())
@@ -88,7 +85,7 @@ def warpskin_once(path: Path, bones: int, k: int, iterations: int | None, workdi
         "seconds": wall, "solve_seconds": rep.get("solve_seconds", rep["seconds"]), "e_rms": stats.e_rms,
         "e_rms_report": rep["e_rms"], "max_error": stats.max_error, "iterations": rep["iterations"],
         "stopped_by": rep.get("stopped_by"),
-        "history": rep["history"], "history_seconds": rep["history_seconds"], "peak_mib": usage.ru_maxrss / 1024.0,
+        "history": rep["history"], "history_seconds": rep["history_seconds"], "peak_mib": peak,
     }  # fmt: skip
 
 
