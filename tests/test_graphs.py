@@ -194,3 +194,50 @@ def test_graphs_switch(device, monkeypatch):
     assert not RoundRunner(small_solver(device, None)).graphs
     with pytest.raises(ValueError):
         kt.use_levels(device, "diagonal")
+
+
+@pytest.mark.parametrize("split, merges", [("far", 0), ("rest", 1), ("patch", 0)])
+def test_graph_clustering_equals_eager_bit_for_bit(device, split, merges):
+    from warpskin.ssdr.clustering import cluster_states
+
+    anim, _, _ = synthetic.articulated(600, 12, 7, seed=5, max_influences=2)
+    solver = SSDRSolver(anim, 7, device=str(device))
+    runs = {}
+    for graphs in (False, True):
+        states = cluster_states(solver.data, 7, seed=1, split=split, merges=merges, graphs=graphs,
+                                fitter=solver.fitter, subspace=solver.subspace)  # fmt: skip
+        runs[graphs] = [(labels.numpy(), transforms.numpy()) for labels, transforms in states]
+    assert len(runs[True]) == len(runs[False])
+    for (la, ta), (lb, tb) in zip(runs[False], runs[True]):
+        assert np.array_equal(la, lb) and np.array_equal(ta, tb)
+    assert np.unique(runs[True][0][0]).size == 7
+
+
+def test_clustering_capture_allocates_nothing_and_reads_nothing_back(device, monkeypatch):
+    from warpskin.ssdr.clustering import cluster_states
+
+    anim, _, _ = synthetic.articulated(500, 10, 6, seed=2, max_influences=2)
+    solver = SSDRSolver(anim, 6, device=str(device))
+    captures = []
+    real_capture = wp.ScopedCapture
+
+    def counting(*args, **kwargs):
+        captures.append(1)
+        return real_capture(*args, **kwargs)
+
+    def guard(name, real):
+        def wrapped(*args, **kwargs):
+            if wp.get_device(device).is_capturing:
+                raise AssertionError(f"{name} inside a graph capture")
+            return real(*args, **kwargs)
+
+        return wrapped
+
+    for name in ("empty", "zeros", "ones", "full", "empty_like", "zeros_like", "clone", "synchronize",
+                 "synchronize_device"):  # fmt: skip
+        monkeypatch.setattr(wp, name, guard(name, getattr(wp, name)))
+    monkeypatch.setattr(wp.array, "numpy", guard("numpy()", wp.array.numpy))
+    monkeypatch.setattr(wp.array, "assign", guard("assign()", wp.array.assign))
+    monkeypatch.setattr(wp, "ScopedCapture", counting)
+    cluster_states(solver.data, 6, graphs=True, fitter=solver.fitter, subspace=solver.subspace)
+    assert len(captures) >= 3  # a level 1 -> 2 -> 4 -> 6: one capture each after the first fit

@@ -12,11 +12,20 @@ import warp as wp
 from ..errors import SolveError
 from ..kernels.common import build_segments
 from ..problem import DeviceAnimation
+from ..resources import cpu_threads
 from . import kernels_clustering as kc
 from . import kernels_moments as km
 from . import kernels_subspace as kss
 from .steps import TransformFitter, identity_transforms
 from .subspace import Subspace, build_subspace
+
+
+#: On the CPU, a level's rounds run as a graph while vertices x CPU threads is at most this.
+#: A CPU capture records the calling thread's launches only, so the replays run on one
+#: thread: on 2 cores that beat the pooled launches for the horse (8431 vertices, the
+#: clustering 0.27 -> 0.23 s) and samba (9971: 0.42 -> 0.37 s), and lost from 20000
+#: vertices (20000 x 100 frames: 0.52 -> 0.70 s).
+CPU_GRAPH_WORK = 20_000
 
 
 def cluster_bones(
@@ -52,6 +61,7 @@ def cluster_states(
     split: str = "far",
     merges: int = 0,
     merge_fraction: float = 0.5,
+    graphs: bool | None = None,
 ):
     """Clusterings with every vertex on one of exactly ``bone_count`` bones.
 
@@ -77,6 +87,12 @@ def cluster_states(
     leaves such clusters where two motions were cut apart early (a part split in
     two that moves as one, tiny clusters beside a big one); few poses make them
     common.
+
+    ``graphs``: a level's k-means rounds after its first are one captured graph,
+    replayed (default: on CUDA with its memory pool; on the CPU for small meshes, see
+    :data:`CPU_GRAPH_WORK`; never with ``subspace_fits``). The same clusterings bit for
+    bit; on a small mesh a round is a dozen short kernels whose launches cost more
+    than they run.
 
     Returns:
         The clustering reached before any move, then after each move: a list of
@@ -108,6 +124,33 @@ def cluster_states(
         kss.reassign(
             subspace.coeffs, data.rest, basis, gram_q, nb, labels, data.traj_sq, spare, errors, rank=screen_rank
         )
+
+    if graphs is None:
+        graphs = wp.is_mempool_enabled(d) if d.is_cuda else n * cpu_threads() <= CPU_GRAPH_WORK
+    graphs = bool(graphs) and not subspace_fits  # (the subspace fit allocates its tables each call)
+
+    def kmeans(nb: int) -> None:
+        # `rounds` of fit + reassign. Eagerly the label buffers swap; as a graph the new labels
+        # are copied back instead (a graph holds the addresses it was captured with). The
+        # first round runs eagerly: it allocates this bone count's tables and sizes the scratch.
+        nonlocal labels, spare
+        if not graphs or rounds < 3:
+            for _ in range(rounds):
+                fit(nb)
+                reassign(nb)
+                labels, spare = spare, labels
+            return
+
+        def body() -> None:
+            fit(nb)
+            reassign(nb)
+            wp.copy(labels, spare)
+
+        body()
+        with wp.ScopedCapture(device=d, force_module_load=False) as capture:
+            body()
+        for _ in range(rounds - 1):
+            wp.capture_launch(capture.graph)
 
     alternative = wp.zeros(n, dtype=wp.int32, device=d)
     states: list = []
@@ -212,10 +255,7 @@ def cluster_states(
                        subspace=subspace if subspace_fits else None)  # fmt: skip
             reassign(nb)
             labels, spare = spare, labels
-        for _ in range(rounds):
-            fit(nb)
-            reassign(nb)
-            labels, spare = spare, labels
+        kmeans(nb)
         fit(nb)
     if states:
         return states

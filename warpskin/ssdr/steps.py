@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..kernels.common import build_segments
+from ..kernels.common import build_segments, scratch_array
 from ..problem import DeviceAnimation
 from . import kernels_moments as km
 from . import kernels_subspace as kss
@@ -55,15 +55,20 @@ class TransformFitter:
         """
         data = self.data
         self.segments = build_segments(indices, weights, bone_count, out=self.segments)
-        self._frame = self.frame_mom if bone_count == self.frame_mom.shape[1] else None
-        self._pair = self.pair_mom if bone_count == self.pair_mom.shape[0] else None
+        if bone_count == self.pair_mom.shape[0]:
+            self._frame, self._pair = self.frame_mom, self.pair_mom
+            counts, neighbours = self.counts, self.neighbours
+        else:
+            # Fewer bones (the clustering's levels): tables of that size, kept while the count
+            # stays, so that a level's rounds allocate nothing after the first (graph capture).
+            d, t, b = data.device, data.frame_count, bone_count
+            self._frame = scratch_array(self.scratch, "frame_mom", (t, b), wp.mat44d, d)
+            self._pair = scratch_array(self.scratch, "pair_mom", (b, b), wp.mat44d, d)
+            counts = scratch_array(self.scratch, "counts", (b,), wp.int32, d)
+            neighbours = scratch_array(self.scratch, "neighbours", (b, b), wp.int32, d)
         self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair,
                                      scratch=self.scratch)  # fmt: skip
-        self._counts, self._neighbours = km.pair_neighbours(
-            self._pair,
-            self.counts if bone_count == self.counts.shape[0] else None,
-            self.neighbours if bone_count == self.neighbours.shape[0] else None,
-        )
+        self._counts, self._neighbours = km.pair_neighbours(self._pair, counts, neighbours)
         if subspace is None:
             self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count,
                                            out=self._frame, scratch=self.scratch)  # fmt: skip
