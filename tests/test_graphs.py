@@ -103,6 +103,25 @@ def test_level_schedule_equals_the_frame_sweep_bit_for_bit_and_numpy(device):
     assert np.abs(frames_way - start).max() > 1e-3  # the sweeps did move the bones
 
 
+@pytest.mark.parametrize("sweeps", [1, 2])
+def test_unshared_bones_update_apart_bit_for_bit_the_sweep_and_numpy(device, sweeps):
+    rng = np.random.default_rng(4)
+    rest, frames, _, _, truth = coupled_problem(rng, b=7)
+    b = truth.shape[1]
+    one = rng.integers(0, b, size=(rest.shape[0], 1)).astype(np.int32)  # every vertex on one bone
+    mom = Moments(rest, frames, one, np.ones((rest.shape[0], 1)), b, device)
+    assert not mom.counts.numpy().any()  # no bone neighbours another
+    start = perturbed(truth, rng, 0.3, 0.2)
+    swept = mom.update(start, sweeps, "frames")
+    apart = wp.array(start, dtype=wp.mat44d, device=device)
+    kt.update_unshared(mom.frame, mom.pair, apart, sweeps=sweeps)
+    assert np.array_equal(apart.numpy(), swept)
+    reference = numpy_gauss_seidel(mom.frame.numpy(), mom.pair.numpy(), mom.counts.numpy(), mom.neighbours.numpy(),
+                                   start, sweeps)  # fmt: skip
+    np.testing.assert_allclose(swept, reference, atol=1e-9)
+    assert np.abs(swept - start).max() > 1e-3
+
+
 def test_level_schedule_keeps_joints_and_held_pivots_exact(device):
     rng = np.random.default_rng(1)
     rest, frames, indices, weights, truth = coupled_problem(rng, b=7)

@@ -213,6 +213,40 @@ def _update_transforms(
                         joint_other, joint_weight, pivot_bone, pivot_point, proximal, min_mass, transforms)  # fmt: skip
 
 
+# Bones that share no vertex (every vertex on one bone: the clustering's fits, or K = 1) read no
+# other bone in their Gauss-Seidel update, so each (frame, bone) gets a thread: bit for bit the
+# sweep (the same operations on the same values), and on CUDA 48 x 30 threads for the horse
+# rather than 48 running 30 updates each one after the other.
+@wp.kernel(module="unique", module_options=dict(OPTIONS))
+def _update_unshared(
+    offset: int,
+    frame_mom: wp.array2d(dtype=wp.mat44d),
+    pair_mom: wp.array2d(dtype=wp.mat44d),
+    proximal: wp.float64,
+    min_mass: wp.float64,
+    transforms: wp.array2d(dtype=wp.mat44d),
+):
+    t, j = wp.tid()
+    t = t + offset
+    pjj = pair_mom[j, j]
+    if pjj[3, 3] > min_mass:
+        transforms[t, j] = rigid_from_moments(frame_mom[t, j], pjj, transforms[t, j], proximal)
+
+
+def update_unshared(frame_mom, pair_mom, transforms, sweeps: int = 1, proximal: float = 1e-7,
+                    min_mass: float = 1e-12) -> wp.array:  # fmt: skip
+    """:func:`update_transforms` for bones that share no vertex and no joint (the caller's
+    promise: every vertex on one bone), a thread a (frame, bone); the same transforms bit for bit."""
+    bone_count = frame_mom.shape[1]
+    if bone_count == 0 or transforms.shape[0] == 0:
+        return transforms
+    for _ in range(sweeps):
+        launch(_update_unshared, dim=(transforms.shape[0], bone_count),
+               inputs=[frame_mom, pair_mom, proximal, min_mass, transforms], device=transforms.device,
+               min_chunk=min_rows(bone_count, 64))  # fmt: skip
+    return transforms
+
+
 @wp.kernel
 def _bone_levels(
     neighbour_counts: wp.array(dtype=wp.int32),

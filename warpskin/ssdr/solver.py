@@ -53,8 +53,8 @@ def solve_modules(max_influences: int, device, moves: bool = True) -> list:
 
 def own_module_kernels() -> list:
     """The solve's kernels that have a Warp module of their own (for their CUDA block size)."""
-    return [kernels_transforms._update_transforms, kernels_moments._pair_moments, kernels_moments._transform_gram,
-            kernels_common._sum_chunks]
+    return [kernels_transforms._update_transforms, kernels_transforms._update_unshared, kernels_moments._pair_moments,
+            kernels_moments._transform_gram, kernels_common._sum_chunks]
 
 
 

@@ -54,6 +54,8 @@ class TransformFitter:
         frames: O(N r) instead of O(N T), close enough for the clustering.
         """
         data = self.data
+        # One bone a vertex: no two bones share a vertex, so their updates are independent.
+        self._unshared = indices.shape[1] == 1
         self.segments = build_segments(indices, weights, bone_count, out=self.segments)
         if bone_count == self.pair_mom.shape[0]:
             self._frame, self._pair = self.frame_mom, self.pair_mom
@@ -89,6 +91,9 @@ class TransformFitter:
         if locked is not None:
             kt.lock_bones(self._pair, locked)
         b = self._pair.shape[0]
+        if self._unshared and joints is None and locked is None:
+            kt.update_unshared(self._frame, self._pair, transforms, sweeps=sweeps)
+            return
         if joints is None:
             # Kept between calls: building them is a host-to-device copy.
             if self._joints is None or self._joints.pivot_bone.shape[0] != b:
