@@ -12,20 +12,11 @@ import warp as wp
 from ..errors import SolveError
 from ..kernels.common import build_segments
 from ..problem import DeviceAnimation
-from ..resources import cpu_threads
 from . import kernels_clustering as kc
 from . import kernels_moments as km
 from . import kernels_subspace as kss
 from .steps import TransformFitter, identity_transforms
 from .subspace import Subspace, build_subspace
-
-
-#: On the CPU, a level's rounds run as a graph while vertices x CPU threads is at most this.
-#: A CPU capture records the calling thread's launches only, so the replays run on one
-#: thread: on 2 cores that beat the pooled launches for the horse (8431 vertices, the
-#: clustering 0.27 -> 0.23 s) and samba (9971: 0.42 -> 0.37 s), and lost from 20000
-#: vertices (20000 x 100 frames: 0.52 -> 0.70 s).
-CPU_GRAPH_WORK = 20_000
 
 
 def cluster_bones(
@@ -89,10 +80,9 @@ def cluster_states(
     common.
 
     ``graphs``: a level's k-means rounds after its first are one captured graph,
-    replayed (default: on CUDA with its memory pool; on the CPU for small meshes, see
-    :data:`CPU_GRAPH_WORK`; never with ``subspace_fits``). The same clusterings bit for
-    bit; on a small mesh a round is a dozen short kernels whose launches cost more
-    than they run.
+    replayed (default: on CUDA with its memory pool; never with ``subspace_fits``).
+    The same clusterings bit for bit; on a small mesh a round is a dozen short kernels
+    whose launches cost more than they run.
 
     Returns:
         The clustering reached before any move, then after each move: a list of
@@ -126,7 +116,10 @@ def cluster_states(
         )
 
     if graphs is None:
-        graphs = wp.is_mempool_enabled(d) if d.is_cuda else n * cpu_threads() <= CPU_GRAPH_WORK
+        # Not on the CPU: a CPU capture records the calling thread's launches only, so its replays
+        # run on one thread. On 2 cores that won 0.02-0.04 s of the horse's clustering in some
+        # hours and lost 0.1-0.15 s of samba's in others (20000 x 100 frames: 0.52 -> 0.70 s).
+        graphs = d.is_cuda and wp.is_mempool_enabled(d)
     graphs = bool(graphs) and not subspace_fits  # (the subspace fit allocates its tables each call)
 
     def kmeans(nb: int) -> None:
