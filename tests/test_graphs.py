@@ -182,8 +182,8 @@ def test_graph_rounds_equal_eager_rounds_bit_for_bit(device):
     assert eager[5]["replayed"] == 0 and graph[5]["replayed"] > 0 and graph[5]["captured"] > 0
 
 
-def test_a_capture_allocates_nothing_and_reads_nothing_back(device, monkeypatch):
-    solver = small_solver(device, True)
+def forbid_inside_captures(device, monkeypatch) -> None:
+    """Make allocations and host reads fail while ``device`` captures a graph (on CUDA they would)."""
 
     def guard(name, real):
         def wrapped(*args, **kwargs):
@@ -198,6 +198,12 @@ def test_a_capture_allocates_nothing_and_reads_nothing_back(device, monkeypatch)
         monkeypatch.setattr(wp, name, guard(name, getattr(wp, name)))
     monkeypatch.setattr(wp.array, "numpy", guard("numpy()", wp.array.numpy))
     monkeypatch.setattr(wp.array, "assign", guard("assign()", wp.array.assign))
+
+
+def test_a_capture_allocates_nothing_and_reads_nothing_back(device, monkeypatch):
+    solver = small_solver(device, True)
+
+    forbid_inside_captures(device, monkeypatch)
     solver.iterate(iterations=10, tolerance=0.0)
     assert solver.round_steps["captured"] >= 3
 
@@ -244,19 +250,7 @@ def test_clustering_capture_allocates_nothing_and_reads_nothing_back(device, mon
         captures.append(1)
         return real_capture(*args, **kwargs)
 
-    def guard(name, real):
-        def wrapped(*args, **kwargs):
-            if wp.get_device(device).is_capturing:
-                raise AssertionError(f"{name} inside a graph capture")
-            return real(*args, **kwargs)
-
-        return wrapped
-
-    for name in ("empty", "zeros", "ones", "full", "empty_like", "zeros_like", "clone", "synchronize",
-                 "synchronize_device"):  # fmt: skip
-        monkeypatch.setattr(wp, name, guard(name, getattr(wp, name)))
-    monkeypatch.setattr(wp.array, "numpy", guard("numpy()", wp.array.numpy))
-    monkeypatch.setattr(wp.array, "assign", guard("assign()", wp.array.assign))
+    forbid_inside_captures(device, monkeypatch)
     monkeypatch.setattr(wp, "ScopedCapture", counting)
     cluster_states(solver.data, 6, graphs=True, fitter=solver.fitter, subspace=solver.subspace)
     assert len(captures) >= 3  # a level 1 -> 2 -> 4 -> 6: one capture each after the first fit
