@@ -40,10 +40,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from peak import run_measured  # noqa: E402  (wall and peak memory of a command, see there)
 sys.path.insert(0, str(HERE))
 import compare  # noqa: E402  (the shared measurement functions)
+from peak import run_measured  # noqa: E402  (wall and peak memory of a command, see there)
 
 ROOT = HERE.parent
 

@@ -44,6 +44,7 @@ class TransformFitter:
         self.counts = wp.empty(bone_count, dtype=wp.int32, device=d)
         self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
         self.segments = None
+        self._unshared = False  # set by moments(): every vertex on one bone
 
     def moments(
         self, indices: wp.array, weights: wp.array, bone_count: int, subspace: "Subspace | None" = None
@@ -54,7 +55,6 @@ class TransformFitter:
         frames: O(N r) instead of O(N T), close enough for the clustering.
         """
         data = self.data
-        # One bone a vertex: no two bones share a vertex, so their updates are independent.
         self._unshared = indices.shape[1] == 1
         self.segments = build_segments(indices, weights, bone_count, out=self.segments)
         if bone_count == self.pair_mom.shape[0]:
@@ -88,12 +88,13 @@ class TransformFitter:
         ``locked`` ([bone_count] int32, nonzero: locked) bones keep their transforms
         exactly; the others are fitted around them.
         """
+        if self._unshared and joints is None and locked is None:
+            # One bone a vertex: no two bones share a vertex, so each updates on its own.
+            kt.update_unshared(self._frame, self._pair, transforms, sweeps=sweeps)
+            return
         if locked is not None:
             kt.lock_bones(self._pair, locked)
         b = self._pair.shape[0]
-        if self._unshared and joints is None and locked is None:
-            kt.update_unshared(self._frame, self._pair, transforms, sweeps=sweeps)
-            return
         if joints is None:
             # Kept between calls: building them is a host-to-device copy.
             if self._joints is None or self._joints.pivot_bone.shape[0] != b:
