@@ -1,0 +1,147 @@
+"""Where a weight solve's time goes: the kernel cut short after each of its steps, one device.
+
+    python benchmarks/weight_stages.py ../shared/data/horse_gallop.usdc --bones 30 --out DIR
+
+A seeded solver runs its clustering and ``--rounds`` rounds of a real file; from that state the
+weight solve runs as the rounds run it and as copies of its source that return early: after the
+candidates are picked, after the pass over the frames, after the Gram matrix is filled, after the
+first QP, after the truncation's QP, after the swap search (then comes the old support's check and
+the writes). Each copy is the module's source with an early ``return`` patched in (the work before
+it is the same code on the same state, so differences of medians are each step's cost), loaded
+beside the real module as ``warpskin.ssdr._stages_N``. A cut keeps only what reaches it: a vertex
+whose first QP already has K bones or fewer skips the truncation, so the later cuts time every
+vertex's work up to there.
+
+Every variant runs ``--repeats`` times, interleaved (host clock around a synchronise), medians kept.
+Only timings: no variant's result is kept. Round_parts.py's "quarter of the frames" variant read
+the pass over the frames from the whole solve's change, but the solves change with the frames too:
+this is the direct measure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+
+# (name, anchor in kernels_weights.py, code put before it). The stage numbers go in as a closure
+# constant, so wp.static drops every other cut's code.
+_ANCHOR_PICKED = "            hg = mat_gh()\n            for t in range(frames.shape[0]):"
+_ANCHOR_PASSED = "            for u in range(count):\n                v = rest[first + u]\n                vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))\n                h = mat_h()"
+_ANCHOR_GRAM = "        # Start from the vertex's current weights (its own bones are the first unknowns)."
+_ANCHOR_QP = "        nnz = int(0)\n        for a in range(S):\n            if w[a] > wp.float64(0.0):\n                nnz += 1"
+_ANCHOR_TRUNCATED = "            # The truncation is a start: swap bones in and out while that lowers the error."
+_ANCHOR_SWAPPED = "            if n_own > 0 and same == 0:"
+CUTS = [
+    ("launch and arguments only", "            n = rest.shape[0]\n            first = (wp.tid() + offset) * G\n            count = wp.min(G, n - first)\n",
+     "            if wp.static(STAGE == 0):\n                for u in range(count):\n                    new_indices[first + u, 0] = old_indices[first + u, 0]\n                return\n",
+     "after"),
+    ("candidates picked", _ANCHOR_PICKED,
+     "            if wp.static(STAGE == 1):\n                for u in range(count):\n                    new_indices[first + u, 0] = picks[u * S] + picks[u * S + S - 1]\n                return\n",
+     "before"),
+    ("+ the pass over the frames", _ANCHOR_PASSED,
+     "            if wp.static(STAGE == 2):\n                for u in range(count):\n                    acc = wp.vec4d()\n                    for a in range(S):\n                        acc += hg[u * S + a]\n                    rest_rhs[first + u] = wp.vec3d(acc[0], acc[1], acc[2] + acc[3])\n                return\n",
+     "before"),
+    ("+ the Gram matrix", _ANCHOR_GRAM,
+     "        if wp.static(STAGE == 3):\n            errors[i] = scale + gram[1, 2] + rhs[3]\n            return\n", "before"),
+    ("+ the first QP (all candidates)", _ANCHOR_QP,
+     "        if wp.static(STAGE == 4):\n            errors[i] = w[0] + w[S - 1]\n            return\n", "before"),
+    ("+ the truncation's QP", _ANCHOR_TRUNCATED,
+     "            if wp.static(STAGE == 5):\n                errors[i] = w[0] + w[S - 1]\n                return\n", "before"),
+    ("+ the swap search", _ANCHOR_SWAPPED,
+     "            if wp.static(STAGE == 6):\n                errors[i] = w[0] + w[S - 1]\n                return\n", "before"),
+]
+
+
+def _cut_module(source: str, stage: int, folder: Path):
+    """kernels_weights.py with every cut patched in, STAGE = ``stage``, imported beside the real one."""
+    text = source
+    for _name, anchor, code, where in CUTS:
+        assert text.count(anchor) == 1, anchor  # the kernel changed: mend the anchors
+        text = text.replace(anchor, anchor + "\n" + code if where == "after" else code + anchor)
+    text = text.replace("wp.set_module_options(OPTIONS)", f"wp.set_module_options(OPTIONS)\nSTAGE = {stage}", 1)
+    path = folder / f"_stages_{stage}.py"
+    path.write_text(text)
+    name = f"warpskin.ssdr._stages_{stage}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("path")
+    ap.add_argument("--bones", type=int, default=30)
+    ap.add_argument("--rounds", type=int, default=20, help="rounds run before the timings")
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+
+    import warp as wp
+
+    import warpskin
+    from warpskin.ssdr import kernels_weights as kw
+    from warpskin.ssdr.solver import SSDRSolver
+
+    # The CPU only: the cuts patch the pass in slot order (CUDA's by-bone pass has no such anchors).
+    s = SSDRSolver(warpskin.load_animation(args.path), args.bones, device="cpu")
+    s.initialize(seed=0)
+    s.iterate(iterations=args.rounds)
+    d, sub, step = s.data, s.subspace, s.weights
+    alive = wp.ones(args.bones, dtype=wp.int32, device=s.device)
+
+    def solve(module):
+        def run():
+            module.solve_weights(d.frames, d.rest, s.transforms, step.gram_q, sub.coeffs, step._basis, d.traj_sq,
+                                 d.adj_offsets, d.adj, step.extra, step.indices, step.weights, step.neighbour_weights,
+                                 step.next_indices, step.next_weights, step.errors, rest_rhs=step._rest_rhs,
+                                 rows=step._rows, rank=step.screen_rank, alive=alive)  # fmt: skip
+        return run
+
+    source = Path(kw.__file__).read_text()
+    with tempfile.TemporaryDirectory(prefix="warpskin-stages-") as folder:
+        variants = {name: solve(_cut_module(source, stage, Path(folder))) for stage, (name, *_) in enumerate(CUTS)}
+        variants["the whole solve (as the rounds run it)"] = solve(kw)
+        times: dict[str, list[float]] = {name: [] for name in variants}
+        for run in variants.values():  # builds and loads every module before the clock starts
+            run()
+        for _ in range(args.repeats):
+            for name, run in variants.items():
+                start = time.perf_counter()
+                run()
+                wp.synchronize_device(s.device)
+                times[name].append(time.perf_counter() - start)
+    where = f"{platform.processor() or platform.machine()}, CPU"
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    command = "python benchmarks/weight_stages.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    rows = {name: 1e3 * statistics.median(t) for name, t in times.items()}
+    steps, last = {}, 0.0
+    for name, ms in rows.items():
+        steps[name] = ms - last
+        last = ms
+    (out / "results.json").write_text(json.dumps({"command": command, "device": where, "median_ms": rows,
+                                                  "step_ms": steps, "all_seconds": times}, indent=1))  # fmt: skip
+    lines = [f"# The weight solve cut short after each step, {Path(args.path).stem}, {args.bones} bones, "
+             f"after {args.rounds} rounds ({where})", "", f"`{command}`", "",
+             f"Median of {args.repeats} interleaved runs, host clock around a synchronise; each step's cost is the "
+             "difference from the cut before it.", "",
+             "| cut after | ms | the step |", "|---|---|---|"] + [
+             f"| {name} | {ms:.2f} | {steps[name]:+.2f} |" for name, ms in rows.items()]  # fmt: skip
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[-len(rows) - 2:]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
