@@ -28,15 +28,39 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def arguments(doc: str, device: bool = True) -> argparse.ArgumentParser:
+    """The options of a benchmark that times variants from a solver's state after some rounds."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("path")
     ap.add_argument("--bones", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=20, help="rounds run before the timings")
     ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--device", default="cpu")
+    if device:
+        ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", required=True)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def time_interleaved(variants: dict, repeats: int, device) -> dict[str, list[float]]:
+    """Each variant's seconds, ``repeats`` runs interleaved (the host's noise hits them alike),
+    timed by the host around a synchronise; every variant runs once first (modules loaded)."""
+    import warp as wp
+
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for run in variants.values():
+        run()
+    wp.synchronize_device(device)
+    for _ in range(repeats):
+        for name, run in variants.items():
+            start = time.perf_counter()
+            run()
+            wp.synchronize_device(device)
+            times[name].append(time.perf_counter() - start)
+    return times
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = arguments(__doc__).parse_args(argv)
 
     import warp as wp
 
@@ -76,16 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         "transform update, 2 sweeps (the rounds')": update(2),
         "transform update, 1 sweep": update(1),
     }
-    times: dict[str, list[float]] = {name: [] for name in variants}
-    for run in variants.values():  # loads every module before the clock starts
-        run()
-    wp.synchronize_device(s.device)
-    for _ in range(args.repeats):
-        for name, run in variants.items():
-            start = time.perf_counter()
-            run()
-            wp.synchronize_device(s.device)
-            times[name].append(time.perf_counter() - start)
+    times = time_interleaved(variants, args.repeats, s.device)
     device = wp.get_device(s.device)
     where = device.name if device.is_cuda else f"{platform.processor() or platform.machine()}, CPU"
     out = Path(args.out)

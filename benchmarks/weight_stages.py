@@ -20,17 +20,16 @@ this is the direct measure.
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import json
 import platform
 import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
+from round_parts import arguments, time_interleaved  # noqa: E402  (the same options and clock)
 
 # (name, anchor in kernels_weights.py, code put before it). The stage numbers go in as a closure
 # constant, so wp.static drops every other cut's code.
@@ -79,13 +78,7 @@ def _cut_module(source: str, stage: int, folder: Path):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("path")
-    ap.add_argument("--bones", type=int, default=30)
-    ap.add_argument("--rounds", type=int, default=20, help="rounds run before the timings")
-    ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--out", required=True)
-    args = ap.parse_args(argv)
+    args = arguments(__doc__, device=False).parse_args(argv)
 
     import warp as wp
 
@@ -112,15 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="warpskin-stages-") as folder:
         variants = {name: solve(_cut_module(source, stage, Path(folder))) for stage, (name, *_) in enumerate(CUTS)}
         variants["the whole solve (as the rounds run it)"] = solve(kw)
-        times: dict[str, list[float]] = {name: [] for name in variants}
-        for run in variants.values():  # builds and loads every module before the clock starts
-            run()
-        for _ in range(args.repeats):
-            for name, run in variants.items():
-                start = time.perf_counter()
-                run()
-                wp.synchronize_device(s.device)
-                times[name].append(time.perf_counter() - start)
+        times = time_interleaved(variants, args.repeats, s.device)
     where = f"{platform.processor() or platform.machine()}, CPU"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
