@@ -31,8 +31,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's warpskin, not an installed copy
 from round_parts import arguments, time_interleaved  # noqa: E402  (the same options and clock)
 
-# (name, anchor in kernels_weights.py, code put before it). The stage numbers go in as a closure
-# constant, so wp.static drops every other cut's code.
+# (name, anchor in kernels_weights.py, the cut's code, put "before" or "after" the anchor). Each copy
+# sets a module constant STAGE, so wp.static keeps only that copy's cut in its kernel.
 _ANCHOR_PICKED = "            hg = mat_gh()\n            for t in range(frames.shape[0]):"
 _ANCHOR_PASSED = "            for u in range(count):\n                v = rest[first + u]\n                vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))\n                h = mat_h()"
 _ANCHOR_GRAM = "        # Start from the vertex's current weights (its own bones are the first unknowns)."
