@@ -617,6 +617,56 @@ def test_reassign_keeps_vertices_home_on_ties(device):
     np.testing.assert_array_equal(out.numpy(), labels)
 
 
+def lanes_problem(seed: int, n: int, b: int, t: int = 6, r: int = 10):
+    """A screening problem with many bones on the CPU: (coeffs, rest, bone basis, Gram) as the solver holds them."""
+    rng = np.random.default_rng(seed)
+    rest = rng.normal(size=(n, 3))
+    transforms = rigid_transforms(t, b, rng)
+    labels = rng.integers(0, b, n)
+    frames = np.einsum("tnij,nj->tni", transforms[:, labels, :3, :], homogeneous(rest))
+    frames = (frames + 0.3 * rng.normal(size=frames.shape)).astype(np.float32)
+    basis_d = wp_vec3(orthonormal_basis(t, r, rng), "cpu")
+    m_d = wp_mat44d(transforms, "cpu")
+    coeffs = kss.project(wp_vec3(frames, "cpu"), basis_d)
+    return coeffs, wp_vec3d(rest, "cpu"), kss.bone_basis(basis_d, m_d, b), km.transform_gram(m_d), rng
+
+
+@pytest.mark.parametrize("b", [8, 33, 70])  # one, two and three chunks of lanes
+def test_screen_by_lanes_is_the_bone_by_bone_screen_bit_for_bit(b):
+    from warpskin.ssdr import kernels_lanes
+
+    assert kernels_lanes.by_lanes("cpu", kernels_lanes.LANES_MIN_BONES)
+    assert not kernels_lanes.by_lanes("cpu", kernels_lanes.LANES_MIN_BONES - 1)
+    coeffs, rest, z, gram_q, rng = lanes_problem(b, 300, b)
+    n = rest.shape[0]
+    for slots, rank in ((1, 10), (3, 7), (8, 4)):
+        alive = wp_i32((rng.random(b) > 0.2).astype(np.int32), "cpu")
+        lists = []
+        for lanes in (False, True):
+            out = wp.full((n, slots), 99, dtype=wp.int32, device="cpu")
+            kss.screen_bones(coeffs, rest, z, gram_q, b, out, rank=rank, alive=alive, lanes=lanes)
+            lists.append(out.numpy())
+        np.testing.assert_array_equal(lists[1], lists[0])
+        assert (lists[0][:, 0] >= 0).all() and not np.isin(lists[0], np.flatnonzero(alive.numpy() == 0)).any()
+
+
+@pytest.mark.parametrize("b", [8, 33, 70])
+def test_reassign_by_lanes_is_the_bone_by_bone_reassign_bit_for_bit(b):
+    coeffs, rest, z, gram_q, rng = lanes_problem(100 + b, 300, b)
+    n = rest.shape[0]
+    labels = rng.integers(-1, b, n).astype(np.int32)  # -1: a vertex with no cluster yet
+    traj = wp_f64(rng.random(n) * 50.0, "cpu")
+    got = []
+    for lanes in (False, True):
+        out = wp.zeros(n, dtype=wp.int32, device="cpu")
+        errors = wp.zeros(n, dtype=wp.float64, device="cpu")
+        kss.reassign(coeffs, rest, z, gram_q, b, wp_i32(labels, "cpu"), traj, out, errors, rank=7, lanes=lanes)
+        got.append((out.numpy(), errors.numpy()))
+    np.testing.assert_array_equal(got[1][0], got[0][0])
+    np.testing.assert_array_equal(got[1][1], got[0][1])
+    assert 0 < (got[0][0] != labels).sum() < n  # some vertices move, some stay home
+
+
 def test_seed_distance_matches_numpy(device):
     rest, frames, transforms, labels = label_problem(device, seed=2)
     _, _, coeffs = full_subspace(frames, device, np.random.default_rng(6))

@@ -31,14 +31,14 @@ def kernel_modules(max_influences: Sequence[int] = (4,)) -> list:
     from .compression import kernels_reduce, kernels_twolayer
     from .kernels import common
     from .kernels.binaries import module_of
-    from .ssdr import (kernels_bonemodels, kernels_clustering, kernels_correctives, kernels_moments,
-                       kernels_rebalance, kernels_smoothness, kernels_subspace, kernels_transforms,
+    from .ssdr import (kernels_bonemodels, kernels_clustering, kernels_correctives, kernels_lanes,
+                       kernels_moments, kernels_rebalance, kernels_smoothness, kernels_subspace, kernels_transforms,
                        kernels_weights)  # fmt: skip
     from .ssdr.solver import own_module_kernels
 
     # Both orders of the weight solve's frame pass: CUDA runs by bone, the CPU in slot order.
     weights = [kernels_weights.weight_kernel(k, by_bone=b) for k in max_influences for b in (False, True)]
-    items = [*weights, *own_module_kernels(), kernels_transforms, kernels_subspace,
+    items = [*weights, *own_module_kernels(), kernels_transforms, kernels_subspace, kernels_lanes,
              kernels_bonemodels, common, kernels_moments, kernels_twolayer, kernels_clustering, kernels_correctives,
              kernels_smoothness, kernels_rebalance, *kernels_twolayer.sized_kernels(),
              *kernels_reduce.sized_kernels()]  # fmt: skip

@@ -14,6 +14,7 @@ import warp as wp
 from ..kernels.binaries import OPTIONS
 from ..kernels.common import chunk_count, keep_best, sum_chunks, vec8d
 from ..kernels.launch import launch
+from . import kernels_lanes as kl
 
 wp.set_module_options(OPTIONS)
 
@@ -152,6 +153,7 @@ def _screen_bones(
             if b < bone_count:
                 if alive[b] != 0:
                     errs = keep_best(out, i, errs, b, e4[d])
+
 
 
 
@@ -350,13 +352,21 @@ def bone_basis(basis, transforms, bone_count: int, out=None):
 
 
 def reassign(
-    coeffs, rest, bone_basis_, gram_q, bone_count: int, labels, traj_sq, out, errors, rank: int | None = None
+    coeffs, rest, bone_basis_, gram_q, bone_count: int, labels, traj_sq, out, errors, rank: int | None = None,
+    lanes: bool | None = None,
 ):
     """k-means step: each vertex to the bone that fits it best (approximately), ties kept home.
 
     Writes the new labels to ``out`` and the approximate squared fit error to ``errors``.
+    ``lanes``: as in :func:`screen_bones`.
     """
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
+    if kl.by_lanes(rest.device, bone_count, lanes):
+        z_lanes, q_lanes = kl.lane_tables(bone_basis_, gram_q, bone_count)
+        launch(kl._reassign_lanes, dim=rest.shape[0],
+               inputs=[coeffs, rest, z_lanes, q_lanes, bone_count, rank, labels, traj_sq, out, errors],
+               device=rest.device)  # fmt: skip
+        return
     launch(
         _reassign,
         dim=rest.shape[0],
@@ -410,17 +420,24 @@ def seed_distance(coeffs, rest, labels, seed_of_label, out):
     launch(_seed_distance, dim=rest.shape[0], inputs=[coeffs, rest, labels, seed_of_label, out], device=rest.device)
 
 
-def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None, alive=None):
+def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: int | None = None, alive=None,
+                 lanes: bool | None = None):  # fmt: skip
     """Per vertex, the ``out.shape[1]`` (<= 8) bones that alone fit it best, approximately.
 
     ``rank`` uses only the leading directions of the subspace (default: all);
-    bones with ``alive[b] == 0`` are skipped.
+    bones with ``alive[b] == 0`` are skipped. ``lanes``: scan the bones by lanes (see
+    :func:`kernels_lanes.by_lanes`; the same lists either way).
     """
     if alive is None:
         alive = wp.ones(max(bone_count, 1), dtype=wp.int32, device=rest.device)
     if out.shape[1] > 8:
         raise ValueError(f"at most 8 bones per vertex, asked for {out.shape[1]}")
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
+    if kl.by_lanes(rest.device, bone_count, lanes):
+        z_lanes, q_lanes = kl.lane_tables(bone_basis_, gram_q, bone_count)
+        launch(kl._screen_lanes, dim=rest.shape[0], inputs=[coeffs, rest, z_lanes, q_lanes, bone_count, rank, alive, out],
+               device=rest.device)  # fmt: skip
+        return
     launch(
         _screen_bones,
         dim=rest.shape[0],

@@ -26,7 +26,7 @@ from ..model import Decomposition, Skeleton, Skinning
 from ..problem import check_problem, normalised_frames, to_world, upload
 from ..report import Report
 from . import kernels_clustering, kernels_moments, kernels_rebalance, kernels_subspace, kernels_transforms
-from . import kernels_weights
+from . import kernels_lanes, kernels_weights
 from . import kernels_correctives as kc
 from .bonemodels import BONE_MODELS, BoneModelFitter
 from .clustering import best_clustering
@@ -46,9 +46,11 @@ def solve_modules(max_influences: int, device, moves: bool = True) -> list:
 
     ``moves``: with the split/merge moves' module (``reseed_every`` > 0, the default).
     """
-    weights_kernel = kernels_weights.weight_kernel(max_influences, by_bone=wp.get_device(device).is_cuda)
+    cuda = wp.get_device(device).is_cuda
+    weights_kernel = kernels_weights.weight_kernel(max_influences, by_bone=cuda)
     return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
-            kernels_clustering, kc, *own_module_kernels(), *([kernels_rebalance] if moves else [])]  # fmt: skip
+            kernels_clustering, kc, *own_module_kernels(), *([kernels_rebalance] if moves else []),
+            *([] if cuda else [kernels_lanes])]  # fmt: skip
 
 
 def own_module_kernels() -> list:
