@@ -8,6 +8,7 @@ status (2 for usage and input errors, 1 for failures during the run);
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 
@@ -108,8 +109,18 @@ def _catch_sigterm():
         return None
 
 
+#: The cyclic collector's thresholds for a command's process (Python's default: 700, 10, 10).
+GC_THRESHOLDS = (20000, 10, 10)
+
+
 def entry() -> None:
     """Console-script entry point: runs :func:`main`, then leaves without the interpreter's teardown."""
+    # Importing Warp and OpenUSD leaves ~150k objects, which every full collection walks again;
+    # at Python's default threshold a horse or samba command ran 20 middle and 2 full collections,
+    # 0.1 s of its 1.2-1.6 s, while refcounting freed nearly everything (the collections found
+    # 51 objects). Collections every 20000 allocations instead: none of those two kinds in either
+    # command, and cyclic garbage still goes.
+    gc.set_threshold(*GC_THRESHOLDS)
     code = main()
     # Freeing every module of Warp and OpenUSD at exit takes ~0.4 s of a run on a small
     # machine, after the work is done. Every output is written and closed by now, so only the
