@@ -12,7 +12,7 @@ import pytest
 import warp as wp
 
 from warpskin import synthetic
-from warpskin.kernels.common import build_segments
+from warpskin.kernels.segments import build_segments
 from warpskin.ssdr import kernels_moments as km
 from warpskin.ssdr import kernels_transforms as kt
 from warpskin.ssdr.rounds import RoundRunner, graphs_wanted

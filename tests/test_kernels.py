@@ -22,7 +22,7 @@ from warpskin.ssdr import kernels_moments as km
 from warpskin.kernels import common as prep
 from warpskin.kernels import common as ks
 from warpskin.ssdr import kernels_subspace as kss
-from warpskin.kernels.common import build_segments
+from warpskin.kernels.segments import build_segments
 from warpskin.model import Skinning
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])  # as the ``device`` fixture
@@ -262,6 +262,10 @@ def check_segments(segments, indices: np.ndarray, weights: np.ndarray, bone_coun
         seen.append(slots)
     all_slots = np.concatenate(seen) if seen else np.zeros(0, np.int64)
     np.testing.assert_array_equal(np.sort(all_slots), nonempty)
+    # The per-slot copies the bone loops read in segment order.
+    used = order[: nonempty.size]
+    np.testing.assert_array_equal(segments.vertex.numpy()[: nonempty.size], used // k)
+    np.testing.assert_array_equal(segments.weight.numpy()[: nonempty.size], flat_w[used])
 
 
 @pytest.mark.parametrize("n, b, k", [(1, 1, 1), (40, 5, 3), (300, 12, 4)])

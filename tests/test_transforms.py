@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from warpskin.ssdr import kernels_moments as km
 from warpskin.kernels import common as ks
 from warpskin.ssdr import kernels_transforms as kt
-from warpskin.kernels.common import build_segments
+from warpskin.kernels.segments import build_segments
 from warpskin.model import Skinning
 
 

@@ -17,7 +17,7 @@ from warpskin.ssdr import kernels_moments as km
 from warpskin.compression import kernels_reduce
 from warpskin.compression import kernels_twolayer as k2
 from warpskin.kernels import common
-from warpskin.kernels.common import build_segments
+from warpskin.kernels.segments import build_segments
 from warpskin.model import Skinning, TwoLayer
 
 # --------------------------------------------------------------------- helpers

@@ -41,7 +41,7 @@ import warp as wp
 
 from ..device import init_warp
 from ..errors import InputError, SolveError
-from ..kernels.common import build_segments
+from ..kernels.segments import build_segments
 from ..metrics import e_rms_from_sum
 from ..model import Skinning, TwoLayer
 from ..problem import check_rig, rig_error, upload_rig

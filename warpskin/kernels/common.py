@@ -4,7 +4,6 @@
   few bones of a vertex, kept in a thread's registers.
 * Chunked sums (:func:`sum_chunks`, :func:`chunk_count`): partial tables summed
   in a fixed order, so per-bone sums are deterministic without atomics.
-* Segments (:func:`build_segments`): influence slots grouped by bone (CSR).
 * The simplex QP (:func:`simplex_funcs`): an exact non-negative, affine
   least-squares solve per thread (the weight solve, the two-layer dictionary).
 * Normalisation (:func:`normalise_in_place`, :func:`trajectory_norms`).
@@ -19,7 +18,6 @@ so that :func:`warpskin.kernels.launch.launch` can split them over CPU cores.
 
 
 import functools
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -131,96 +129,6 @@ def chunk_count(groups: int, group_slots: int | None, fewest: int, threads: int,
     if group_slots is not None:
         wanted = min(wanted, group_slots // MIN_CHUNK_SLOTS)
     return max(fewest, wanted)
-
-
-# ------------------------------------------------------------------- segments
-
-
-@wp.kernel
-def _slot_keys(
-    indices: wp.array2d(dtype=wp.int32),
-    weights: wp.array2d(dtype=wp.float64),
-    bone_count: int,
-    keys: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.int32),
-):
-    i, s = wp.tid()
-    slot = i * indices.shape[1] + s
-    # Empty slots sort after every bone and are never visited.
-    key = bone_count
-    if weights[i, s] > wp.float64(0.0):
-        key = indices[i, s]
-    keys[slot] = key
-    values[slot] = slot
-
-
-@wp.kernel
-def _lower_bounds(sorted_keys: wp.array(dtype=wp.int32), count: int, offsets: wp.array(dtype=wp.int32)):
-    j = wp.tid()
-    lo = int(0)
-    hi = count
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if sorted_keys[mid] < j:
-            lo = mid + 1
-        else:
-            hi = mid
-    offsets[j] = lo
-
-
-@wp.kernel
-def _gather_entries(
-    order: wp.array(dtype=wp.int32),
-    weights: wp.array2d(dtype=wp.float64),
-    vertex: wp.array(dtype=wp.int32),
-    weight: wp.array(dtype=wp.float64),
-):
-    e = wp.tid()
-    slot = order[e]
-    k = weights.shape[1]
-    i = slot // k
-    vertex[e] = i
-    weight[e] = weights[i, slot - i * k]
-
-
-@dataclass
-class Segments:
-    """Slots of each bone: bone j owns ``order[offsets[j]:offsets[j + 1]]``.
-
-    Attributes:
-        order: slot ids (vertex * K + k) sorted by bone, shape [2 * N * K] (radix
-            sort scratch doubles it; only the first N * K entries matter).
-        offsets: segment starts, shape [bone_count + 1].
-        vertex, weight: the vertex and weight of each sorted slot, shape [N * K]
-            (so that per-bone loops read them in order).
-    """
-
-    order: wp.array
-    offsets: wp.array
-    keys: wp.array
-    vertex: wp.array
-    weight: wp.array
-
-
-def build_segments(indices: wp.array, weights: wp.array, bone_count: int, out: Segments | None = None) -> Segments:
-    """Group the non-empty slots of ``indices``/``weights`` [N, K] by bone."""
-    n, k = indices.shape
-    count = n * k
-    device = indices.device
-    if out is None or out.keys.shape[0] != 2 * count or out.offsets.shape[0] != bone_count + 1:
-        out = Segments(
-            order=wp.empty(2 * count, dtype=wp.int32, device=device),
-            offsets=wp.empty(bone_count + 1, dtype=wp.int32, device=device),
-            keys=wp.empty(2 * count, dtype=wp.int32, device=device),
-            vertex=wp.empty(count, dtype=wp.int32, device=device),
-            weight=wp.empty(count, dtype=wp.float64, device=device),
-        )
-    wp.launch(_slot_keys, dim=(n, k), inputs=[indices, weights, bone_count, out.keys, out.order], device=device)
-    wp.utils.radix_sort_pairs(out.keys, out.order, count)
-    wp.launch(_lower_bounds, dim=bone_count + 1, inputs=[out.keys, count, out.offsets], device=device)
-    if count:
-        wp.launch(_gather_entries, dim=count, inputs=[out.order, weights, out.vertex, out.weight], device=device)
-    return out
 
 
 # ----------------------------------------------------------------- simplex QP

@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SolveError
-from ..kernels.common import build_segments
+from ..kernels.segments import build_segments
 from ..problem import DeviceAnimation
 from . import kernels_clustering as kc
 from . import kernels_moments as km

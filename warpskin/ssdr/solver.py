@@ -19,6 +19,7 @@ from ..animation import MeshAnimation, as_animation
 from ..device import init_warp
 from ..errors import InputError, SolveError
 from ..kernels import common as kernels_common
+from ..kernels import segments as kernels_segments
 from ..kernels.common import skin_errors
 from ..kernels.launch import preload
 from ..metrics import e_rms_from_sum, stats_from_sums
@@ -48,9 +49,9 @@ def solve_modules(max_influences: int, device, moves: bool = True) -> list:
     """
     cuda = wp.get_device(device).is_cuda
     weights_kernel = kernels_weights.weight_kernel(max_influences, by_bone=cuda)
-    return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common,
+    return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common, kernels_segments,
             kernels_clustering, kc, *own_module_kernels(), *([kernels_rebalance] if moves else []),
-            *([] if cuda else [kernels_lanes])]  # fmt: skip
+            *([] if cuda else [kernels_lanes, kernels_segments._count_segments])]  # fmt: skip
 
 
 def own_module_kernels() -> list:

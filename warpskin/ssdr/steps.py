@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..kernels.common import build_segments, scratch_array
+from ..kernels.common import scratch_array
+from ..kernels.segments import build_segments
 from ..problem import DeviceAnimation
 from . import kernels_moments as km
 from . import kernels_subspace as kss
