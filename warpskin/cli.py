@@ -117,9 +117,9 @@ def entry() -> None:
     """Console-script entry point: runs :func:`main`, then leaves without the interpreter's teardown."""
     # Importing Warp and OpenUSD leaves ~150k objects, which every full collection walks again;
     # at Python's default threshold a horse or samba command ran 20 middle and 2 full collections,
-    # 0.1 s of its 1.2-1.6 s, while refcounting freed nearly everything (the collections found
-    # 51 objects). Collections every 20000 allocations instead: none of those two kinds in either
-    # command, and cyclic garbage still goes.
+    # 0.12-0.14 s of its 1.2-1.6 s, while refcounting freed nearly everything (they found a few
+    # hundred objects). Collections every 20000 allocations instead: none of those two kinds in
+    # either command, and cyclic garbage still goes (benchmarks/results/cpu_oneoffs_s26/).
     gc.set_threshold(*GC_THRESHOLDS)
     code = main()
     # Freeing every module of Warp and OpenUSD at exit takes ~0.4 s of a run on a small
