@@ -1,8 +1,10 @@
 """Where a weight solve's time goes: the kernel cut short after each of its steps, one device.
 
     python benchmarks/weight_stages.py ../shared/data/horse_gallop.usdc --bones 30 --out DIR
+    python benchmarks/weight_stages.py 200000x1000 --bones 100 --rounds 6 --device cuda:0 --out DIR
 
-A seeded solver runs its clustering and ``--rounds`` rounds of a real file; from that state the
+A seeded solver runs its clustering and ``--rounds`` rounds of a real file (or of NxT, a synthetic
+articulated sequence, as in profile_solve.py); from that state the
 weight solve runs as the rounds run it and as copies of its source that return early: after the
 candidates are picked, after the pass over the frames, after the Gram matrix is filled, after the
 first QP, after the truncation's QP, after the swap search (then comes the old support's check and
@@ -10,7 +12,8 @@ the writes). Each copy is the module's source with an early ``return`` patched i
 it is the same code on the same state, so differences of medians are each step's cost), loaded
 beside the real module as ``warpskin.ssdr._stages_N``. A cut keeps only what reaches it: a vertex
 whose first QP already has K bones or fewer skips the truncation, so the later cuts time every
-vertex's work up to there.
+vertex's work up to there. On CUDA the first three cuts sit in its own pass over the frames (a
+vertex a thread, its bones in bone order); the later ones are in the exact solve both share.
 
 Every variant runs ``--repeats`` times, interleaved (host clock around a synchronise), medians kept.
 Only timings: no variant's result is kept. Round_parts.py's "quarter of the frames" variant read
@@ -58,12 +61,22 @@ CUTS = [
     ("+ the swap search", _ANCHOR_SWAPPED,
      "            if wp.static(STAGE == 6):\n                errors[i] = w[0] + w[S - 1]\n                return\n", "before"),
 ]
+# The same three cuts in CUDA's pass (a vertex a thread, its bones in bone order): (stage, anchor,
+# code, where). The later cuts are in the shared exact solve, so one copy serves both devices.
+_BY_BONE_START = "            i = wp.tid() + offset\n            v = rest[i]\n            vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))\n            bones, n_pick"
+_BY_BONE_PICKED = "            places = slot_ranks(bones)"
+_BY_BONE_PASSED = "            h = mat_h()\n            for a in range(S):\n                for r in range(S):\n                    if places[a] == r:"
+BY_BONE_CUTS = [
+    (0, _BY_BONE_START, "            if wp.static(STAGE == 0):\n                new_indices[wp.tid() + offset, 0] = old_indices[wp.tid() + offset, 0]\n                return\n", "before"),
+    (1, _BY_BONE_PICKED, "            if wp.static(STAGE == 1):\n                new_indices[i, 0] = bones[0] + bones[S - 1]\n                return\n", "before"),
+    (2, _BY_BONE_PASSED, "            if wp.static(STAGE == 2):\n                acc = wp.vec4d()\n                for a in range(S):\n                    acc += hs[a]\n                rest_rhs[i] = wp.vec3d(acc[0], acc[1], acc[2] + acc[3])\n                return\n", "before"),
+]
 
 
 def _cut_module(source: str, stage: int, folder: Path):
     """kernels_weights.py with every cut patched in, STAGE = ``stage``, imported beside the real one."""
     text = source
-    for _name, anchor, code, where in CUTS:
+    for anchor, code, where in [cut[1:] for cut in CUTS] + [cut[1:] for cut in BY_BONE_CUTS]:
         assert text.count(anchor) == 1, anchor  # the kernel changed: mend the anchors
         text = text.replace(anchor, anchor + "\n" + code if where == "after" else code + anchor)
     text = text.replace("wp.set_module_options(OPTIONS)", f"wp.set_module_options(OPTIONS)\nSTAGE = {stage}", 1)
@@ -78,7 +91,7 @@ def _cut_module(source: str, stage: int, folder: Path):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = arguments(__doc__, device=False).parse_args(argv)
+    args = arguments(__doc__).parse_args(argv)
 
     import warp as wp
 
@@ -86,8 +99,14 @@ def main(argv: list[str] | None = None) -> int:
     from warpskin.ssdr import kernels_weights as kw
     from warpskin.ssdr.solver import SSDRSolver
 
-    # The CPU only: the cuts patch the pass in slot order (CUDA's by-bone pass has no such anchors).
-    s = SSDRSolver(warpskin.load_animation(args.path), args.bones, device="cpu")
+    if Path(args.path).exists() or "x" not in args.path:
+        anim = warpskin.load_animation(args.path)
+    else:  # NxT: a synthetic articulated sequence (as profile_solve.py)
+        from warpskin import synthetic
+
+        n, t = (int(v) for v in args.path.split("x"))
+        anim, _, _ = synthetic.articulated(n, t, args.bones, seed=0)
+    s = SSDRSolver(anim, args.bones, device=args.device)
     s.initialize(seed=0)
     s.iterate(iterations=args.rounds)
     d, sub, step = s.data, s.subspace, s.weights
@@ -103,10 +122,15 @@ def main(argv: list[str] | None = None) -> int:
 
     source = Path(kw.__file__).read_text()
     with tempfile.TemporaryDirectory(prefix="warpskin-stages-") as folder:
-        variants = {name: solve(_cut_module(source, stage, Path(folder))) for stage, (name, *_) in enumerate(CUTS)}
+        copies = [_cut_module(source, stage, Path(folder)) for stage in range(len(CUTS))]
+        # Every copy compiles (NVRTC on CUDA: ~10 s each); side by side rather than at first launch.
+        from warpskin.kernels.launch import preload
+
+        preload([c.weight_kernel(s.max_influences, by_bone=s.device.is_cuda) for c in copies], s.device)
+        variants = {name: solve(copy) for (name, *_), copy in zip(CUTS, copies)}
         variants["the whole solve (as the rounds run it)"] = solve(kw)
         times = time_interleaved(variants, args.repeats, s.device)
-    where = f"{platform.processor() or platform.machine()}, CPU"
+    where = f"{platform.processor() or platform.machine()}, CPU" if s.device.is_cpu else f"{s.device.name}, {s.device.alias}"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = "python benchmarks/weight_stages.py " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -2,7 +2,7 @@
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
 # 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
-# horse: where one horse solve spends its time; kab DIR: per-kernel A/B of the horse and the 1M case; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy; parts: the
+# horse: where one horse solve spends its time; stages: the weight solve cut short after each step; kab DIR: per-kernel A/B of the horse and the 1M case; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy; parts: the
 # round's two big kernels taken apart). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
@@ -50,6 +50,9 @@ case "$1" in
       echo "$tag 1M: $(grep -E 'solve_weights|e_rms' $R/kab_1m_$tag.txt | head -2 | cut -c1-220 | tr '\n' ';')"; pack; done ;;
   ab)  # ab DIR: whole decompose commands on cuda:0, DIR's package (an older commit's, carried) against this one, alternated
     timeout 200 python3 benchmarks/command_time.py --trees $2 . --device cuda:0 --data $D --repeats 3 --out $R/command_ab 2>&1 | tail -8 | tee $R/command_ab_log.txt; pack ;;
+  stages)  # the weight solve cut short after each step (benchmarks/weight_stages.py): the horse, then 200k x 1000 x 100
+    timeout 200 python3 benchmarks/weight_stages.py $H --bones 30 --device cuda:0 --out $R/stages_horse 2>&1 | tail -10 | tee $R/stages_horse_log.txt; pack
+    timeout 300 python3 benchmarks/weight_stages.py 200000x1000 --bones 100 --rounds 6 --repeats 10 --device cuda:0 --out $R/stages_200k 2>&1 | tail -10 | tee $R/stages_200k_log.txt; pack ;;
   parts)  # what a round's weight solve and transform update cost on the horse, and which part (benchmarks/round_parts.py)
     timeout 100 python3 benchmarks/round_parts.py $H --bones 30 --device cuda:0 --out $R/round_parts 2>&1 | tail -8 | tee $R/round_parts_log.txt; pack ;;
   compare)
