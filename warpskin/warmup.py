@@ -39,9 +39,9 @@ def kernel_modules(max_influences: Sequence[int] = (4,)) -> list:
     # Both orders of the weight solve's frame pass: CUDA runs by bone, the CPU in slot order.
     weights = [kernels_weights.weight_kernel(k, by_bone=b) for k in max_influences for b in (False, True)]
     items = [*weights, *own_module_kernels(), segments._count_segments, segments, kernels_transforms,
-             kernels_subspace, kernels_lanes, kernels_bonemodels, common, kernels_moments, kernels_twolayer, kernels_clustering,
-             kernels_correctives, kernels_smoothness, kernels_rebalance, *kernels_twolayer.sized_kernels(),
-             *kernels_reduce.sized_kernels()]  # fmt: skip
+             kernels_subspace, kernels_lanes, kernels_bonemodels, common, kernels_moments, kernels_twolayer,
+             kernels_clustering, kernels_correctives, kernels_smoothness, kernels_rebalance,
+             *kernels_twolayer.sized_kernels(), *kernels_reduce.sized_kernels()]  # fmt: skip
     modules = []
     for item in items:
         module = module_of(item)

@@ -156,7 +156,6 @@ def _screen_bones(
 
 
 
-
 @wp.kernel
 def _reassign(
     offset: int,
@@ -435,8 +434,8 @@ def screen_bones(coeffs, rest, bone_basis_, gram_q, bone_count: int, out, rank: 
     rank = coeffs.shape[1] if rank is None else min(int(rank), coeffs.shape[1])
     if kl.by_lanes(rest.device, bone_count, lanes):
         z_lanes, q_lanes = kl.lane_tables(bone_basis_, gram_q, bone_count)
-        launch(kl._screen_lanes, dim=rest.shape[0], inputs=[coeffs, rest, z_lanes, q_lanes, bone_count, rank, alive, out],
-               device=rest.device)  # fmt: skip
+        launch(kl._screen_lanes, dim=rest.shape[0],
+               inputs=[coeffs, rest, z_lanes, q_lanes, bone_count, rank, alive, out], device=rest.device)  # fmt: skip
         return
     launch(
         _screen_bones,
