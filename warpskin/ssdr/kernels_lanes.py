@@ -20,7 +20,8 @@ wp.set_module_options(OPTIONS)
 
 ivec8 = wp.types.vector(length=8, dtype=wp.int32)
 
-#: Bones a lane table holds per chunk (horse screening, 30 bones: 4.9 -> 1.3 ms on 2 cores).
+#: Bones a lane table holds per chunk (the horse at 30 bones, screening 5.4-5.9 -> 1.9 ms a call on 2 cores:
+#: benchmarks/results/cpu_oneoffs_s26/lanes_ab.txt).
 LANES = 32
 #: Fewest bones for which the lane kernels pay (below, one chunk costs more than the bones one by one).
 LANES_MIN_BONES = 8
