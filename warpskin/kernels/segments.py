@@ -146,8 +146,9 @@ def build_segments(indices: wp.array, weights: wp.array, bone_count: int, out: S
             weight=wp.empty(count, dtype=wp.float64, device=device),
         )
     if device.is_cpu:
-        # Four launches and a 32-bit radix sort of a few thousand small keys cost the CPU 0.8 ms
-        # a call (the horse's solve makes 108); one pass of counting, the same segments: 0.1 ms.
+        # Four launches and a 32-bit radix sort of a few thousand small keys: 1.17 ms a call on
+        # 2 cores at 8431 x 4 slots (the horse's solve makes 108); one thread's counting passes,
+        # the same segments: 0.68 ms (benchmarks/results/cpu_oneoffs_s26/segments_ab.txt).
         wp.launch(_count_segments, dim=1,
                   inputs=[indices, weights, bone_count, out.keys, out.order, out.offsets, out.vertex, out.weight],
                   device=device)  # fmt: skip
