@@ -623,12 +623,8 @@ def test_reassign_keeps_vertices_home_on_ties(device):
 
 def lanes_problem(seed: int, n: int, b: int, t: int = 6, r: int = 10):
     """A screening problem with many bones on the CPU: (coeffs, rest, bone basis, Gram) as the solver holds them."""
-    rng = np.random.default_rng(seed)
-    rest = rng.normal(size=(n, 3))
-    transforms = rigid_transforms(t, b, rng)
-    labels = rng.integers(0, b, n)
-    frames = np.einsum("tnij,nj->tni", transforms[:, labels, :3, :], homogeneous(rest))
-    frames = (frames + 0.3 * rng.normal(size=frames.shape)).astype(np.float32)
+    rest, frames, transforms = screening_problem("cpu", seed, t=t, n=n, b=b)
+    rng = np.random.default_rng(seed + 1000)
     basis_d = wp_vec3(orthonormal_basis(t, r, rng), "cpu")
     m_d = wp_mat44d(transforms, "cpu")
     coeffs = kss.project(wp_vec3(frames, "cpu"), basis_d)
