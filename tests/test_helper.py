@@ -153,6 +153,22 @@ def test_the_helper_does_the_usd_work_and_writes_the_same_rig(tmp_path):
     assert outs["1"] == outs["0"]
 
 
+def test_the_command_with_its_progress_bar_still_forks_the_helper(tmp_path):
+    # Without --quiet the command makes a tqdm bar (disabled off a terminal), and tqdm's first
+    # bar starts a monitor thread, which kept the helper off: the job imported OpenUSD itself.
+    out = tmp_path / "rig.usda"
+    done = fresh_python(f"""
+        import sys
+        from warpskin import cli
+        code = cli.main(["decompose", {str(TUBE)!r}, "-o", {str(out)!r}, "--bones", "4", "--max-influences", "2",
+                         "--iterations", "4"])
+        print(code, "pxr" in sys.modules)
+        """)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-2:] == ["0", "False"], (done.stdout, done.stderr)
+    assert out.exists()
+
+
 def test_input_errors_come_back_as_one_line(tmp_path):
     bad = tmp_path / "broken.usda"
     bad.write_text("#usda 1.0\n(\n  this is not usd\n")

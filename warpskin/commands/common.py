@@ -83,6 +83,10 @@ class Progress:
         if enabled:
             from tqdm import tqdm
 
+            # No monitor thread (tqdm starts one with its first bar, shown or not): a second thread
+            # stops the job forking its file helper (warpskin.helper), and the horse's command
+            # without --quiet then imported OpenUSD and loaded after Warp instead of beside it.
+            tqdm.monitor_interval = 0
             self.bar = tqdm(
                 total=total, desc=desc, unit="it", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None
             )
