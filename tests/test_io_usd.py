@@ -545,6 +545,36 @@ def test_write_usd_layout(tmp_path):
     assert not root.GetAttribute("warpskin:frame_e_rms")  # not a scalar
 
 
+def test_the_skel_roots_extent_bounds_the_baked_points(tmp_path):
+    result = random_decomposition("chain")
+    out = write_usd(result, tmp_path / "rig.usda")
+    times = result.animation.time_codes
+    baked = baked_points(out, times)
+    stage = Usd.Stage.Open(str(out))
+    extent = UsdGeom.Boundable(stage.GetDefaultPrim()).GetExtentAttr()
+    assert extent.GetTimeSamples() == times.tolist()
+    bounds = np.stack([np.asarray(extent.Get(float(t))) for t in times])
+    tolerance = 1e-5 * result.animation.bbox_diagonal()  # BakeSkinning skins in float32
+    np.testing.assert_allclose(bounds[:, 0], baked.min(axis=1), rtol=0, atol=tolerance)
+    np.testing.assert_allclose(bounds[:, 1], baked.max(axis=1), rtol=0, atol=tolerance)
+
+
+def test_skinned_bounds_match_the_reference_skinning(monkeypatch):
+    # Bone by bone over chunks of frames: zero-weight slots, a bone in two slots of a vertex and
+    # a chunk smaller than the frames change nothing against the frame-by-frame reference.
+    rng = np.random.default_rng(3)
+    skinning = random_skinning(rng.normal(size=(40, 3)), frame_count=7, bone_count=5, k=3, seed=3)
+    skinning.indices[0] = [2, 2, 4]
+    skinning.weights[0] = [0.25, 0.5, 0.25]
+    expected = skinning.skin()
+    for chunk_bytes in (usd_write.BOUNDS_CHUNK_BYTES, 24 * 40 * 3):  # all frames at once; 3 a chunk
+        monkeypatch.setattr(usd_write, "BOUNDS_CHUNK_BYTES", chunk_bytes)
+        bounds = usd_write.skinned_bounds(skinning)
+        assert bounds.dtype == np.float32 and bounds.shape == (7, 2, 3)
+        np.testing.assert_array_equal(bounds[:, 0], expected.min(axis=1).astype(np.float32))
+        np.testing.assert_array_equal(bounds[:, 1], expected.max(axis=1).astype(np.float32))
+
+
 def test_author_skinned_stage_is_in_memory_and_valid(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     stage, mesh = author_skinned_stage(random_decomposition("chain"))

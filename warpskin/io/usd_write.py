@@ -331,15 +331,52 @@ def _bbox_corners(points: np.ndarray) -> np.ndarray:
 
 def _author_root_extent(root: UsdSkel.Root, skinning: Skinning, times: np.ndarray) -> None:
     """Time-sampled extent of the skinned mesh on the SkelRoot (lets renderers cull unskinned)."""
-    rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
     extents = root.CreateExtentAttr()
-    indices = skinning.indices.clip(0, skinning.bone_count - 1)
-    # One frame at a time ([N, K, 3, 4], never [T, N, K, 3, 4]); blending the
-    # matrices first, then applying them, is ~10x faster than one 3-operand einsum.
-    for f, time in enumerate(times):
-        blended = np.einsum("nk,nkij->nij", skinning.weights, skinning.transforms[f][indices, :3, :])
-        posed = np.einsum("nij,nj->ni", blended, rest_h)
-        extents.Set(extent(posed), Usd.TimeCode(float(time)))
+    for f, bounds in enumerate(skinned_bounds(skinning)):
+        extents.Set(Vt.Vec3fArray.FromNumpy(bounds), Usd.TimeCode(float(times[f])))
+
+
+#: Bytes of float64 posed points the bounds of a chunk of frames hold at once.
+BOUNDS_CHUNK_BYTES = 32 << 20
+
+
+def skinned_bounds(skinning: Skinning) -> np.ndarray:
+    """Per frame, the skinned mesh's axis-aligned bounds [(min), (max)]: float32 [T, 2, 3].
+
+    Bone by bone rather than frame by frame: a bone's transforms of all the chunk's frames times
+    the weighted rest points of its slots is one matrix product, added into those vertices'
+    posed points. The frame-by-frame form (gather every slot's matrix, blend, apply) spent
+    most of the horse's write there: 94 -> 42 ms (benchmarks/results/cpu_oneoffs_s27/bounds_ab.py), the same float32 bounds.
+    """
+    n, t = skinning.vertex_count, skinning.transforms.shape[0]
+    out = np.zeros((t, 2, 3), np.float32)
+    if n == 0 or t == 0:
+        return out
+    rest_h = np.concatenate([skinning.rest, np.ones((n, 1))], axis=1)
+    slot_v, slot_k = np.nonzero(skinning.weights != 0.0)  # vertex-major: a bone's vertices ascend
+    bone = skinning.indices[slot_v, slot_k].clip(0, skinning.bone_count - 1)
+    order = np.argsort(bone, kind="stable")
+    starts = np.searchsorted(bone[order], np.arange(skinning.bone_count + 1))
+    scaled = skinning.weights[slot_v, slot_k, None] * rest_h[slot_v]  # w * [v; 1] per slot
+    chunk = max(1, BOUNDS_CHUNK_BYTES // (24 * n))
+    for f0 in range(0, t, chunk):
+        f1 = min(t, f0 + chunk)
+        rows = skinning.transforms[f0:f1, :, :3, :]  # [F, B, 3, 4]
+        posed = np.zeros((3 * (f1 - f0), n))
+        for b in range(skinning.bone_count):
+            sel = order[starts[b] : starts[b + 1]]
+            if sel.size == 0:
+                continue
+            verts = slot_v[sel]
+            part = rows[:, b].reshape(-1, 4) @ scaled[sel].T  # [3F, slots of b]
+            if np.any(verts[1:] == verts[:-1]):
+                np.add.at(posed, (slice(None), verts), part)  # a bone in two slots of a vertex
+            else:
+                posed[:, verts] += part
+        posed = posed.reshape(f1 - f0, 3, n)
+        out[f0:f1, 0] = posed.min(axis=2)
+        out[f0:f1, 1] = posed.max(axis=2)
+    return out
 
 
 def author_report(prim: Usd.Prim, report: Mapping, keys: Sequence[str] = REPORT_ATTRIBUTES) -> None:
