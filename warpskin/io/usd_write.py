@@ -346,7 +346,8 @@ def skinned_bounds(skinning: Skinning) -> np.ndarray:
     Bone by bone rather than frame by frame: a bone's transforms of all the chunk's frames times
     the weighted rest points of its slots is one matrix product, added into those vertices'
     posed points. The frame-by-frame form (gather every slot's matrix, blend, apply) spent
-    most of the horse's write there: 94 -> 42 ms (benchmarks/results/cpu_oneoffs_s27/bounds_ab.py), the same float32 bounds.
+    most of the horse's write there: 94 -> 42 ms, the same float32 bounds
+    (benchmarks/results/cpu_oneoffs_s27/bounds_ab.py).
     """
     n, t = skinning.vertex_count, skinning.transforms.shape[0]
     out = np.zeros((t, 2, 3), np.float32)
