@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+from dataclasses import replace
 import subprocess
 import sys
 from pathlib import Path
@@ -557,6 +558,32 @@ def test_the_skel_roots_extent_bounds_the_baked_points(tmp_path):
     tolerance = 1e-5 * result.animation.bbox_diagonal()  # BakeSkinning skins in float32
     np.testing.assert_allclose(bounds[:, 0], baked.min(axis=1), rtol=0, atol=tolerance)
     np.testing.assert_allclose(bounds[:, 1], baked.max(axis=1), rtol=0, atol=tolerance)
+
+
+def test_the_jobs_extents_from_warp_bound_the_baked_points(tmp_path):
+    # The jobs hand the writer bounds from a Warp pass (reduce here; a USD input's decompose keeps
+    # the input's layout and authors no SkelRoot extent); a result without them (above) gets the
+    # writer's own. Both bound what BakeSkinning plays.
+    from warpskin.pipeline import ReduceJob, reduce_file
+
+    rig = write_usd(random_decomposition("chain"), tmp_path / "rig.usda")
+    out = tmp_path / "reduced.usda"
+    reduce_file(ReduceJob(input=str(rig), output=str(out), max_influences=1))
+    times = random_decomposition("chain").animation.time_codes
+    baked = baked_points(out, times)
+    stage = Usd.Stage.Open(str(out))
+    extent = UsdGeom.Boundable(stage.GetDefaultPrim()).GetExtentAttr()
+    assert extent.GetTimeSamples() == times.tolist()
+    bounds = np.stack([np.asarray(extent.Get(float(t))) for t in times])
+    tolerance = 1e-5 * random_decomposition("chain").animation.bbox_diagonal()
+    np.testing.assert_allclose(bounds[:, 0], baked.min(axis=1), rtol=0, atol=tolerance)
+    np.testing.assert_allclose(bounds[:, 1], baked.max(axis=1), rtol=0, atol=tolerance)
+
+
+def test_bounds_of_another_frame_count_are_refused():
+    result = random_decomposition("free")
+    with pytest.raises(ValueError, match="bounds"):
+        author_skinned_stage(replace(result, bounds=np.zeros((2, 2, 3), np.float32)))
 
 
 def test_skinned_bounds_match_the_reference_skinning(monkeypatch):

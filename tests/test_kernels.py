@@ -121,6 +121,26 @@ def test_skin_sparse_matches_numpy_lbs(device, k):
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("block", [4096, 7])
+def test_frame_bounds_are_the_bounds_of_the_numpy_lbs(device, block):
+    # Blocks of 7 over 57 vertices: a short last block; the min and max of every frame whatever
+    # the split, a frame's bounds on the frame's own points only.
+    from warpskin.kernels.bounds import frame_bounds
+
+    rng = np.random.default_rng(4)
+    n, t, b = 57, 5, 6
+    rest = rng.normal(size=(n, 3))
+    indices, weights = sparse_weights(n, b, 3, rng)
+    transforms = affine_transforms(t, b, rng)
+    transforms[2, :, :3, 3] += 10.0  # one frame far off: its bounds move, the others' do not
+    expected = Skinning(rest, indices, weights, transforms).skin()
+    bounds = frame_bounds(rest, indices, weights, transforms, device=device, block=block)
+    assert bounds.dtype == np.float32 and bounds.shape == (t, 2, 3)
+    np.testing.assert_allclose(bounds[:, 0], expected.min(axis=1), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(bounds[:, 1], expected.max(axis=1), rtol=1e-6, atol=1e-6)
+    assert frame_bounds(rest[:0], indices[:0], weights[:0], transforms, device=device).shape == (t, 2, 3)
+
+
 def test_skin_sparse_writes_into_out_and_handles_no_vertices(device):
     rng = np.random.default_rng(1)
     rest = rng.normal(size=(5, 3))

@@ -133,6 +133,11 @@ class Decomposition:
     #: Corrective blend shapes applied in rest space before skinning
     #: (:func:`warpskin.ssdr.correctives.fit_correctives`); written as UsdSkel BlendShapes.
     correctives: "Correctives | None" = None
+    #: Per frame, the bounds [(min), (max)] of ``skinning``'s LBS, float32 [T, 2, 3]: set by the
+    #: jobs (:mod:`warpskin.pipeline`) from a Warp pass just before writing, for the SkelRoot's
+    #: extent; None elsewhere, and the writer computes them (a result whose skinning changes
+    #: afterwards must drop them).
+    bounds: "np.ndarray | None" = None
 
 
 @dataclass

@@ -351,7 +351,7 @@ def _decompose(job: DecomposeJob, sources, out: Path, files: "_Files", *, callba
         result = fit_correctives(result, job.correctives, device=job.device)
     if anim.parts:
         result = replace(result, report=world_report(result, measured=True))  # the solvers' reports measure the skinning
-    files.write(result)
+    files.write(_with_bounds(result, device))
     report = result.report
     if anim.clips:
         report = replace(report, clips=[clip.name for clip in anim.clips])
@@ -431,8 +431,21 @@ def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
         check_rig(rig.skinning, job.input)
         skinning, report = reduce_weights(rig.skinning, job.max_influences, device=job.device)
         result = Decomposition(rig.animation, skinning, rig.skeleton, report)
-        files.write(result)
+        files.write(_with_bounds(result, job.device))
     return _finish(result.report, job.input, out, report_path, start)
+
+
+def _with_bounds(result, device):
+    """The result with its frames' skinned bounds (the SkelRoot's extent), from a Warp pass on the
+    job's device: in numpy the writer took 38 ms for the horse's rig and 5.3 s for a 100k-vertex,
+    300-frame one, the pass 9 ms and 0.6 s on 2 cores (benchmarks/results/cpu_oneoffs_s27/bounds_ab.py).
+    Not for a production stage: its writer authors no such extent."""
+    if result.animation.parts:
+        return result
+    from .kernels.bounds import frame_bounds
+
+    s = result.skinning
+    return replace(result, bounds=frame_bounds(s.rest, s.indices, s.weights, s.transforms, device=device))
 
 
 def _load_skinned(path, mesh, quiet: bool):
@@ -484,7 +497,7 @@ def compress_file(job: CompressJob, *, callback: ProgressCallback | None = None,
             dictionary_influences=job.dictionary_influences, extrapolate=job.extrapolate, callback=callback,
         )  # fmt: skip
         result = Decomposition(anim, two_layer.skinning(), rig.skeleton, report, two_layer=two_layer)
-        files.write(result)
+        files.write(_with_bounds(result, job.device))
     return _finish(result.report, job.input, out, report_path, start)
 
 

@@ -41,7 +41,8 @@ def clip_view(result: Decomposition, index: int) -> Decomposition:
     view = replace(anim, frames=anim.frames[frames], time_codes=anim.time_codes[frames], clips=[],
                    source=clip.source or anim.source)  # fmt: skip
     skinning = Skinning(sk.rest, sk.indices, sk.weights, sk.transforms[frames])
-    return Decomposition(view, skinning, result.skeleton, result.report)
+    bounds = None if result.bounds is None else result.bounds[frames]
+    return Decomposition(view, skinning, result.skeleton, result.report, bounds=bounds)
 
 
 def author_clips(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:

@@ -146,7 +146,7 @@ def author_rig(result: Decomposition) -> tuple[Usd.Stage, Usd.Prim]:
     binding.CreateJointWeightsPrimvar(False, k).Set(float_array(skinning.weights))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
 
-    _author_root_extent(root, skinning, anim.time_codes)
+    _author_root_extent(root, skinning, anim.time_codes, result.bounds)
     author_report(root.GetPrim(), report_figures(result.report))
     return stage, mesh.GetPrim()
 
@@ -329,11 +329,16 @@ def _bbox_corners(points: np.ndarray) -> np.ndarray:
     return np.concatenate([np.where(pick, hi, lo), np.ones((8, 1))], axis=1)
 
 
-def _author_root_extent(root: UsdSkel.Root, skinning: Skinning, times: np.ndarray) -> None:
-    """Time-sampled extent of the skinned mesh on the SkelRoot (lets renderers cull unskinned)."""
+def _author_root_extent(root: UsdSkel.Root, skinning: Skinning, times: np.ndarray, bounds=None) -> None:
+    """Time-sampled extent of the skinned mesh on the SkelRoot (lets renderers cull unskinned):
+    ``bounds`` [T, 2, 3] where the job measured them, else :func:`skinned_bounds`."""
+    if bounds is None:
+        bounds = skinned_bounds(skinning)
+    elif np.shape(bounds) != (skinning.frame_count, 2, 3):
+        raise ValueError(f"bounds of shape {np.shape(bounds)} for {skinning.frame_count} frames")
     extents = root.CreateExtentAttr()
-    for f, bounds in enumerate(skinned_bounds(skinning)):
-        extents.Set(Vt.Vec3fArray.FromNumpy(bounds), Usd.TimeCode(float(times[f])))
+    for f, box in enumerate(np.asarray(bounds, np.float32)):
+        extents.Set(Vt.Vec3fArray.FromNumpy(box), Usd.TimeCode(float(times[f])))
 
 
 #: Bytes of float64 posed points the bounds of a chunk of frames hold at once.
@@ -345,9 +350,11 @@ def skinned_bounds(skinning: Skinning) -> np.ndarray:
 
     Bone by bone rather than frame by frame: a bone's transforms of all the chunk's frames times
     the weighted rest points of its slots is one matrix product, added into those vertices'
-    posed points. The frame-by-frame form (gather every slot's matrix, blend, apply) spent
-    most of the horse's write there: 94 -> 42 ms, the same float32 bounds
-    (benchmarks/results/cpu_oneoffs_s27/bounds_ab.py).
+    posed points: on the horse's rig 88 -> 38 ms against the frame-by-frame form (gather every
+    slot's matrix, blend, apply), the same float32 bounds; at 100k vertices no faster (5.3 s for
+    300 frames). The jobs hand the writer bounds from a Warp pass instead
+    (:func:`warpskin.kernels.bounds.frame_bounds`: 9 ms and 0.6 s;
+    benchmarks/results/cpu_oneoffs_s27/bounds_ab.py); this is for results that come without.
     """
     n, t = skinning.vertex_count, skinning.transforms.shape[0]
     out = np.zeros((t, 2, 3), np.float32)
