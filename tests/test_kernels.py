@@ -125,7 +125,7 @@ def test_skin_sparse_matches_numpy_lbs(device, k):
 def test_frame_bounds_are_the_bounds_of_the_numpy_lbs(device, block):
     # Blocks of 7 over 57 vertices: a short last block; the min and max of every frame whatever
     # the split, a frame's bounds on the frame's own points only.
-    from warpskin.kernels.bounds import frame_bounds
+    from warpskin.kernels.playback import frame_bounds
 
     rng = np.random.default_rng(4)
     n, t, b = 57, 5, 6

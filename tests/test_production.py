@@ -251,6 +251,48 @@ def test_a_measured_report_is_kept_only_where_world_space_is_the_solve_space(cre
         assert kept.e_rms == measured.e_rms != result.report.e_rms
 
 
+@pytest.mark.parametrize("shapes", [False, True])
+def test_the_world_pass_in_warp_measures_what_the_numpy_pass_does(creature, tmp_path, shapes, device):
+    # The jobs measure a production solve's world-space error with playback.world_errors; the
+    # numpy pass of world_report is the reference: a different scale and turn every frame, and
+    # corrective shapes (applied to the rest points before skinning) or none; blocks of 37
+    # vertices leave a short last one.
+    from scipy.spatial.transform import Rotation
+
+    from warpskin.kernels import playback
+    from warpskin.metrics import world_report
+    from warpskin.model import Correctives
+    from warpskin.ssdr import decompose
+
+    source = production_stage(creature, tmp_path / "shot.usda")
+    anim = load_animation(source, mesh=[BODY], scene=True)
+    t = anim.frame_count
+    m = np.tile(np.eye(4), (t, 1, 1))
+    m[:, :3, :3] = Rotation.random(t, random_state=2).as_matrix() * np.linspace(0.5, 2.0, t)[:, None, None]
+    m[:, :3, 3] = np.arange(t)[:, None] * [1.0, -2.0, 0.5]
+    anim = dataclasses.replace(anim, to_world=m, rest_to_world=m[0])
+    result = decompose(anim, 6, iterations=4)
+    shape_arrays = None
+    if shapes:
+        rng = np.random.default_rng(3)
+        offsets = 0.01 * anim.bbox_diagonal() * rng.normal(size=(2, anim.vertex_count, 3))
+        offsets[:, ::3] = 0.0
+        result = dataclasses.replace(result, correctives=Correctives(offsets, rng.normal(size=(t, 2)), ["a", "b"]))
+        shape_arrays = (result.correctives.weights, result.correctives.offsets)
+    reference = world_report(result)
+    s = result.skinning
+    for errors in (
+        playback.world_errors_of(result, device=device),
+        playback.world_errors(s.rest, s.indices, s.weights, s.transforms, anim.frames, to_world=m,
+                              shapes=shape_arrays, device=device, block=37),
+    ):  # fmt: skip
+        warp = world_report(result, errors=errors)
+        assert warp.e_rms == pytest.approx(reference.e_rms, rel=1e-9)
+        assert warp.max_error == pytest.approx(reference.max_error, rel=1e-9)
+        np.testing.assert_allclose(warp.frame_e_rms, reference.frame_e_rms, rtol=1e-9)
+    assert reference.e_rms != result.report.e_rms  # the turns and scales count
+
+
 # ------------------------------------------------------------------ 3. layer
 
 

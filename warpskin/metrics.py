@@ -77,7 +77,14 @@ def e_rms(reference: np.ndarray, reconstruction: np.ndarray, diagonal: float) ->
     return reconstruction_error(reference, reconstruction, diagonal).e_rms
 
 
-def world_report(result, measured: bool = False):
+def world_pass_needed(result, measured: bool = False) -> bool:
+    """Whether :func:`world_report` measures the skinning again (else it keeps the report's figures)."""
+    anim = result.animation
+    identity = all(m is None or bool((m == np.eye(4)).all()) for m in (anim.to_world, anim.rest_to_world))
+    return not (measured and getattr(result, "correctives", None) is None and identity)
+
+
+def world_report(result, measured: bool = False, errors: tuple | None = None):
     """``result.report`` with its error figures measured in world space (what a viewer of OUT shows).
 
     A production animation is solved in its SkelRoot's space; the transforms
@@ -92,13 +99,28 @@ def world_report(result, measured: bool = False):
     but the identity sits above the SkelRoot and there are no corrective shapes,
     world space is that space, and those figures are kept (the pass over the
     frames took 0.1 s on horse_gallop, 0.3 s on samba).
+
+    ``errors``: (squared error per frame [T], largest vertex error) of that world-space
+    pass, measured by the caller (the jobs': :func:`warpskin.kernels.playback.world_errors`);
+    without them the pass runs here, in numpy, a frame at a time.
     """
     anim, skinning = result.animation, result.skinning
     shapes = getattr(result, "correctives", None)
     meshes = dict(meshes=[p.path for p in anim.parts], rigid_meshes=[p.path for p in anim.rigid_parts])
-    identity = all(m is None or bool((m == np.eye(4)).all()) for m in (anim.to_world, anim.rest_to_world))
-    if measured and shapes is None and identity:
+    if not world_pass_needed(result, measured):
         return replace(result.report, **meshes)
+    if errors is not None:
+        squared, worst = np.asarray(errors[0], np.float64), float(errors[1])
+    else:
+        squared, worst = _world_sums(anim, skinning, shapes)
+    rest = anim.world_rest()
+    stats = stats_from_sums(squared, worst, anim.vertex_count, float(np.linalg.norm(rest.max(0) - rest.min(0))))
+    return replace(result.report, e_rms=stats.e_rms, max_error=stats.max_error,
+                   frame_e_rms=[float(x) for x in stats.frame_e_rms], **meshes)  # fmt: skip
+
+
+def _world_sums(anim, skinning, shapes) -> tuple[np.ndarray, float]:
+    # The numpy form of playback.world_errors, for callers without a device (the reference).
     rest_h = np.concatenate([skinning.rest, np.ones((skinning.vertex_count, 1))], axis=1)
     squared = np.zeros(anim.frame_count)
     worst = 0.0
@@ -112,7 +134,4 @@ def world_report(result, measured: bool = False):
         d2 = (error**2).sum(axis=1)
         squared[f] = d2.sum()
         worst = max(worst, float(np.sqrt(d2.max())))
-    rest = anim.world_rest()
-    stats = stats_from_sums(squared, worst, anim.vertex_count, float(np.linalg.norm(rest.max(0) - rest.min(0))))
-    return replace(result.report, e_rms=stats.e_rms, max_error=stats.max_error,
-                   frame_e_rms=[float(x) for x in stats.frame_e_rms], **meshes)  # fmt: skip
+    return squared, worst

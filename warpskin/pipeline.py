@@ -349,8 +349,8 @@ def _decompose(job: DecomposeJob, sources, out: Path, files: "_Files", *, callba
         from .ssdr.correctives import fit_correctives
 
         result = fit_correctives(result, job.correctives, device=job.device)
-    if anim.parts:
-        result = replace(result, report=world_report(result, measured=True))  # the solvers' reports measure the skinning
+    if anim.parts:  # the solvers' reports measure the skinning; world space may differ
+        result = replace(result, report=_world_report(result, device, measured=True))
     files.write(_with_bounds(result, device))
     report = result.report
     if anim.clips:
@@ -435,6 +435,18 @@ def reduce_file(job: ReduceJob, *, quiet: bool = True) -> Report:
     return _finish(result.report, job.input, out, report_path, start)
 
 
+def _world_report(result, device, measured: bool = False):
+    """:func:`~warpskin.metrics.world_report`, its world-space pass (where it needs one) in Warp on
+    the job's device rather than in numpy a frame at a time."""
+    from .metrics import world_pass_needed
+
+    if not world_pass_needed(result, measured):
+        return world_report(result, measured)
+    from .kernels.playback import world_errors_of
+
+    return world_report(result, measured, errors=world_errors_of(result, device))
+
+
 def _with_bounds(result, device):
     """The result with its frames' skinned bounds (the SkelRoot's extent), from a Warp pass on the
     job's device: in numpy the writer took 38 ms for the horse's rig and 5.3 s for a 100k-vertex,
@@ -442,7 +454,7 @@ def _with_bounds(result, device):
     Not for a production stage: its writer authors no such extent."""
     if result.animation.parts:
         return result
-    from .kernels.bounds import frame_bounds
+    from .kernels.playback import frame_bounds
 
     s = result.skinning
     return replace(result, bounds=frame_bounds(s.rest, s.indices, s.weights, s.transforms, device=device))

@@ -129,11 +129,12 @@ def decompose_with_rig(job, anim, out, *, callback=None) -> RigReport:
     result = Decomposition(replace(anim, rest=rest_skel), skinning, skeleton, report)
     if production:
         from .io.usd_production import write_production
+        from .kernels.playback import world_errors_of
         from .metrics import world_report
 
         rest_root = anim.rest if job.skeleton_from else mesh.rest @ w0[:3, :3].T + w0[:3, 3]
         in_root = Decomposition(anim, Skinning(rest_root, indices, weights, world), skeleton, report)
-        report = world_report(in_root)
+        report = world_report(in_root, errors=world_errors_of(in_root, job.device))
         write_production(replace(result, report=report), out, layer=job.layer, rig=rig, kept=kept,
                          rigid_skeletons=job.rigid_skeletons)  # fmt: skip
         return report

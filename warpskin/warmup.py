@@ -29,7 +29,7 @@ B200, RTX 50). Cubins, not PTX: PTX would still be compiled by the driver on a f
 def kernel_modules(max_influences: Sequence[int] = (4,)) -> list:
     """Every Warp module a usual run uses: the shared ones and the per-size kernels for these K values."""
     from .compression import kernels_reduce, kernels_twolayer
-    from .kernels import bounds, common, segments
+    from .kernels import common, playback, segments
     from .kernels.binaries import module_of
     from .ssdr import (kernels_bonemodels, kernels_clustering, kernels_correctives, kernels_lanes,
                        kernels_moments, kernels_rebalance, kernels_smoothness, kernels_subspace, kernels_transforms,
@@ -40,7 +40,7 @@ def kernel_modules(max_influences: Sequence[int] = (4,)) -> list:
     weights = [kernels_weights.weight_kernel(k, by_bone=b) for k in max_influences for b in (False, True)]
     items = [*weights, *own_module_kernels(), segments._count_segments, segments, kernels_transforms,
              kernels_subspace, kernels_lanes, kernels_bonemodels, common, kernels_moments, kernels_twolayer,
-             kernels_clustering, kernels_correctives, kernels_smoothness, kernels_rebalance, bounds,
+             kernels_clustering, kernels_correctives, kernels_smoothness, kernels_rebalance, playback,
              *kernels_twolayer.sized_kernels(), *kernels_reduce.sized_kernels()]  # fmt: skip
     modules = []
     for item in items:

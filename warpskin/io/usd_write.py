@@ -353,7 +353,7 @@ def skinned_bounds(skinning: Skinning) -> np.ndarray:
     posed points: on the horse's rig 88 -> 38 ms against the frame-by-frame form (gather every
     slot's matrix, blend, apply), the same float32 bounds; at 100k vertices no faster (5.3 s for
     300 frames). The jobs hand the writer bounds from a Warp pass instead
-    (:func:`warpskin.kernels.bounds.frame_bounds`: 9 ms and 0.6 s;
+    (:func:`warpskin.kernels.playback.frame_bounds`: 9 ms and 0.6 s;
     benchmarks/results/cpu_oneoffs_s27/bounds_ab.py); this is for results that come without.
     """
     n, t = skinning.vertex_count, skinning.transforms.shape[0]

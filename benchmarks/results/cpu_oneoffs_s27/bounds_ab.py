@@ -18,7 +18,7 @@ import numpy as np
 import warpskin
 from warpskin.io import usd_write
 from warpskin.io.usd_common import extent
-from warpskin.kernels.bounds import frame_bounds
+from warpskin.kernels.playback import frame_bounds
 from warpskin.model import Skinning
 from warpskin.ssdr import decompose
 
