@@ -155,7 +155,8 @@ def world_errors(rest, indices, weights, transforms, frames, to_world=None, shap
             wp.array(np.ascontiguousarray(indices, dtype=np.int32), dtype=wp.int32),
             wp.array(np.ascontiguousarray(weights, dtype=np.float64), dtype=wp.float64),
             wp.array(np.ascontiguousarray(transforms, dtype=np.float64), dtype=wp.mat44d),
-            wp.array(np.ascontiguousarray(frames, dtype=np.float32), dtype=wp.vec3),  # float32, as MeshAnimation holds them
+            # float32, as MeshAnimation holds them; on the CPU the array is the animation's own memory
+            wp.array(np.ascontiguousarray(frames, dtype=np.float32), dtype=wp.vec3, copy=False),
             wp.array(np.ascontiguousarray(turn, dtype=np.float64), dtype=wp.mat33d),
             wp.array(np.ascontiguousarray(shape_weights, dtype=np.float64).reshape(t_count, -1), dtype=wp.float64),
             wp.array(np.ascontiguousarray(shape_offsets, dtype=np.float64).reshape(-1, n, 3), dtype=wp.vec3d),
