@@ -55,6 +55,16 @@ def _bounds_blocks(
     high[t, blk] = hi
 
 
+def _skinning_arrays(rest, indices, weights, transforms) -> list:
+    """A numpy skinning as the passes' first four arguments, on the current device."""
+    return [
+        wp.array(np.ascontiguousarray(rest, dtype=np.float64), dtype=wp.vec3d),
+        wp.array(np.ascontiguousarray(indices, dtype=np.int32), dtype=wp.int32),
+        wp.array(np.ascontiguousarray(weights, dtype=np.float64), dtype=wp.float64),
+        wp.array(np.ascontiguousarray(transforms, dtype=np.float64), dtype=wp.mat44d),
+    ]
+
+
 def frame_bounds(rest, indices, weights, transforms, device="cpu", block: int = BLOCK) -> np.ndarray:
     """Axis-aligned bounds [(min), (max)] of every frame's K-sparse LBS, float32 [T, 2, 3].
 
@@ -73,10 +83,7 @@ def frame_bounds(rest, indices, weights, transforms, device="cpu", block: int = 
         low = wp.empty((t_count, blocks), dtype=wp.vec3d)
         high = wp.empty((t_count, blocks), dtype=wp.vec3d)
         inputs = [
-            wp.array(np.ascontiguousarray(rest, dtype=np.float64), dtype=wp.vec3d),
-            wp.array(np.ascontiguousarray(indices, dtype=np.int32), dtype=wp.int32),
-            wp.array(np.ascontiguousarray(weights, dtype=np.float64), dtype=wp.float64),
-            wp.array(np.ascontiguousarray(transforms, dtype=np.float64), dtype=wp.mat44d),
+            *_skinning_arrays(rest, indices, weights, transforms),
             int(block), low, high,
         ]  # fmt: skip
         launch(_bounds_blocks, dim=(t_count, blocks), inputs=inputs, device=wp.get_device(device), min_chunk=1)
@@ -151,10 +158,7 @@ def world_errors(rest, indices, weights, transforms, frames, to_world=None, shap
         sq_sum = wp.empty((t_count, blocks), dtype=wp.float64)
         sq_max = wp.empty((t_count, blocks), dtype=wp.float64)
         inputs = [
-            wp.array(np.ascontiguousarray(rest, dtype=np.float64), dtype=wp.vec3d),
-            wp.array(np.ascontiguousarray(indices, dtype=np.int32), dtype=wp.int32),
-            wp.array(np.ascontiguousarray(weights, dtype=np.float64), dtype=wp.float64),
-            wp.array(np.ascontiguousarray(transforms, dtype=np.float64), dtype=wp.mat44d),
+            *_skinning_arrays(rest, indices, weights, transforms),
             # float32, as MeshAnimation holds them; on the CPU the array is the animation's own memory
             wp.array(np.ascontiguousarray(frames, dtype=np.float32), dtype=wp.vec3, copy=False),
             wp.array(np.ascontiguousarray(turn, dtype=np.float64), dtype=wp.mat33d),
