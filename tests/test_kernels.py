@@ -913,6 +913,42 @@ def test_a_launch_of_several_dimensions_keeps_its_min_chunk(monkeypatch):
     np.testing.assert_allclose(out.numpy(), m.numpy(), atol=1e-12)
 
 
+def test_a_chunk_that_ended_late_gets_fewer_rows_next_time(monkeypatch):
+    from warpskin.kernels import launch as kl
+
+    monkeypatch.setattr(kl, "_bounds", {})
+    kl._rebalance("k", [0, 50, 100], [2.0, 1.0])  # the first chunk took twice as long
+    cut = kl._bounds["k"]
+    assert cut[0] == 0 and cut[-1] == 100 and 25 < cut[1] < 50
+    kl._rebalance("k", cut, [1.0, 1.0])  # ended together: stays
+    assert kl._bounds["k"] == cut
+    kl._rebalance("k3", [0, 30, 60, 90], [0.1, 9.0, 0.1])  # no chunk falls below an eighth of its share
+    sizes = np.diff(kl._bounds["k3"])
+    assert sizes.sum() == 90 and sizes.min() >= 90 // 24 and sizes[1] < 30 < sizes[0]
+
+
+def test_split_launches_give_the_same_result_wherever_the_chunks_are_cut(monkeypatch):
+    # The bounds move with the chunks' timings; the result must not: a thread's work
+    # depends on its index only.
+    from warpskin.kernels import launch as kl
+    from warpskin.ssdr import kernels_moments as km
+
+    device = wp.get_device("cpu")
+    m_d = wp_mat44d(rigid_transforms(2000, 8, rng=np.random.default_rng(1)), device)
+    monkeypatch.setenv("WARPSKIN_THREADS", "1")
+    whole = km.transform_gram(m_d).numpy()
+    monkeypatch.setenv("WARPSKIN_THREADS", "3")
+    monkeypatch.setattr(kl, "_bounds", {})
+    odd = lambda split, bounds, ends: kl._bounds.__setitem__(split, [0, 1, bounds[-1] - 1, bounds[-1]])  # noqa: E731
+    monkeypatch.setattr(kl, "_rebalance", odd)
+    counts = _count_launches(monkeypatch)
+    first = km.transform_gram(m_d).numpy()  # even thirds; then the odd cut above
+    skewed = km.transform_gram(m_d).numpy()
+    assert counts[km._transform_gram.key] == 6
+    np.testing.assert_array_equal(first, whole)
+    np.testing.assert_array_equal(skewed, whole)
+
+
 @pytest.mark.parametrize("staged", [False, True])
 def test_frames_reach_the_device_bit_for_bit(device, staged, monkeypatch):
     # Staged: through pinned buffers of 1000 points (on CUDA; the CPU always copies plainly),

@@ -4,7 +4,9 @@ Warp runs a CPU launch on one thread. The heavy per-vertex and per-frame
 kernels take a leading ``offset`` argument (added to their first thread
 index), so a launch can be cut into contiguous chunks that run at the same
 time on a thread pool (Warp releases the GIL while a kernel runs). Chunks
-write disjoint outputs, so results do not depend on the split. On CUDA it is
+write disjoint outputs, so results do not depend on the split, and the cuts
+of a kernel's next launch on the same sizes move towards chunks that end
+together (rows do not all cost the same). On CUDA it is
 one ordinary launch with offset 0, in blocks of the kernel module's
 ``block_dim`` (smaller for the small, latency-bound launches of kernels that
 have a module of their own for it: the weight solve, the transform update, the
@@ -18,6 +20,7 @@ that small are not split (callers size ``min_chunk`` from their work).
 
 from __future__ import annotations
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
@@ -99,16 +102,63 @@ def launch(kernel, dim, inputs, device, min_chunk: int | None = None) -> None:
     if key not in _loaded:
         wp.load_module(kernel.module, device=device)
         _loaded.add(key)
-    step = (first + threads - 1) // threads
-    chunks = [(s, min(first, s + step)) for s in range(0, first, step)]
+    split = (kernel.module.name, kernel.key, dims, threads)
+    bounds = _bounds.get(split) or [first * c // threads for c in range(threads + 1)]
+    start = time.perf_counter()
     # The pool runs all chunks but the first; this thread runs that one meanwhile.
     futures = [
-        _pool.submit(wp.launch, kernel, dim=(e - s, *dims[1:]), inputs=[s, *inputs], device=device)
-        for s, e in chunks[1:]
+        _pool.submit(_timed_launch, kernel, (bounds[c + 1] - bounds[c], *dims[1:]), [bounds[c], *inputs], device)
+        for c in range(1, threads)
     ]
-    s, e = chunks[0]
     try:
-        wp.launch(kernel, dim=(e - s, *dims[1:]), inputs=[s, *inputs], device=device)
+        ends = [_timed_launch(kernel, (bounds[1], *dims[1:]), [0, *inputs], device)]
     finally:
-        for f in futures:
-            f.result()
+        ends += [f.result() for f in futures]
+    _rebalance(split, bounds, [end - start for end in ends])
+
+
+#: Each split launch's chunk bounds, moved after every launch towards chunks that end together
+#: (see :func:`_rebalance`). Keyed by kernel, dimensions and thread count; forgotten wholesale
+#: beyond ``_BOUNDS_KEPT`` entries (a long batch meets many sizes).
+_bounds: dict[tuple, list[int]] = {}
+_BOUNDS_KEPT = 512
+_DAMPING = 0.5
+
+
+def _timed_launch(kernel, dim, inputs, device) -> float:
+    """One chunk's launch; returns when it ended (``time.perf_counter``)."""
+    wp.launch(kernel, dim=dim, inputs=inputs, device=device)
+    return time.perf_counter()
+
+
+def _rebalance(split: tuple, bounds: list[int], ends: list[float]) -> None:
+    """Move the bounds of the next launch of ``split`` towards chunks that end at once.
+
+    The same kernel on the same sizes costs much the same per row from one launch to the
+    next (a round's weight solve, a clustering round's moments), but not the same along the
+    rows: the horse's first half of vertices took 10-20% longer than its second, and its
+    calling thread, which also starts first and waits on no wake-up, ended later in 36 of
+    39 weight solves. Each chunk's rows move half way to the share that would have ended with
+    the others at its measured rows a second (the half damps the timing noise), and chunks
+    keep at least an eighth of an even share. The chunks write disjoint outputs and a thread's
+    work depends only on its index, so where the bounds lie changes no result.
+    """
+    first, threads = bounds[-1], len(bounds) - 1
+    sizes = [bounds[c + 1] - bounds[c] for c in range(threads)]
+    if min(ends) <= 0.0:
+        return
+    speed = [sizes[c] / ends[c] for c in range(threads)]  # rows a second, the chunk's start-up included
+    least = max(1, first // (8 * threads))
+    for c in range(threads):
+        even = first * speed[c] / sum(speed)  # the rows that would end with the others
+        sizes[c] = max(least, round(sizes[c] + _DAMPING * (even - sizes[c])))
+    largest = max(range(threads), key=sizes.__getitem__)
+    sizes[largest] += first - sum(sizes)  # the rows there are: the largest chunk takes the rounding
+    if sizes[largest] < least:
+        return
+    if len(_bounds) >= _BOUNDS_KEPT:
+        _bounds.clear()
+    cuts = [0]
+    for s in sizes:
+        cuts.append(cuts[-1] + s)
+    _bounds[split] = cuts
