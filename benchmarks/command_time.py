@@ -2,8 +2,8 @@
 
     python benchmarks/command_time.py --trees /work/main . --out benchmarks/results/cpu_command
 
-Each repeat runs every (file, tree) once, in that order, so that the machine's
-load hits both alike: ``PYTHONPATH=TREE python -m warpskin decompose FILE -o TMP
+Each repeat runs every (file, tree) once, the trees in turn and in the other order
+every other repeat (ABBA), so that the machine's load hits both alike: ``PYTHONPATH=TREE python -m warpskin decompose FILE -o TMP
 --bones B --quiet --report TMP.json``. Recorded: the command's wall seconds, the
 solve's own (report ``solve_seconds``) and its phases, and E_RMS (which must not
 differ between trees beyond the 4th digit).
@@ -75,9 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     # The tree first; what the environment had after it (where a machine keeps its site packages).
     paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != ROOT]
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(args.repeats):
+        for repeat in range(args.repeats):
             for name in args.files:
-                for tree in trees:
+                # ABBA: the process that runs first after another file's runs was 5-10% faster
+                # on the 2-core machine (session 28: the same tree first in every repeat looked
+                # 10% faster than itself second), so the trees swap places every repeat.
+                for tree in trees if repeat % 2 == 0 else trees[::-1]:
                     report = Path(tmp) / "report.json"
                     cmd = [sys.executable, "-m", "warpskin", "decompose", str(Path(args.data) / f"{name}.usdc"), "-o",
                            str(Path(tmp) / "out.usdc"), "--bones", str(args.bones), "--quiet", "--report", str(report),
@@ -97,17 +100,23 @@ def main(argv: list[str] | None = None) -> int:
            "runs": runs}  # fmt: skip
     lines = [f"# `warpskin decompose`, {args.bones} bones, {args.device}, {out['cpu_count']} cores "
              f"({out['cpu']}), fresh processes, trees alternated", "", f"`{out['command']}`", "",
-             "Median (min) seconds over the repeats.", "",
-             "| file | tree | command s | solve s | upload s | init s | iterate s | E_RMS |", "|---" * 8 + "|"]  # fmt: skip
+             "Median (min) seconds over the repeats; paired: the median over repeats of the command's and the "
+             "solve's seconds over the first tree's in the same repeat.", "",
+             "| file | tree | command s | solve s | upload s | init s | iterate s | paired command / solve | E_RMS |",
+             "|---" * 9 + "|"]  # fmt: skip
     for name, by_tree in runs.items():
         for tree, rows in by_tree.items():
             def cell(key):
                 values = [r[key] for r in rows]
                 return f"{statistics.median(values):.2f} ({min(values):.2f})"
 
+            def paired(key):
+                base = by_tree[trees[0]]
+                return statistics.median(r[key] / b[key] for r, b in zip(rows, base))
+
             lines.append(f"| {name} | {tree} | {cell('command_seconds')} | {cell('solve_seconds')} | "
                          f"{cell('upload_seconds')} | {cell('init_seconds')} | {cell('iterate_seconds')} | "
-                         f"{rows[0]['e_rms']:.4f} |")  # fmt: skip
+                         f"{paired('command_seconds'):.3f} / {paired('solve_seconds'):.3f} | {rows[0]['e_rms']:.4f} |")  # fmt: skip
     target = Path(args.out)
     target.mkdir(parents=True, exist_ok=True)
     (target / "results.json").write_text(json.dumps(out, indent=1))

@@ -71,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
                 for tree in trees.values():  # warm-up: kernel caches of both trees
                     once(path, bones, tmp, tree)
                 runs = {tag: [] for tag in trees}
-                for _ in range(args.repeat):
-                    for tag, tree in trees.items():
+                for repeat in range(args.repeat):
+                    pairs = list(trees.items())
+                    for tag, tree in pairs if repeat % 2 == 0 else pairs[::-1]:  # ABBA, as command_time.py
                         runs[tag].append(once(path, bones, tmp, tree))
                 row = {"set": name, "bones": bones, "runs": runs}
                 for tag in trees:

@@ -59,10 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     trees = [str(Path(t).resolve()) for t in args.trees]
     env = dict(os.environ, WARPSKIN_THREADS=str(args.threads), OPENBLAS_NUM_THREADS="1")
     runs: dict = {f: {t: {"seconds": [], "digests": []} for t in trees} for f in args.files}
-    for _ in range(args.repeats):
+    for repeat in range(args.repeats):
         for name in args.files:
             path = str(Path(args.data) / f"{name}.usdc")
-            for tree in trees:
+            for tree in trees if repeat % 2 == 0 else trees[::-1]:  # ABBA, as command_time.py
                 cmd = [sys.executable, "-c", WORKER, path, str(args.bones), str(args.rounds), str(args.solves)]
                 # cwd: the tree, so that `-c`'s first path entry (the working folder) is that tree too.
                 done = subprocess.run(cmd, env=dict(env, PYTHONPATH=tree), cwd=tree, capture_output=True, text=True,
