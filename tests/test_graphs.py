@@ -229,7 +229,7 @@ def test_graph_clustering_equals_eager_bit_for_bit(device, split, merges):
     solver = SSDRSolver(anim, 7, device=str(device))
     runs = {}
     for graphs in (False, True):
-        states = cluster_states(solver.data, 7, seed=1, split=split, merges=merges, graphs=graphs,
+        states = cluster_states(solver.data, 7, seed=1, split=split, merges=merges, graphs=graphs, moves=False,
                                 fitter=solver.fitter, subspace=solver.subspace)  # fmt: skip
         runs[graphs] = [(labels.numpy(), transforms.numpy()) for labels, transforms in states]
     assert len(runs[True]) == len(runs[False])

@@ -306,6 +306,61 @@ def test_every_clustering_of_a_run_has_exactly_b_nonempty_clusters(device, split
         assert np.isfinite(transforms.numpy()).all()
 
 
+def test_moved_vertices_update_the_moments_as_a_fresh_pass_would(device):
+    from warpskin.ssdr.steps import TransformFitter
+
+    anim, _, _ = synthetic.articulated(700, 9, 5, seed=4, max_influences=2)
+    rng = np.random.default_rng(0)
+    with wp.ScopedDevice(device):
+        data = upload(anim, device)
+        n = data.vertex_count
+        ones = wp.array(np.ones((n, 1)), dtype=wp.float64)
+        old = rng.integers(0, 5, n).astype(np.int32)
+        new = old.copy()
+        moving = rng.choice(n, 60, replace=False)
+        new[moving] = (old[moving] + rng.integers(1, 5, 60)) % 5
+        fresh = TransformFitter(data, 5)
+        fresh.moments(wp.array(new.reshape(-1, 1)), ones, 5)
+        moved = TransformFitter(data, 5)
+        moved.moments(wp.array(old.reshape(-1, 1)), ones, 5)
+        assert not moved.move_vertices(old, rng.permutation(old), 5)  # most vertices moved: left alone
+        assert moved.move_vertices(old, new, 5)
+        frame_got, frame_want = moved.frame_mom.numpy(), fresh.frame_mom.numpy()
+        pair_got, pair_want = moved.pair_mom.numpy(), fresh.pair_mom.numpy()
+        two = TransformFitter(data, 5)
+        two.moments(wp.array(np.stack([old, new], 1)), wp.array(np.full((n, 2), 0.5)), 5)
+        assert not two.move_vertices(old, new, 5)  # the last tables were not one bone a vertex
+    scale = np.abs(frame_want).max()
+    np.testing.assert_allclose(frame_got, frame_want, rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(pair_got, pair_want, rtol=0, atol=1e-13 * np.abs(pair_want).max())
+    np.testing.assert_array_equal(pair_got[:, :, 3, 3], pair_want[:, :, 3, 3])  # masses: counts, exact
+    assert np.array_equal(pair_got[~np.eye(5, dtype=bool)], np.zeros_like(pair_got[~np.eye(5, dtype=bool)]))
+
+
+def test_a_clustering_that_follows_the_moved_vertices_ends_where_the_fresh_sums_do(device, monkeypatch):
+    from warpskin.ssdr.steps import TransformFitter
+
+    followed_rounds = []
+    real = TransformFitter.move_vertices
+
+    def counted(self, *args, **kwargs):
+        done = real(self, *args, **kwargs)
+        followed_rounds.append(done)
+        return done
+
+    monkeypatch.setattr(TransformFitter, "move_vertices", counted)
+    anim, _, _ = synthetic.articulated(900, 10, 7, seed=6, max_influences=2)
+    with wp.ScopedDevice(device):
+        data = upload(anim, device)
+        runs = {m: cluster_states(data, 7, seed=1, moves=m) for m in (False, True)}
+        plain, followed = ([(la.numpy(), tr.numpy()) for la, tr in runs[m]] for m in (False, True))
+    assert sum(followed_rounds) >= 10  # most of the k-means rounds after a level's first
+    assert len(plain) == len(followed)
+    for (la, ta), (lb, tb) in zip(plain, followed):
+        np.testing.assert_array_equal(la, lb)
+        np.testing.assert_allclose(tb, ta, rtol=0, atol=1e-9)
+
+
 def test_best_clustering_keeps_the_plain_start_unless_clearly_beaten(tube):
     anim, _, _ = tube
     data = upload(anim, wp.get_device("cpu"))

@@ -53,6 +53,7 @@ def cluster_states(
     merges: int = 0,
     merge_fraction: float = 0.5,
     graphs: bool | None = None,
+    moves: bool | None = None,
 ):
     """Clusterings with every vertex on one of exactly ``bone_count`` bones.
 
@@ -83,6 +84,11 @@ def cluster_states(
     replayed (default: on CUDA with its memory pool; never with ``subspace_fits``).
     The same clusterings bit for bit; on a small mesh a round is a dozen short kernels
     whose launches cost more than they run.
+
+    ``moves``: an eager k-means round after a level's first updates the moments by the
+    vertices that moved (:meth:`TransformFitter.move_vertices`) rather than summing
+    them afresh (default: on the CPU). The same sums to round-off: the horse's and samba's
+    clusterings took 30-40% less time, their solves ending at the same E_RMS to 12 digits.
 
     Returns:
         The clustering reached before any move, then after each move: a list of
@@ -121,6 +127,7 @@ def cluster_states(
         # hours and lost 0.1-0.15 s of samba's in others (20000 x 100 frames: 0.52 -> 0.70 s).
         graphs = d.is_cuda and wp.is_mempool_enabled(d)
     graphs = bool(graphs) and not subspace_fits  # (the subspace fit allocates its tables each call)
+    moves = (d.is_cpu if moves is None else bool(moves)) and not subspace_fits
 
     def kmeans(nb: int) -> None:
         # `rounds` of fit + reassign. Eagerly the label buffers swap; as a graph the new labels
@@ -128,8 +135,13 @@ def cluster_states(
         # first round runs eagerly: it allocates this bone count's tables and sizes the scratch.
         nonlocal labels, spare
         if not graphs or rounds < 3:
-            for _ in range(rounds):
-                fit(nb)
+            for r in range(rounds):
+                # After the first round the moments follow the vertices that moved (a few
+                # percent a round): on the CPU, where the labels are host memory.
+                if r > 0 and moves and fitter.move_vertices(spare.numpy(), labels.numpy(), nb):
+                    fitter.update(transforms, sweeps=1)
+                else:
+                    fit(nb)
                 reassign(nb)
                 labels, spare = spare, labels
             return

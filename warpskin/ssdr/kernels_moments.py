@@ -245,6 +245,53 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
     return out
 
 
+@wp.kernel
+def _add_moves(
+    offset: int,
+    rest: wp.array(dtype=wp.vec3d),
+    vertex: wp.array(dtype=wp.int32),
+    weight: wp.array(dtype=wp.float64),
+    offsets: wp.array(dtype=wp.int32),
+    moved: wp.array3d(dtype=wp.mat44d),
+    frame_mom: wp.array2d(dtype=wp.mat44d),
+    pair_mom: wp.array2d(dtype=wp.mat44d),
+):
+    t, j = wp.tid()
+    t += offset
+    frame_mom[t, j] = frame_mom[t, j] + moved[0, t, j]
+    if t == 0:
+        # One bone a vertex: only the diagonal of the pair moments has terms.
+        diag = pair_mom[j, j]
+        for e in range(offsets[j], offsets[j + 1]):
+            v = rest[vertex[e]]
+            vh = wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
+            diag = diag + weight[e] * wp.outer(vh, vh)
+        pair_mom[j, j] = diag
+
+
+def add_moves(frames, rest, vertex, weight, offsets, bone_count: int, frame_mom, pair_mom, scratch: dict | None = None):
+    """Update the moment tables of one-bone-a-vertex weights (weight 1) for vertices that changed bones.
+
+    ``vertex``/``weight``/``offsets``: signed slots grouped by bone (a CSR over ``bone_count``
+    bones): a vertex that left bone a for bone b is a slot of weight -1 in a's group and one of
+    +1 in b's. ``frame_mom`` [T, B] gains their frame moments and ``pair_mom``'s diagonal their
+    pair moments; off the diagonal it stays zero (no two bones share a vertex). The same sums
+    in another order than a fresh :func:`frame_moments`: equal to round-off; the masses
+    (``P[j, j][3, 3]``, counts of vertices) exactly.
+    """
+    device = frames.device
+    t_count = frames.shape[0]
+    if bone_count == 0 or t_count == 0:
+        return
+    moved = scratch_array(scratch, "moved_moments", (1, t_count, bone_count), wp.mat44d, device)
+    blocks = (t_count + FRAME_BLOCK - 1) // FRAME_BLOCK
+    # A few hundred slots: one thread unless a block of frames holds real work.
+    launch(_frame_moments, dim=(blocks, bone_count, 1), inputs=[frames, rest, vertex, weight, offsets, moved],
+           device=device, min_chunk=min_rows(FRAME_BLOCK * vertex.shape[0], 1 << 16))  # fmt: skip
+    launch(_add_moves, dim=(t_count, bone_count), inputs=[rest, vertex, weight, offsets, moved, frame_mom, pair_mom],
+           device=device, min_chunk=t_count)  # fmt: skip
+
+
 def pair_chunks(bone_count: int, slot_count: int | None = None) -> int:
     """Chunks per bone of the CUDA pair moments (their scratch: chunks x B x B mat44d);
     ``slot_count`` is N x K."""

@@ -80,6 +80,34 @@ class TransformFitter:
                 subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
             )
 
+    def move_vertices(self, old: np.ndarray, new: np.ndarray, bone_count: int, most: float = 0.125) -> bool:
+        """Moment tables of one-bone-a-vertex labels ``new`` from those of the last :meth:`moments`
+        (or move) of labels ``old`` (both [N] int32, weight one), where few vertices moved.
+
+        A k-means round of the clustering moves a few percent of the vertices: their moments
+        alone cost that share of a fresh pass over the frames. Returns False, changing nothing,
+        where the last tables were not of one bone a vertex at ``bone_count`` bones, or more than
+        ``most`` of the vertices moved (then :meth:`moments` is the cheaper and the closer).
+        """
+        if not self._unshared or self._pair.shape[0] != bone_count or old.shape != new.shape:
+            return False
+        moved = np.flatnonzero(old != new).astype(np.int32)
+        if moved.size > most * new.size:
+            return False
+        if moved.size == 0:
+            return True
+        # Slots: each moved vertex leaves its old bone (-1) and joins its new one (+1), grouped by bone.
+        bones = np.concatenate([old[moved], new[moved]])
+        order = np.argsort(bones, kind="stable")
+        vertex = np.concatenate([moved, moved])[order]
+        weight = np.repeat(np.array([-1.0, 1.0]), moved.size)[order]
+        offsets = np.searchsorted(bones[order], np.arange(bone_count + 1)).astype(np.int32)
+        d = self.data.device
+        km.add_moves(self.data.frames, self.data.rest, wp.array(vertex, dtype=wp.int32, device=d),
+                     wp.array(weight, dtype=wp.float64, device=d), wp.array(offsets, dtype=wp.int32, device=d),
+                     bone_count, self._frame, self._pair, scratch=self.scratch)  # fmt: skip
+        return True
+
     def update(
         self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None,
         locked: wp.array | None = None,
