@@ -80,14 +80,14 @@ class TransformFitter:
                 subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
             )
 
-    def move_vertices(self, old: np.ndarray, new: np.ndarray, bone_count: int, most: float = 0.125) -> bool:
+    def move_vertices(self, old: np.ndarray, new: np.ndarray, bone_count: int, most: float = 0.25) -> bool:
         """Moment tables of one-bone-a-vertex labels ``new`` from those of the last :meth:`moments`
         (or move) of labels ``old`` (both [N] int32, weight one), where few vertices moved.
 
         A k-means round of the clustering moves a few percent of the vertices: their moments
         alone cost that share of a fresh pass over the frames. Returns False, changing nothing,
         where the last tables were not of one bone a vertex at ``bone_count`` bones, or more than
-        ``most`` of the vertices moved (then :meth:`moments` is the cheaper and the closer).
+        ``most`` of the vertices moved (their two slots each then cost at least half of a fresh pass).
         """
         if not self._unshared or self._pair.shape[0] != bone_count or old.shape != new.shape:
             return False
