@@ -352,7 +352,7 @@ def test_a_clustering_that_follows_the_moved_vertices_ends_where_the_fresh_sums_
     anim, _, _ = synthetic.articulated(900, 10, 7, seed=6, max_influences=2)
     with wp.ScopedDevice(device):
         data = upload(anim, device)
-        runs = {m: cluster_states(data, 7, seed=1, moves=m) for m in (False, True)}
+        runs = {m: cluster_states(data, 7, seed=1, moves=m, graphs=False) for m in (False, True)}
         plain, followed = ([(la.numpy(), tr.numpy()) for la, tr in runs[m]] for m in (False, True))
     assert sum(followed_rounds) >= 10  # most of the k-means rounds after a level's first
     assert len(plain) == len(followed)
