@@ -927,6 +927,31 @@ def test_a_chunk_that_ended_late_gets_fewer_rows_next_time(monkeypatch):
     assert sizes.sum() == 90 and sizes.min() >= 90 // 24 and sizes[1] < 30 < sizes[0]
 
 
+def test_an_interrupt_in_the_calling_threads_chunk_comes_out_as_itself(monkeypatch):
+    # Ctrl-C is raised in the calling thread, often right as its chunk's launch returns: the
+    # launch must wait for the pool's chunks and raise KeyboardInterrupt, nothing else (the
+    # command turns only that into "interrupted; no output written").
+    from warpskin.kernels import launch as kl
+    from warpskin.ssdr import kernels_moments as km
+
+    monkeypatch.setenv("WARPSKIN_THREADS", "2")
+    finished = []
+    real = kl._timed_launch
+
+    def interrupted(kernel, dim, inputs, device):
+        end = real(kernel, dim, inputs, device)
+        finished.append(inputs[0])
+        if inputs[0] == 0:
+            raise KeyboardInterrupt
+        return end
+
+    monkeypatch.setattr(kl, "_timed_launch", interrupted)
+    m_d = wp_mat44d(rigid_transforms(2000, 8, rng=np.random.default_rng(1)), wp.get_device("cpu"))
+    with pytest.raises(KeyboardInterrupt):
+        km.transform_gram(m_d)
+    assert len(finished) == 2  # the other chunk ended before the interrupt left the launch
+
+
 def test_split_launches_give_the_same_result_wherever_the_chunks_are_cut(monkeypatch):
     # The bounds move with the chunks' timings; the result must not: a thread's work
     # depends on its index only.

@@ -111,10 +111,11 @@ def launch(kernel, dim, inputs, device, min_chunk: int | None = None) -> None:
         for c in range(1, threads)
     ]
     try:
-        ends = [_timed_launch(kernel, (bounds[1], *dims[1:]), [0, *inputs], device)]
+        first_end = _timed_launch(kernel, (bounds[1], *dims[1:]), [0, *inputs], device)
     finally:
-        ends += [f.result() for f in futures]
-    _rebalance(split, bounds, [end - start for end in ends])
+        # Also when this thread's chunk raised (Ctrl-C lands here): the others finish first.
+        other_ends = [f.result() for f in futures]
+    _rebalance(split, bounds, [end - start for end in (first_end, *other_ends)])
 
 
 #: Each split launch's chunk bounds, moved after every launch towards chunks that end together
