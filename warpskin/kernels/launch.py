@@ -123,8 +123,8 @@ def launch(kernel, dim, inputs, device, min_chunk: int | None = None) -> None:
 #: beyond ``_BOUNDS_KEPT`` entries (a long batch meets many sizes).
 _bounds: dict[tuple, list[int]] = {}
 _BOUNDS_KEPT = 512
-#: How far a launch moves its cuts towards the measured balance: 0.25 and 0 left the horse's and
-#: samba's chunks waiting longer on each other than 0.5 (benchmarks/results/cpu_oneoffs_s28).
+#: How far a launch moves its cuts towards the measured balance: half way damps one launch's
+#: timing noise; in two samba solves each, a quarter left the chunks waiting longer than a half.
 _DAMPING = 0.5
 
 
