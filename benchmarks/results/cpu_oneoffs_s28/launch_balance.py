@@ -6,7 +6,8 @@ One process, a warm-up solve, then REPEATS solves each way, alternated: "even" (
 equal row counts: kernels/launch.py's ``_rebalance`` made a no-op) and "moving" (as shipped; the
 cuts are forgotten before each solve, as in a fresh command). Per kernel, the sum over its split
 launches of |end of chunk 0 - end of chunk 1| (what the thread that ended first waited), and
-each solve's seconds. The solves' results are the same either way (checked).
+each solve's seconds; and with even cuts, how often the calling thread's chunk (the first
+rows) ended last. The solves' results are the same either way (checked).
 """
 
 import collections
@@ -30,7 +31,7 @@ gaps: dict = collections.defaultdict(lambda: collections.defaultdict(list))
 
 def recorder(mode, rebalance):
     def record(split, bounds, ends):
-        gaps[mode][split[1]].append(abs(ends[0] - ends[1]))
+        gaps[mode][split[1]].append((abs(ends[0] - ends[1]), ends[0] > ends[1]))
         rebalance(split, bounds, ends)
     return record
 
@@ -47,8 +48,10 @@ for _ in range(repeats):
         assert np.array_equal(result.skinning.weights, reference.skinning.weights)
 L._rebalance = moving
 print(f"{Path(sys.argv[1]).name}, {repeats} solves each way; per solve: waited ms (even -> moving)")
-kernels = sorted(gaps["even"], key=lambda k: -sum(gaps["even"][k]))[:6]
+kernels = sorted(gaps["even"], key=lambda k: -sum(g for g, _ in gaps["even"][k]))[:6]
 for k in kernels:
-    even, mov = (1e3 * sum(gaps[m][k]) / repeats for m in ("even", "moving"))
-    print(f"  {k[:40]:40s} {len(gaps['even'][k]) // repeats:4d} launches  {even:6.1f} -> {mov:6.1f}")
+    even, mov = (1e3 * sum(g for g, _ in gaps[m][k]) / repeats for m in ("even", "moving"))
+    later = sum(first for _, first in gaps["even"][k])
+    print(f"  {k[:40]:40s} {len(gaps['even'][k]) // repeats:4d} launches  {even:6.1f} -> {mov:6.1f}"
+          f"   (even cuts: the calling thread's chunk ended last in {later} of {len(gaps['even'][k])})")
 print("  solve s, median: even %.3f, moving %.3f" % (statistics.median(seconds["even"]), statistics.median(seconds["moving"])))
