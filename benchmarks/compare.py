@@ -366,7 +366,8 @@ def write_results(rows: list[dict], args) -> str:
         f"K={args.max_influences}, {iteration_text(args)}, warpskin on {args.device}{gpu_name(args.device)}; "
         f"machine: {machine()}; warpskin: no regulariser, 2 transform sweeps + 1 exact weight solve a round; "
         f"Dem Bones: {settings}"
-        + (f"; seconds: each side's median of {args.repeats} runs, alternated" if getattr(args, "repeats", 1) > 1 else "")
+        + (f"; seconds: each side's median of {args.repeats} runs, alternated (each repeat starts with the next side)"
+           if getattr(args, "repeats", 1) > 1 else "")
     )
     md = table(rows, title)
     (args.out / "results.md").write_text(md)
@@ -422,16 +423,20 @@ def main(argv: list[str] | None = None) -> int:
             for b in args.bones:
                 row = {"set": name, "vertices": anim.vertex_count, "frames": anim.frame_count, "bones": b}
                 own = args.warpskin_iterations
+                sides = [("warpskin", lambda: run_warpskin(path, b, args.max_influences, own, args.device, Path(tmp)))]
+                if not args.no_dembones:
+                    sides.append(("dembones", lambda: run_dembones(path, b, args.max_influences, args.iterations)))
+                    if args.dembones_smooth_off:
+                        sides.append(("dembones_smooth_off",
+                                      lambda: run_dembones(path, b, args.max_influences, args.iterations, 0.0)))
                 runs: dict[str, list] = {}
-                for _ in range(max(args.repeats, 1)):
-                    # Alternated, so that the machine's load of the moment falls on both sides alike.
-                    runs.setdefault("warpskin", []).append(
-                        run_warpskin(path, b, args.max_influences, own, args.device, Path(tmp)))  # fmt: skip
-                    if not args.no_dembones:
-                        runs.setdefault("dembones", []).append(run_dembones(path, b, args.max_influences, args.iterations))
-                        if args.dembones_smooth_off:
-                            runs.setdefault("dembones_smooth_off", []).append(
-                                run_dembones(path, b, args.max_influences, args.iterations, 0.0))  # fmt: skip
+                for repeat in range(max(args.repeats, 1)):
+                    # Alternated, so that the machine's load of the moment falls on every side alike,
+                    # and each repeat starts with the next side: on the 2-core machine the run that
+                    # came first after other work was 5-10% faster (benchmarks/command_time.py, s28).
+                    turn = repeat % len(sides)
+                    for side, run in sides[turn:] + sides[:turn]:
+                        runs.setdefault(side, []).append(run())
                 row.update({side: median_run(results) for side, results in runs.items()})
                 if not args.no_warm:
                     row["warm"] = run_warm(path, b, args.max_influences, own, args.device)
