@@ -8,7 +8,9 @@ the variants interleaved so that the host's noise hits them alike) and the media
 
 - the weight solve as the rounds run it (2 swap passes), with 1 and with 0 passes, and with
   the frames cut to a quarter (the frame pass's share; its weights are not the solve's);
-- the transform update as the rounds run it (2 Gauss-Seidel sweeps), with 1 sweep.
+- the transform update as the rounds run it (2 Gauss-Seidel sweeps), with 1 sweep, and with
+  each schedule of :func:`warpskin.ssdr.kernels_transforms.transform_schedule` (first checked
+  to give the same transforms bit for bit).
 
 Only timings: no variant's result is kept. On CUDA every thread of a small mesh's weight
 solve runs at once, so the kernel takes as long as its slowest warp: what the variants remove
@@ -87,10 +89,22 @@ def main(argv: list[str] | None = None) -> int:
     s.fitter.moments(step.indices, step.weights, args.bones)
     scratch = wp.clone(s.transforms)
 
-    def update(sweeps: int):
+    def update(sweeps: int, schedule: str | None = None):
         def run():
+            s.fitter.schedule = schedule
             s.fitter.update(scratch, sweeps)
+            s.fitter.schedule = None
         return run
+
+    # Every schedule of the transform update from the same start: the same transforms bit for bit.
+    start = wp.clone(s.transforms)
+    same = {}
+    for schedule in ("frames", "lanes", "levels"):
+        wp.copy(scratch, start)
+        update(2, schedule)()
+        same[schedule] = scratch.numpy()
+    same = {name: bool((m == same["frames"]).all()) for name, m in same.items()}
+    print("transform update schedules equal to frames bit for bit:", same)
 
     variants = {
         "weight solve, 2 swap passes (the rounds')": weights(2),
@@ -99,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         f"weight solve, 2 swap passes, {quarter} of {d.frames.shape[0]} frames": weights(2, cut_frames, cut_transforms),
         "transform update, 2 sweeps (the rounds')": update(2),
         "transform update, 1 sweep": update(1),
+        "transform update, 2 sweeps, a thread a frame": update(2, "frames"),
+        "transform update, 2 sweeps, a warp a frame": update(2, "lanes"),
     }
     times = time_interleaved(variants, args.repeats, s.device)
     device = wp.get_device(s.device)
@@ -108,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python benchmarks/round_parts.py " + " ".join(sys.argv[1:] if argv is None else argv)
     rows = {name: 1e3 * statistics.median(t) for name, t in times.items()}
     (out / "results.json").write_text(json.dumps({"command": command, "device": where, "median_ms": rows,
-                                                  "all_seconds": times}, indent=1))  # fmt: skip
+                                                  "schedules_equal": same, "all_seconds": times}, indent=1))  # fmt: skip
     lines = [f"# A round's two big kernels, {Path(args.path).stem}, {args.bones} bones, after {args.rounds} rounds ({where})",
              "", f"`{command}`", "", f"Median of {args.repeats} interleaved runs, host clock around a synchronise.", "",
              "| variant | ms |", "|---|---|"] + [f"| {name} | {ms:.3f} |" for name, ms in rows.items()]  # fmt: skip

@@ -1,5 +1,5 @@
-"""The GPU fast paths, checked on every device: the (frame, bone) transform update
-by Gauss-Seidel levels, and SSDR rounds replayed as captured graphs.
+"""The GPU fast paths, checked on every device: the transform update by a warp a frame
+(lanes) and by Gauss-Seidel levels, and SSDR rounds replayed as captured graphs.
 
 Both must give the eager, one-thread-a-frame results bit for bit; the graph
 capture must allocate nothing and read nothing back (it would fail on CUDA).
@@ -94,6 +94,7 @@ def test_level_schedule_equals_the_frame_sweep_bit_for_bit_and_numpy(device):
     frames_way = mom.update(start, 3, "frames")
     levels_way = mom.update(start, 3, "levels")
     assert np.array_equal(levels_way, frames_way)
+    assert np.array_equal(mom.update(start, 3, "lanes"), frames_way)
     # Only two level launches: the deeper bones share the last, run in order there.
     few = kt.LevelScratch.make(truth.shape[1], device, buckets=2)
     assert np.array_equal(mom.update(start, 3, "levels", scratch=few), frames_way)
@@ -134,8 +135,40 @@ def test_level_schedule_keeps_joints_and_held_pivots_exact(device):
         start = perturbed(truth, rng, 0.2, 0.1)
         frames_way = mom.update(start, 2, "frames", joints=joints)
         assert np.array_equal(mom.update(start, 2, "levels", joints=joints), frames_way)
+        assert np.array_equal(mom.update(start, 2, "lanes", joints=joints), frames_way)
         few = kt.LevelScratch.make(b, device, buckets=3)
         assert np.array_equal(mom.update(start, 2, "levels", joints=joints, scratch=few), frames_way)
+
+
+def test_lanes_take_more_neighbours_than_a_warp_has_lanes(device):
+    # 48 bones, every vertex on 6: bones neighbour up to 47 others, more than the 32 lanes
+    # of a frame's block on CUDA (two tiles a bone there); bones with no mass keep theirs.
+    rng = np.random.default_rng(5)
+    rest, frames, indices, weights, truth = coupled_problem(rng, n=1500, t=3, b=48)
+    rng2 = np.random.default_rng(6)
+    indices = np.stack([rng2.choice(40, 6, replace=False) for _ in range(rest.shape[0])]).astype(np.int32)
+    weights = rng2.random(indices.shape) + 0.1
+    weights /= weights.sum(axis=1, keepdims=True)
+    mom = Moments(rest, frames, indices, weights, 48, device)
+    counts = mom.counts.numpy()
+    assert counts.max() > kt.FRAME_LANES and counts[40:].max() == 0
+    start = perturbed(truth, rng, 0.3, 0.2)
+    frames_way = mom.update(start, 2, "frames")
+    assert np.array_equal(mom.update(start, 2, "lanes"), frames_way)
+    assert np.array_equal(frames_way[:, 40:], start[:, 40:])
+    assert np.abs(frames_way - start).max() > 1e-3
+
+
+def test_schedule_defaults_and_bad_names(monkeypatch):
+    monkeypatch.delenv("WARPSKIN_TRANSFORM_SCHEDULE", raising=False)
+    assert kt.transform_schedule("cpu") == "frames"
+    if wp.is_cuda_available():
+        assert kt.transform_schedule("cuda:0") == "lanes"
+    monkeypatch.setenv("WARPSKIN_TRANSFORM_SCHEDULE", "levels")
+    assert kt.transform_schedule("cpu") == "levels" and kt.use_levels("cpu")
+    assert kt.transform_schedule("cpu", "lanes") == "lanes"
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        kt.transform_schedule("cpu", "waves")
 
 
 def test_bone_levels_match_numpy(device):

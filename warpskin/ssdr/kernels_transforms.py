@@ -5,8 +5,8 @@ fits ``w_ij M ṽ_i`` to the residual ``q_i = v'_ti - sum_{k != j} w_ik M_tk ṽ
 (Kabsch on weighted points). Its sums come from the moment tables:
 ``sum_i w_ij q_i ṽ_i^T = Y[t, j] - sum_{k != j} M_tk P[k, j]`` and ``P[j, j]``,
 so the update costs O(B * neighbours) per frame, whatever the vertex count.
-Frames are independent: one thread each on the CPU; on CUDA (frame, bone)
-pairs, the bones of one level of the Gauss-Seidel wavefront at once.
+Frames are independent: one thread each on the CPU; on CUDA a warp each, its
+lanes sharing out the neighbours' products (:func:`transform_schedule`).
 """
 
 from __future__ import annotations
@@ -46,7 +46,9 @@ def closest_rotation(h: wp.mat33d) -> wp.mat33d:
         for it in range(POLAR_STEPS):
             xi = wp.inverse(x)
             g = wp.sqrt(wp.sqrt(frobenius_sq(xi) / frobenius_sq(x)))
-            xn = wp.float64(0.5) * (g * x + wp.transpose(xi) / g)
+            # One reciprocal and nine products: the nine divisions by g were a third of a
+            # step's instructions on CUDA, where a float64 division is a dozen of them.
+            xn = wp.float64(0.5) * (g * x + wp.transpose(xi) * (wp.float64(1.0) / g))
             step = frobenius_sq(xn - x)
             x = xn
             if step < wp.float64(1e-26):
@@ -114,6 +116,42 @@ def rigid_about_pivot(
 
 
 @wp.func
+def finish_bone(
+    t: int,
+    j: int,
+    x: wp.mat44d,
+    pjj: wp.mat44d,
+    previous: wp.mat44d,
+    joint_offsets: wp.array(dtype=wp.int32),
+    joint_points: wp.array(dtype=wp.vec3d),
+    joint_other: wp.array(dtype=wp.int32),
+    joint_weight: wp.array(dtype=wp.float64),
+    pivot_bone: wp.array(dtype=wp.int32),
+    pivot_point: wp.array(dtype=wp.vec3d),
+    proximal: wp.float64,
+    transforms: wp.array2d(dtype=wp.mat44d),
+) -> wp.mat44d:
+    """Bone j's new transform at frame t from its cross moment ``x`` with the other bones' parts taken out."""
+    # Joint constraints (skeleton extraction): joint o of bone j should land
+    # where the bone across the joint takes it, M_tj o ~ M_tk o; each is one
+    # more weighted correspondence in the absolute orientation.
+    for e in range(joint_offsets[j], joint_offsets[j + 1]):
+        o = joint_points[e]
+        oh = wp.vec4d(o[0], o[1], o[2], wp.float64(1.0))
+        target = wp.transform_point(transforms[t, joint_other[e]], o)
+        lam = joint_weight[e]
+        x = x + lam * wp.outer(wp.vec4d(target[0], target[1], target[2], wp.float64(0.0)), oh)
+        pjj = pjj + lam * wp.outer(oh, oh)
+    held = pivot_bone[j]
+    if held >= 0:
+        # Fixed lengths: the joint to the parent is where the parent takes it.
+        o = pivot_point[j]
+        p = wp.transform_point(transforms[t, held], o)
+        return rigid_about_pivot(x, pjj, o, p, previous, proximal)
+    return rigid_from_moments(x, pjj, previous, proximal)
+
+
+@wp.func
 def update_bone(
     t: int,
     j: int,
@@ -159,24 +197,8 @@ def update_bone(
             k = neighbours[j, n]
             x = x - transforms[t, k] * pair_mom[k, j]
             n += 1
-        # Joint constraints (skeleton extraction): joint o of bone j should land
-        # where the bone across the joint takes it, M_tj o ~ M_tk o; each is one
-        # more weighted correspondence in the absolute orientation.
-        for e in range(joint_offsets[j], joint_offsets[j + 1]):
-            o = joint_points[e]
-            oh = wp.vec4d(o[0], o[1], o[2], wp.float64(1.0))
-            target = wp.transform_point(transforms[t, joint_other[e]], o)
-            lam = joint_weight[e]
-            x = x + lam * wp.outer(wp.vec4d(target[0], target[1], target[2], wp.float64(0.0)), oh)
-            pjj = pjj + lam * wp.outer(oh, oh)
-        held = pivot_bone[j]
-        if held >= 0:
-            # Fixed lengths: the joint to the parent is where the parent takes it.
-            o = pivot_point[j]
-            p = wp.transform_point(transforms[t, held], o)
-            transforms[t, j] = rigid_about_pivot(x, pjj, o, p, transforms[t, j], proximal)
-        else:
-            transforms[t, j] = rigid_from_moments(x, pjj, transforms[t, j], proximal)
+        transforms[t, j] = finish_bone(t, j, x, pjj, transforms[t, j], joint_offsets, joint_points, joint_other,
+                                       joint_weight, pivot_bone, pivot_point, proximal, transforms)  # fmt: skip
 
 
 # On CUDA a thread is a frame (the horse: 48 threads), and the threads of one warp read the
@@ -211,6 +233,78 @@ def _update_transforms(
             j = order[jj]  # parents before children where joints are held
             update_bone(t, j, frame_mom, pair_mom, neighbour_counts, neighbours, joint_offsets, joint_points,
                         joint_other, joint_weight, pivot_bone, pivot_point, proximal, min_mass, transforms)  # fmt: skip
+
+
+#: Threads a frame in :func:`_update_transforms_lanes` (one warp).
+FRAME_LANES = 32
+
+
+# The CUDA schedule: a block of FRAME_LANES threads a frame. A bone's update is a chain of
+# neighbour products (each a 4x4 product of two loads) and then the rotation fit; one thread a
+# frame runs them one after the other, so on a small mesh (48 frames: 48 threads) the round
+# waits on those loads in series. Here each lane takes one neighbour's product, the block
+# shares the products through a tile, and every lane subtracts them from x in neighbour order
+# and fits the same rotation: bit for bit the one-thread sweep's operations, and every lane
+# ends with the same transform. Every lane writes it (the same bits), so that each lane's own
+# later reads of it need no barrier; the tile's barrier comes before any write of a bone's
+# transform, after every lane's read of it as its previous value. On the CPU a block is one
+# thread (Warp's CPU tiles), so the same kernel runs the sequential sweep there (tests).
+@wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": FRAME_LANES})
+def _update_transforms_lanes(
+    frame_mom: wp.array2d(dtype=wp.mat44d),
+    pair_mom: wp.array2d(dtype=wp.mat44d),
+    neighbour_counts: wp.array(dtype=wp.int32),
+    neighbours: wp.array2d(dtype=wp.int32),
+    joint_offsets: wp.array(dtype=wp.int32),
+    joint_points: wp.array(dtype=wp.vec3d),
+    joint_other: wp.array(dtype=wp.int32),
+    joint_weight: wp.array(dtype=wp.float64),
+    pivot_bone: wp.array(dtype=wp.int32),
+    pivot_point: wp.array(dtype=wp.vec3d),
+    order: wp.array(dtype=wp.int32),
+    sweeps: int,
+    proximal: wp.float64,
+    min_mass: wp.float64,
+    transforms: wp.array2d(dtype=wp.mat44d),
+):
+    t, lane = wp.tid()
+    width = wp.block_dim()
+    bone_count = frame_mom.shape[1]
+    # Two shared tables, filled in turn: a fill ends in a barrier but does not start with
+    # one, so a lane may fill the next table while another still reads the last one; with
+    # two, it would have to be two fills ahead, past a barrier that the slow lane holds.
+    table_a = wp.tile_zeros(shape=FRAME_LANES, dtype=wp.mat44d, storage="shared")
+    table_b = wp.tile_zeros(shape=FRAME_LANES, dtype=wp.mat44d, storage="shared")
+    fills = int(0)
+    for sweep in range(sweeps):
+        for jj in range(bone_count):
+            j = order[jj]  # parents before children where joints are held
+            pjj = pair_mom[j, j]
+            if pjj[3, 3] > min_mass:  # the same for the whole block: every lane reaches the fills
+                previous = transforms[t, j]
+                x = frame_mom[t, j]
+                count = neighbour_counts[j]
+                # At least one fill a bone, even with no neighbours: its barrier keeps every
+                # lane's read of `previous` before any lane's write of the new transform.
+                start = int(0)
+                while start == 0 or start < count:
+                    y = wp.mat44d()
+                    n = start + lane
+                    if n < count:
+                        k = neighbours[j, n]
+                        y = transforms[t, k] * pair_mom[k, j]
+                    if fills % 2 == 0:
+                        wp.tile_assign(table_a, wp.tile(y, preserve_type=True))
+                        for m in range(wp.min(width, count - start)):
+                            x = x - wp.tile_extract(table_a, m)
+                    else:
+                        wp.tile_assign(table_b, wp.tile(y, preserve_type=True))
+                        for m in range(wp.min(width, count - start)):
+                            x = x - wp.tile_extract(table_b, m)
+                    fills += 1
+                    start += width
+                transforms[t, j] = finish_bone(t, j, x, pjj, previous, joint_offsets, joint_points, joint_other,
+                                               joint_weight, pivot_bone, pivot_point, proximal, transforms)  # fmt: skip
 
 
 # Bones that share no vertex (every vertex on one bone: the clustering's fits, or K = 1) read no
@@ -364,21 +458,32 @@ class LevelScratch:
         )
 
 
-def use_levels(device, schedule: str | None = None) -> bool:
-    """Whether the transform update runs over (frame, bone) pairs by levels.
+SCHEDULES = ("frames", "lanes", "levels")
 
-    ``schedule``: ``"levels"``, ``"frames"`` (one thread a frame), or None: the
-    ``WARPSKIN_TRANSFORM_SCHEDULE`` variable if set, else frames. Levels are meant
-    for CUDA (48 frames are 48 threads there; the CPU's cores the frames already
-    fill) and are off by default until a GPU run has checked them there.
+
+def transform_schedule(device, schedule: str | None = None) -> str:
+    """How the transform update spreads over threads: ``schedule`` if given, else the
+    ``WARPSKIN_TRANSFORM_SCHEDULE`` variable if set, else ``"lanes"`` on CUDA and
+    ``"frames"`` on the CPU.
+
+    ``"frames"``: one thread a frame's whole sweep. ``"lanes"``: a warp a frame, a lane
+    a neighbour's product (:func:`_update_transforms_lanes`). ``"levels"``: (frame, bone)
+    pairs, the bones of one Gauss-Seidel level at once, a launch a level. All three give
+    the same transforms bit for bit; on the CPU a frame's thread is the fastest (the
+    frames fill the cores), on CUDA a small mesh's frames are too few threads.
     """
     if schedule is None:
         schedule = os.environ.get("WARPSKIN_TRANSFORM_SCHEDULE") or None
     if schedule is None:
-        return False
-    if schedule not in ("levels", "frames"):
-        raise ValueError(f"schedule must be 'levels' or 'frames', got {schedule!r}")
-    return schedule == "levels"
+        return "lanes" if wp.get_device(device).is_cuda else "frames"
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {schedule!r}")
+    return schedule
+
+
+def use_levels(device, schedule: str | None = None) -> bool:
+    """Whether :func:`transform_schedule` is ``"levels"`` (the update then needs a :class:`LevelScratch`)."""
+    return transform_schedule(device, schedule) == "levels"
 
 
 def update_transforms(
@@ -397,17 +502,26 @@ def update_transforms(
     """Update ``transforms`` [T, B] in place; bones with ``sum w^2 <= min_mass`` keep theirs.
 
     ``joints`` (optional) adds the skeleton's joint constraints (see :class:`JointConstraints`).
-    ``schedule`` (see :func:`use_levels`): ``"frames"`` runs a frame's whole sweep in one
-    thread; ``"levels"`` runs (frame, bone) pairs, the bones of one Gauss-Seidel level
-    at once (same result bit for bit). ``scratch``: that schedule's buffers, reused
-    (needed for graph capture: nothing is allocated then).
+    ``schedule``: see :func:`transform_schedule` (the same result bit for bit whichever runs).
+    ``scratch``: the levels schedule's buffers, reused (needed for graph capture: nothing
+    is allocated then).
     """
     bone_count = frame_mom.shape[1]
     device = transforms.device
     if joints is None:
         joints = JointConstraints.empty(bone_count, device)
     joint_args = [joints.offsets, joints.points, joints.other, joints.weight, joints.pivot_bone, joints.pivot_point]
-    if not use_levels(device, schedule):
+    chosen = transform_schedule(device, schedule)
+    if chosen == "lanes":
+        if bone_count and transforms.shape[0]:
+            wp.launch_tiled(
+                _update_transforms_lanes, dim=[transforms.shape[0]],
+                inputs=[frame_mom, pair_mom, neighbour_counts, neighbours, *joint_args, joints.order, sweeps, proximal,
+                        min_mass, transforms],
+                block_dim=FRAME_LANES, device=device,
+            )  # fmt: skip
+        return transforms
+    if chosen == "frames":
         launch(
             _update_transforms,
             dim=transforms.shape[0],

@@ -49,15 +49,19 @@ def solve_modules(max_influences: int, device, moves: bool = True) -> list:
     """
     cuda = wp.get_device(device).is_cuda
     weights_kernel = kernels_weights.weight_kernel(max_influences, by_bone=cuda)
+    # Each device's transform update (kernels_transforms.transform_schedule), not the other's.
+    other_update = kernels_transforms._update_transforms if cuda else kernels_transforms._update_transforms_lanes
+    own = [k for k in own_module_kernels() if k is not other_update]
     return [weights_kernel, kernels_transforms, kernels_subspace, kernels_moments, kernels_common, kernels_segments,
-            kernels_clustering, kc, *own_module_kernels(), *([kernels_rebalance] if moves else []),
+            kernels_clustering, kc, *own, *([kernels_rebalance] if moves else []),
             *([] if cuda else [kernels_lanes, kernels_segments._count_segments])]  # fmt: skip
 
 
 def own_module_kernels() -> list:
     """The solve's kernels that have a Warp module of their own (for their CUDA block size)."""
-    return [kernels_transforms._update_transforms, kernels_transforms._update_unshared, kernels_moments._pair_moments,
-            kernels_moments._transform_gram, kernels_common._sum_chunks]
+    return [kernels_transforms._update_transforms, kernels_transforms._update_transforms_lanes,
+            kernels_transforms._update_unshared, kernels_moments._pair_moments, kernels_moments._transform_gram,
+            kernels_common._sum_chunks]  # fmt: skip
 
 
 

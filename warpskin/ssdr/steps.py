@@ -29,7 +29,7 @@ class TransformFitter:
     """Fits rigid bone transforms to fixed weights; owns the moment buffers.
 
     ``schedule``: how the transform update is spread over threads (see
-    :func:`warpskin.ssdr.kernels_transforms.use_levels`; default: by device).
+    :func:`warpskin.ssdr.kernels_transforms.transform_schedule`; default: by device).
     Once the bone count is fixed, :meth:`fit` allocates nothing (graph capture).
     """
 
