@@ -18,6 +18,7 @@ import warp as wp
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
+from warpskin.kernels import common as kcommon
 from warpskin.ssdr import kernels_moments as km
 from warpskin.ssdr import kernels_subspace as kss
 from warpskin.ssdr import kernels_weights as kw
@@ -302,6 +303,54 @@ def test_swap_search_finds_the_combinatorial_optimum(device, k):
         truncation_hits += truncated <= reference * (1 + 1e-9) + 1e-12
     assert hits >= 0.95 * p.vertex_count
     assert hits > max(plain_hits, truncation_hits)
+
+
+_S = 8
+_mat_s = wp.types.matrix(shape=(_S, _S), dtype=wp.float64)
+_vec_s = wp.types.vector(length=_S, dtype=wp.float64)
+_ivec_s = wp.types.vector(length=_S, dtype=wp.int32)
+_equality_bound, _support_bound = kcommon.bound_funcs(_S, "unique")
+
+
+@wp.kernel(module="unique")
+def _swap_bounds(
+    gram: wp.array(dtype=_mat_s),
+    rhs: wp.array(dtype=_vec_s),
+    trial: wp.array(dtype=_ivec_s),
+    ridge: wp.float64,
+    out: wp.array2d(dtype=wp.float64),
+):
+    i = wp.tid()
+    out[i, 0] = _equality_bound(gram[i], rhs[i], trial[i], ridge)
+    out[i, 1] = _support_bound(gram[i], rhs[i], trial[i], ridge)
+
+
+def test_the_register_bound_is_the_general_one_bit_for_bit_and_numpys(device):
+    # The swap search's bound on a support of BOUND_SIZE of 8 unknowns: the affine-only
+    # optimum's objective, -rhs^T z - lam - ridge |z|^2 with (G + ridge) z = rhs - lam 1.
+    rng = np.random.default_rng(11)
+    n, m, ridge = 64, kcommon.BOUND_SIZE, 1e-6
+    a = rng.normal(size=(n, 20, _S))
+    gram = np.einsum("nti,ntj->nij", a, a)
+    rhs = rng.normal(size=(n, _S)) * 5
+    trial = np.zeros((n, _S), np.int32)
+    for i in range(n):
+        trial[i, rng.choice(_S, m, replace=False)] = 1
+    out = wp.zeros((n, 2), dtype=wp.float64, device=device)
+    wp.launch(_swap_bounds, dim=n, device=device, inputs=[
+        wp.array(gram, dtype=_mat_s, device=device), wp.array(rhs, dtype=_vec_s, device=device),
+        wp.array(trial, dtype=_ivec_s, device=device), ridge, out])  # fmt: skip
+    got = out.numpy()
+    assert np.array_equal(got[:, 0], got[:, 1])
+    for i in range(n):
+        on = np.flatnonzero(trial[i])
+        kkt = np.zeros((m + 1, m + 1))
+        kkt[:m, :m] = gram[i][np.ix_(on, on)] + ridge * np.eye(m)
+        kkt[:m, m] = kkt[m, :m] = 1.0
+        sol = np.linalg.solve(kkt, np.concatenate([rhs[i, on], [1.0]]))
+        z, lam = sol[:m], sol[m]
+        want = -rhs[i, on] @ z - lam - ridge * z @ z
+        assert got[i, 0] == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
 def test_candidates_come_from_own_bones_neighbours_and_extra(device):

@@ -133,6 +133,10 @@ def chunk_count(groups: int, group_slots: int | None, fewest: int, threads: int,
 
 # ----------------------------------------------------------------- simplex QP
 
+#: Support size of the swap search's register-held bound (K = 4, the default influences);
+#: other sizes take the general solve.
+BOUND_SIZE = 4
+
 
 @functools.cache
 def simplex_funcs(solve_size: int, module: str | None = None):
@@ -290,6 +294,82 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return wp.dot(x, gram * x) - wp.float64(2.0) * wp.dot(rhs, x)
 
     @wp.func(module=module)
+    def equality_bound(gram: mat_s, rhs: vec_s, trial: ivec_s, ridge: wp.float64) -> wp.float64:
+        # The QP's lower bound on the support ``trial``: its affine-only optimum z (x >= 0
+        # dropped). At z, (gram + ridge) z = rhs - lam 1 and sum z = 1, so z^T gram z -
+        # 2 rhs^T z = -rhs^T z - lam - ridge |z|^2: no product by the Gram (the swaps took a
+        # quarter less time on the CPU).
+        z, lam = equality_solve(gram, rhs, trial, ridge)
+        return -wp.dot(rhs, z) - lam - ridge * wp.dot(z, z)
+
+    M = BOUND_SIZE
+    vec_m = wp.types.vector(length=M, dtype=wp.float64)
+    ivec_m = wp.types.vector(length=M, dtype=wp.int32)
+    mat_m = wp.types.matrix(shape=(M, M), dtype=wp.float64)
+
+    @wp.func(module=module)
+    def support_bound(gram: mat_s, rhs: vec_s, trial: ivec_s, ridge: wp.float64) -> wp.float64:
+        # The swap search's bound for a support of exactly M unknowns: equality_solve's
+        # operations in its order, but over loops of constant length, so that the factor,
+        # the support's indices and the two solves sit in registers. equality_solve's loops
+        # run to a run-time m over arrays indexed at run time, which a GPU keeps in local
+        # memory: every step of the factorisation waited on a load there.
+        idx = ivec_m()
+        m = int(0)
+        for r in range(S):
+            if trial[r] != 0:
+                for p in range(M):
+                    if m == p:
+                        idx[p] = r
+                m += 1
+        low = mat_m()
+        for c in range(M):
+            d = gram[idx[c], idx[c]] + ridge
+            for k in range(c):
+                d -= low[c, k] * low[c, k]
+            d = wp.sqrt(wp.max(d, ridge))
+            inv = wp.float64(1.0) / d
+            low[c, c] = inv
+            for r in range(c + 1, M):
+                x = gram[idx[r], idx[c]]
+                for k in range(c):
+                    x -= low[r, k] * low[c, k]
+                low[r, c] = x * inv
+        y1 = vec_m()
+        y2 = vec_m()
+        for r in range(M):
+            x1 = rhs[idx[r]]
+            x2 = wp.float64(1.0)
+            for k in range(r):
+                x1 -= low[r, k] * y1[k]
+                x2 -= low[r, k] * y2[k]
+            y1[r] = x1 * low[r, r]
+            y2[r] = x2 * low[r, r]
+        s1 = wp.float64(0.0)
+        s2 = wp.float64(0.0)
+        for rr in range(M):
+            r = M - 1 - rr
+            x1 = y1[r]
+            x2 = y2[r]
+            for k in range(r + 1, M):
+                x1 -= low[k, r] * y1[k]
+                x2 -= low[k, r] * y2[k]
+            y1[r] = x1 * low[r, r]
+            y2[r] = x2 * low[r, r]
+            s1 += y1[r]
+            s2 += y2[r]
+        lam = (s1 - wp.float64(1.0)) / s2
+        # equality_bound's -rhs^T z - lam - ridge |z|^2 (z is zero outside the support:
+        # those terms of its dot products add nothing).
+        rz = wp.float64(0.0)
+        zz = wp.float64(0.0)
+        for r in range(M):
+            z = y1[r] - lam * y2[r]
+            rz += rhs[idx[r]] * z
+            zz += z * z
+        return -rz - lam - ridge * zz
+
+    @wp.func(module=module)
     def swap_search(
         gram: mat_s, rhs: vec_s, keep: ivec_s, allowed: ivec_s, x: vec_s, ridge: wp.float64, tol: wp.float64,
         passes: int,
@@ -303,6 +383,9 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         # unrolled, and S x S inlined QP solves took minutes to compile.
         best = objective(gram, rhs, x)
         margin = wp.float64(1e-12) * wp.abs(best) + tol * wp.float64(1e-3)
+        kept = int(0)
+        for a in range(size):
+            kept += keep[a]
         for it in range(passes):
             improved = int(0)
             for a in range(size):
@@ -314,12 +397,13 @@ def simplex_funcs(solve_size: int, module: str | None = None):
                                 trial[r] = keep[r]
                             trial[a] = 0
                             trial[c] = 1
-                            z, lam_z = equality_solve(gram, rhs, trial, ridge)
-                            # The bound's objective without a product by the Gram: at z,
-                            # (gram + ridge) z = rhs - lam 1 and sum z = 1, so z^T gram z -
-                            # 2 rhs^T z = -rhs^T z - lam - ridge |z|^2 (the swaps took a quarter
-                            # less time on the CPU; the kept swaps are checked exactly below).
-                            if -wp.dot(rhs, z) - lam_z - ridge * wp.dot(z, z) < best - margin:
+                            # A lower bound first (the kept swaps are checked exactly below).
+                            bound = wp.float64(0.0)
+                            if kept == M:
+                                bound = support_bound(gram, rhs, trial, ridge)
+                            else:
+                                bound = equality_bound(gram, rhs, trial, ridge)
+                            if bound < best - margin:
                                 # From x with a's weight handed to c: feasible on the trial support.
                                 y0 = x
                                 y0[c] = x[a]
@@ -336,6 +420,7 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         return x
 
     _SWAP_SEARCH[(S, module)] = swap_search
+    _BOUNDS[(S, module)] = (equality_bound, support_bound)
     _WARM_START[(S, module)] = simplex_qp_from
     return simplex_qp, objective, vec_s, ivec_s, mat_s
 
@@ -344,6 +429,18 @@ _SWAP_SEARCH: dict = {}
 
 
 _WARM_START: dict = {}
+
+
+_BOUNDS: dict = {}
+
+
+def bound_funcs(solve_size: int, module: str | None = None):
+    """``(equality_bound, support_bound)``, each ``(gram, rhs, trial, ridge) -> bound``: the
+    swap search's lower bound on the simplex QP over the support ``trial``, by the general
+    solve and by the register-held one for supports of exactly :data:`BOUND_SIZE` unknowns
+    (the same operations in the same order: the same bound bit for bit)."""
+    simplex_funcs(solve_size, module)
+    return _BOUNDS[(solve_size, module)]
 
 
 def simplex_qp_from_func(solve_size: int, module: str | None = None):
