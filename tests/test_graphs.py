@@ -15,6 +15,7 @@ from warpskin import synthetic
 from warpskin.kernels.segments import build_segments
 from warpskin.ssdr import kernels_moments as km
 from warpskin.ssdr import kernels_transforms as kt
+from warpskin.ssdr.joints import JointConstraints
 from warpskin.ssdr.rounds import RoundRunner, graphs_wanted
 from warpskin.ssdr.solver import SSDRSolver
 
@@ -131,7 +132,7 @@ def test_level_schedule_keeps_joints_and_held_pivots_exact(device):
     parents = np.array([-1, 0, 1, 0, 3, 2, 5])
     positions = rng.normal(size=(b, 3))
     for fixed in (False, True):
-        joints = kt.JointConstraints.from_edges(b, parents, positions, np.full(b, 0.5), device, fixed_lengths=fixed)
+        joints = JointConstraints.from_edges(b, parents, positions, np.full(b, 0.5), device, fixed_lengths=fixed)
         start = perturbed(truth, rng, 0.2, 0.1)
         frames_way = mom.update(start, 2, "frames", joints=joints)
         assert np.array_equal(mom.update(start, 2, "levels", joints=joints), frames_way)
@@ -177,7 +178,7 @@ def test_bone_levels_match_numpy(device):
     b = truth.shape[1]
     mom = Moments(rest, frames, indices, weights, b, device)
     parents = np.array([-1, 0, 0, 1, 2, 4, 4, 3, 7, 8, 5])
-    joints = kt.JointConstraints.from_edges(b, parents, rng.normal(size=(b, 3)), np.ones(b), device, fixed_lengths=True)
+    joints = JointConstraints.from_edges(b, parents, rng.normal(size=(b, 3)), np.ones(b), device, fixed_lengths=True)
     buckets = 4
     sc = kt.LevelScratch.make(b, device, buckets=buckets)
     wp.launch(kt._bone_levels, dim=1, inputs=[mom.counts, mom.neighbours, joints.offsets, joints.other,

@@ -34,7 +34,7 @@ from ..problem import check_problem, to_world, upload
 from ..report import SkeletonReport
 from ..ssdr.clustering import cluster_bones
 from ..ssdr.kernels_moments import transform_gram
-from ..ssdr.kernels_transforms import JointConstraints
+from ..ssdr.joints import JointConstraints
 from ..ssdr.steps import TransformFitter, WeightStep
 from ..ssdr.subspace import SCREEN_RANK, build_subspace
 from ..ssdr.kernels_smoothness import rigidness_weights

@@ -37,7 +37,7 @@ from ..model import Skinning
 from ..problem import from_world, to_world, upload
 from ..report import RigReport
 from .kernels_smoothness import rigidness_weights
-from .kernels_transforms import JointConstraints
+from .joints import JointConstraints
 from .steps import TransformFitter, WeightStep
 from .subspace import build_subspace
 

@@ -22,6 +22,7 @@ from . import kernels_moments as km
 from . import kernels_subspace as kss
 from . import kernels_transforms as kt
 from . import kernels_weights as kw
+from .joints import JointConstraints
 from .subspace import Subspace
 
 
@@ -37,7 +38,7 @@ class TransformFitter:
         d = data.device
         self.schedule = schedule
         self.scratch: dict = {}
-        self._joints: kt.JointConstraints | None = None
+        self._joints: JointConstraints | None = None
         self._levels: kt.LevelScratch | None = None
         self.data = data
         self.frame_mom = wp.empty((data.frame_count, bone_count), dtype=wp.mat44d, device=d)
@@ -109,7 +110,7 @@ class TransformFitter:
         return True
 
     def update(
-        self, transforms: wp.array, sweeps: int, joints: "kt.JointConstraints | None" = None,
+        self, transforms: wp.array, sweeps: int, joints: "JointConstraints | None" = None,
         locked: wp.array | None = None,
     ) -> None:  # fmt: skip
         """Gauss-Seidel transform update from the last :meth:`moments` (columns [0, bone_count)).
@@ -127,7 +128,7 @@ class TransformFitter:
         if joints is None:
             # Kept between calls: building them is a host-to-device copy.
             if self._joints is None or self._joints.pivot_bone.shape[0] != b:
-                self._joints = kt.JointConstraints.empty(b, transforms.device)
+                self._joints = JointConstraints.empty(b, transforms.device)
             joints = self._joints
         if kt.use_levels(transforms.device, self.schedule):
             if self._levels is None or self._levels.level.shape[0] != b:
