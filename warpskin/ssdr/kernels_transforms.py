@@ -243,12 +243,12 @@ FRAME_LANES = 32
 # neighbour products (each a 4x4 product of two loads) and then the rotation fit; one thread a
 # frame runs them one after the other, so on a small mesh (48 frames: 48 threads) the round
 # waits on those loads in series. Here each lane takes one neighbour's product, the block
-# shares the products through a tile, and every lane subtracts them from x in neighbour order
-# and fits the same rotation: bit for bit the one-thread sweep's operations, and every lane
-# ends with the same transform. Every lane writes it (the same bits), so that each lane's own
-# later reads of it need no barrier; the tile's barrier comes before any write of a bone's
-# transform, after every lane's read of it as its previous value. On the CPU a block is one
-# thread (Warp's CPU tiles), so the same kernel runs the sequential sweep there (tests).
+# shares the products through a shared table, and every lane subtracts them from x in
+# neighbour order and fits the same rotation: bit for bit the one-thread sweep's operations,
+# and every lane ends with the same transform. Every lane writes it (the same bits), so that
+# each lane's own later reads of it need no barrier; a fill's barrier comes before any write of
+# a bone's transform, after every lane's read of it as its previous value. On the CPU a block
+# is one thread (Warp's CPU tiles), so the same kernel runs the sequential sweep there (tests).
 @wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": FRAME_LANES})
 def _update_transforms_lanes(
     frame_mom: wp.array2d(dtype=wp.mat44d),
