@@ -142,8 +142,9 @@ def test_level_schedule_keeps_joints_and_held_pivots_exact(device):
 
 
 def test_lanes_take_more_neighbours_than_a_warp_has_lanes(device):
-    # 48 bones, every vertex on 6: bones neighbour up to 47 others, more than the 32 lanes
-    # of a frame's block on CUDA (two tiles a bone there); bones with no mass keep theirs.
+    # 48 bones, every vertex on 6 of the first 40: a bone neighbours up to 39 others, more than
+    # the 32 lanes of a frame's block on CUDA (two fills a bone there); the last 8 bones have no
+    # mass and keep their transforms.
     rng = np.random.default_rng(5)
     rest, frames, indices, weights, truth = coupled_problem(rng, n=1500, t=3, b=48)
     rng2 = np.random.default_rng(6)
