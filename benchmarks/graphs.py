@@ -1,6 +1,7 @@
 """Small meshes on one device: the first solve of a process, then warm solves with the
 SSDR rounds replayed as CUDA graphs or launched eagerly, and the transform update
-over (frame, bone) levels or one thread a frame; all in one process.
+a warp a frame (CUDA's default), over (frame, bone) levels, or a thread a frame; all in
+one process.
 
     python benchmarks/graphs.py --device cuda:0 --out benchmarks/results/gpu_h100/graphs
     python benchmarks/graphs.py --device cpu --out benchmarks/results/cpu_graphs   # graphs off
@@ -47,14 +48,16 @@ def find_data(given: str | None) -> Path:
 
 
 def variants(cuda: bool, every: bool = False) -> dict[str, dict]:
-    """name -> (graphs, transform schedule); on the CPU the default only (``every``: all four)."""
+    """name -> (graphs, transform schedule); on the CPU the default only (``every``: all of them)."""
     if not cuda and not every:
         return {"cpu_default": {"graphs": False, "schedule": "frames"}}
     return {
-        "graphs_levels": {"graphs": True, "schedule": "levels"},  # the CUDA default
+        "eager_lanes": {"graphs": False, "schedule": "lanes"},  # the CUDA default
+        "graphs_lanes": {"graphs": True, "schedule": "lanes"},
+        "graphs_levels": {"graphs": True, "schedule": "levels"},
         "eager_levels": {"graphs": False, "schedule": "levels"},
         "graphs_frames": {"graphs": True, "schedule": "frames"},
-        "eager_frames": {"graphs": False, "schedule": "frames"},  # as before this change
+        "eager_frames": {"graphs": False, "schedule": "frames"},  # CUDA's default before session 29
     }
 
 
@@ -93,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=5, help="warm solves per variant and file")
     ap.add_argument("--files", nargs="+", default=list(FILES))
-    ap.add_argument("--all-variants", action="store_true", help="the four CUDA variants on any device (checks)")
+    ap.add_argument("--all-variants", action="store_true", help="every CUDA variant on any device (checks)")
     ap.add_argument("--first-only", action="store_true", help="only the first file's first solve, JSON to stdout "
                     "(the parent runs this in a fresh process at the end, the kernel cache then warm)")
     args = ap.parse_args(argv)
