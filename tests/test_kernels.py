@@ -985,3 +985,35 @@ def test_frames_reach_the_device_bit_for_bit(device, staged, monkeypatch):
     got = problem.frames_to_device(frames, device)
     assert got.shape == (7, 1234) and got.device == wp.get_device(device)
     np.testing.assert_array_equal(got.numpy(), frames)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mesh_parts_names_each_parts_lowest_vertex(device, seed):
+    # Random chains and stray vertices: every vertex gets the lowest index of its connected
+    # part, as a breadth-first search over the same adjacency finds it.
+    rng = np.random.default_rng(seed)
+    n = 300
+    order = rng.permutation(n)
+    cuts = np.sort(rng.choice(np.arange(1, n), 12, replace=False))
+    neighbours = [set() for _ in range(n)]
+    for part in np.split(order, cuts):
+        for a, b in zip(part[:-1], part[1:]):  # a long shuffled chain: many hook rounds
+            neighbours[a].add(b)
+            neighbours[b].add(a)
+        for _ in range(len(part) // 4):
+            a, b = rng.choice(part, 2)
+            if a != b:
+                neighbours[a].add(b)
+                neighbours[b].add(a)
+    offsets = np.concatenate([[0], np.cumsum([len(x) for x in neighbours])]).astype(np.int32)
+    flat = np.array([j for x in neighbours for j in sorted(x)], np.int32)
+    expected = np.full(n, -1)
+    for start in range(n):
+        if expected[start] < 0:
+            seen, todo = {start}, [start]
+            while todo:
+                todo = [j for i in todo for j in neighbours[i] if j not in seen and not seen.add(j)]
+            expected[list(seen)] = min(seen)
+    got = kc.mesh_parts(wp.array(offsets, dtype=wp.int32, device=device), wp.array(flat, dtype=wp.int32, device=device),
+                        n, device).numpy()  # fmt: skip
+    np.testing.assert_array_equal(got, expected)

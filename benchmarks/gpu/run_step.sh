@@ -38,6 +38,19 @@ case "$1" in
   cold)
     # Twice: the first run on a fresh machine paid ~34 s more than the second (session 13).
     for run in 1 2; do timeout 200 python3 benchmarks/cold_start.py --device cuda:0 --data $D --files horse_gallop --bones 30 --out $R/cold$run 2>&1 | tail -2 | tee -a $R/cold_log.txt; pack; done ;;
+  variants)  # variants DIR ENV...: the horse's profile and clustering steps with DIR's package (an older
+    # commit's, carried), then this tree plain and under each ENV (e.g. WARPSKIN_WEIGHT_LANES=8), twice, alternated
+    dir=$2; shift 2
+    rm -rf /tmp/v_var && mkdir -p /tmp/v_var && cp -r $dir/warpskin benchmarks /tmp/v_var/
+    for run in 1 2; do
+      for setting in base plain "$@"; do tree=.; env=""; [ $setting = base ] && tree=/tmp/v_var; [ $setting != base ] && [ $setting != plain ] && env=$setting
+        tag=$(echo $setting | tr -c 'A-Za-z0-9_\n' '_')_$run
+        (cd $tree && env $env PYTHONPATH=/tmp/site:$(pwd) timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/var_horse_$tag.json > $R/var_horse_$tag.txt 2>&1
+         env $env PYTHONPATH=/tmp/site:$(pwd) timeout 60 python3 benchmarks/init_phases.py $H --bones 30 --device cuda:0 --out $R/var_init_$tag.json > $R/var_init_$tag.txt 2>&1
+         env $env PYTHONPATH=/tmp/site:$(pwd) timeout 60 python3 benchmarks/warm_solve.py $H --bones 30 --device cuda:0 --repeats 7 --out $R/var_warm_$tag.json > $R/var_warm_$tag.txt 2>&1)
+        echo "$tag: $(tail -1 $R/var_warm_$tag.txt)"
+        echo "$tag: $(grep -E '^warm|^  round _(weight_kernel|update_transforms|sum_chunks|transform_gram)|^  init  _(frame_mom|sum_chunks|argmax|transform_gram)|^e_rms' $R/var_horse_$tag.txt | tr -s ' ' | cut -c1-90 | tr '\n' ';') $(head -1 $R/var_init_$tag.txt | grep -o 'plain.*')"; pack
+      done; done ;;
   kab)  # kab DIR: per-kernel A/B, DIR's package (an older commit's, carried) against this one: the horse's
     # profile twice each, alternated, then the profiled 1M case once each (kernel ms a round beside each other)
     rm -rf /tmp/v_kab && mkdir -p /tmp/v_kab && cp -r $2/warpskin benchmarks /tmp/v_kab/

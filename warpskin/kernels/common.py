@@ -2,8 +2,6 @@
 
 * 8-vectors and top-K selection (:data:`vec8d`, :func:`keep_best`): the best
   few bones of a vertex, kept in a thread's registers.
-* Chunked sums (:func:`sum_chunks`, :func:`chunk_count`): partial tables summed
-  in a fixed order, so per-bone sums are deterministic without atomics.
 * The simplex QP (:func:`simplex_funcs`): an exact non-negative, affine
   least-squares solve per thread (the weight solve, the two-layer dictionary).
 * Normalisation (:func:`normalise_in_place`, :func:`trajectory_norms`).
@@ -68,67 +66,6 @@ def quad(m: wp.mat44d, vh: wp.vec4d) -> wp.float64:
 def homogeneous(v: wp.vec3d) -> wp.vec4d:
     """``[v; 1]``."""
     return wp.vec4d(v[0], v[1], v[2], wp.float64(1.0))
-
-
-# --------------------------------------------------------------- chunked sums
-
-
-# A thread an entry of the summed table (the horse's pair moments: 900 threads of 273 chunks):
-# blocks of 16 spread a small table over the SMs (the horse's two sums a round 0.197 -> 0.065 ms
-# each on an H200, benchmarks/results/gpu_h200_s22; 32 and 64 took longer). Its own module, so
-# that the block size goes with the kernel.
-@wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": 16})
-def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
-    # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
-    x, y = wp.tid()
-    total = partial[0, x, y]
-    for c in range(1, partial.shape[0]):
-        total += partial[c, x, y]
-    out[x, y] = total
-
-
-# Every element type the solvers sum, declared up front: an overload made at the first
-# launch would change the module after its first load and compile it twice.
-for _element in (wp.float64, wp.vec4d, wp.mat44d):
-    wp.overload(_sum_chunks, [wp.array3d(dtype=_element), wp.array2d(dtype=_element)])
-
-
-def sum_chunks(partial, out):
-    """``out[x, y] = sum_c partial[c, x, y]`` for the chunked sums' partial tables (any dtype)."""
-    wp.launch(_sum_chunks, dim=out.shape, inputs=[partial, out], device=out.device,
-              block_dim=_sum_chunks.module.options["block_dim"])
-    return out
-
-
-def scratch_array(cache: dict | None, key: str, shape: tuple, dtype, device) -> wp.array:
-    """A scratch buffer of ``shape``: ``cache[key]`` when it has that shape (kept there),
-    else a new one. A solver that passes its own dict allocates once per shape, so its
-    loop can be captured as a CUDA graph (no allocation inside the capture)."""
-    if cache is None:
-        return wp.empty(shape, dtype=dtype, device=device)
-    have = cache.get(key)
-    if have is None or tuple(have.shape) != tuple(shape) or have.dtype != dtype:
-        # Let go of the old buffer first: the clustering grows the bone count one split at a
-        # time, and the frame moments' partial tables (chunks x T x B) of the last two sizes were
-        # alive together, 297 MB at the peak of 8000 x 400 x 64 for an estimate of 204 MB.
-        cache.pop(key, None)
-        del have
-        have = cache[key] = wp.empty(shape, dtype=dtype, device=device)
-    return have
-
-
-#: Fewest slots a chunk should sum before more chunks pay for the longer summing pass.
-MIN_CHUNK_SLOTS = 256
-
-
-def chunk_count(groups: int, group_slots: int | None, fewest: int, threads: int, most: int) -> int:
-    """Chunks per group of a chunked CUDA sum: enough that ``groups`` x chunks reaches
-    ``threads``, within [fewest, most], and above ``fewest`` only while each chunk still
-    sums ``MIN_CHUNK_SLOTS`` of the group's ``group_slots`` (a small mesh gains nothing)."""
-    wanted = min(most, threads // max(groups, 1))
-    if group_slots is not None:
-        wanted = min(wanted, group_slots // MIN_CHUNK_SLOTS)
-    return max(fewest, wanted)
 
 
 # ----------------------------------------------------------------- simplex QP

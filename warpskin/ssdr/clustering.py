@@ -284,6 +284,13 @@ def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, trans
     seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
     kc.segment_argmax(scratch[1], segments.order, segments.offsets, active, seed_b)
     kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
+    if not patches:
+        # The plan, the motions and the labels on the device, one read of the outcome: on CUDA
+        # the host's copies of seeds, distances, motions and labels each waited on the device.
+        outcome = kc.split_by_seeds(wp.array(np.asarray(chosen, np.int32), dtype=wp.int32, device=d), seed_a,
+                                    seed_b, scratch[1], scratch[2], nb, transforms, labels).numpy()  # fmt: skip
+        unsplittable.update(c for m, c in enumerate(chosen) if outcome[1 + m])
+        return int(outcome[0])
     new_label_of = np.full(nb, -1, np.int32)
     a_host, b_host = seed_a.numpy(), seed_b.numpy()
     dist_a = scratch[1].numpy()

@@ -12,7 +12,8 @@ import numpy as np
 import warp as wp
 
 from ..kernels.binaries import OPTIONS
-from ..kernels.common import keep_best, sum_chunks, vec8d
+from ..kernels.common import keep_best, vec8d
+from ..kernels.sums import sum_chunks
 from ..kernels.launch import launch
 
 wp.set_module_options(OPTIONS)
@@ -88,15 +89,25 @@ def _argmax_chunks(
     index: wp.array2d(dtype=wp.int32), value: wp.array2d(dtype=wp.float64), out: wp.array(dtype=wp.int32)
 ):
     # Chunks in order, strictly greater wins: the same vertex as one pass over the cluster.
+    # Four chunks' loads ahead of their comparisons (one thread walks all 256 chunks).
     j = wp.tid()
     best = int(-1)
     best_val = wp.float64(0.0)
-    for c in range(index.shape[1]):
-        i = index[j, c]
-        if i >= 0:
-            if best < 0 or value[j, c] > best_val:
-                best = i
-                best_val = value[j, c]
+    chunks = index.shape[1]
+    c = int(0)
+    while c < chunks:
+        ids = wp.vec4i(-1, -1, -1, -1)
+        vals = wp.vec4d()
+        for u in range(4):
+            if c + u < chunks:
+                ids[u] = index[j, c + u]
+                vals[u] = value[j, c + u]
+        for u in range(4):
+            if ids[u] >= 0:
+                if best < 0 or vals[u] > best_val:
+                    best = ids[u]
+                    best_val = vals[u]
+        c += 4
     out[j] = best
 
 
@@ -130,6 +141,66 @@ def _split(
     n = new_label_of[labels[i]]
     if n >= 0 and dist_b[i] < dist_a[i]:
         labels[i] = n
+
+
+@wp.kernel
+def _plan_splits(
+    chosen: wp.array(dtype=wp.int32),
+    seed_a: wp.array(dtype=wp.int32),
+    seed_b: wp.array(dtype=wp.int32),
+    dist_a: wp.array(dtype=wp.float64),
+    bone_count: int,
+    new_label_of: wp.array(dtype=wp.int32),
+    outcome: wp.array(dtype=wp.int32),
+):
+    # One thread, the chosen clusters in their order: each with two distinct seeds apart
+    # takes the next new label. outcome[0]: how many; outcome[1 + m]: 1 where chosen[m] cannot split.
+    made = int(0)
+    for m in range(chosen.shape[0]):
+        c = chosen[m]
+        b = seed_b[c]
+        if seed_a[c] == b or b < 0 or dist_a[wp.max(b, 0)] <= wp.float64(0.0):
+            outcome[1 + m] = 1
+        else:
+            new_label_of[c] = bone_count + made
+            outcome[1 + m] = 0
+            made += 1
+    outcome[0] = made
+
+
+@wp.kernel
+def _copy_split_motions(new_label_of: wp.array(dtype=wp.int32), transforms: wp.array2d(dtype=wp.mat44d)):
+    # A new cluster starts from its parent's motion (new labels are past every parent's).
+    t, c = wp.tid()
+    n = new_label_of[c]
+    if n >= 0:
+        transforms[t, n] = transforms[t, c]
+
+
+@wp.kernel
+def _label_seeds(new_label_of: wp.array(dtype=wp.int32), seed_b: wp.array(dtype=wp.int32),
+                 labels: wp.array(dtype=wp.int32)):  # fmt: skip
+    # The far seed itself always starts its new cluster (ties in the split keep it home).
+    c = wp.tid()
+    n = new_label_of[c]
+    if n >= 0:
+        labels[seed_b[c]] = n
+
+
+def split_by_seeds(chosen, seed_a, seed_b, dist_a, dist_b, bone_count: int, transforms, labels):
+    """Split each ``chosen`` cluster (int32 [m] on the device, in order) between its seeds:
+    new labels ``bone_count, bone_count + 1, ...`` for those whose seeds are distinct and apart,
+    their motions copied from the parent, the vertices nearer seed b moved. All on the device;
+    returns the outcome table (int32 [1 + m]: how many split, then 1 for each that cannot)."""
+    d = labels.device
+    new_label_of = wp.full(bone_count, -1, dtype=wp.int32, device=d)
+    outcome = wp.zeros(1 + chosen.shape[0], dtype=wp.int32, device=d)
+    wp.launch(_plan_splits, dim=1, inputs=[chosen, seed_a, seed_b, dist_a, bone_count, new_label_of, outcome],
+              device=d)  # fmt: skip
+    wp.launch(_copy_split_motions, dim=(transforms.shape[0], bone_count), inputs=[new_label_of, transforms], device=d)
+    wp.launch(_split, dim=labels.shape[0], inputs=[dist_a, dist_b, new_label_of, labels], device=d)
+    wp.launch(_label_seeds, dim=bone_count, inputs=[new_label_of, seed_b, labels], device=d)
+    return outcome
 
 
 @wp.kernel
@@ -209,6 +280,7 @@ def _jump(part: wp.array(dtype=wp.int32)):
     part[i] = part[part[i]]
 
 
+
 def mesh_parts(adj_offsets, adj, n: int, device):
     """Per vertex, the lowest vertex index of its connected mesh part (int32 [N] on the device)."""
     part = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=device)
@@ -220,6 +292,8 @@ def mesh_parts(adj_offsets, adj, n: int, device):
             wp.launch(_jump, dim=n, inputs=[part], device=device)
         if int(changed.numpy()[0]) == 0:
             break
-    for _ in range(32):  # finish the pointer chains (each jump halves them)
-        wp.launch(_jump, dim=n, inputs=[part], device=device)
+    # Settled: no vertex has a neighbour with a lower label, so a part's labels are all equal,
+    # and equal to its lowest vertex's (which never had a lower one to take): no pointer chains
+    # are left. The 32 jumps that followed changed nothing (a quarter of the horse's warm CUDA
+    # clustering's launches outside its timed steps, benchmarks/init_phases.py).
     return part

@@ -15,7 +15,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..kernels.binaries import OPTIONS, fused
-from ..kernels.common import chunk_count, scratch_array, sum_chunks
+from ..kernels.sums import chunk_count, scratch_array, sum_chunks
 from ..kernels.launch import launch, min_rows
 
 # Fused multiply-adds on the CPU: the frame moments took 22% less on samba (10.0 -> 8.0 ms on
@@ -145,6 +145,12 @@ def _pair_moments(
 
 #: Threads per (4 frames, bone) of the frame moments on CUDA (one warp).
 FRAME_CHUNKS = 32
+#: More of them where bones are few (the clustering's first levels: the horse's one bone over 48
+#: frames was 384 threads of 263 slots each), up to FRAME_MAX_CHUNKS, while the launch stays
+#: within FRAME_THREADS threads: the horse's clustering's frame moments 1.10 -> 0.65 ms of
+#: kernel, its warm clustering 47 -> 45 ms on an H100 (benchmarks/results/gpu_h100_s30).
+FRAME_THREADS = 4096
+FRAME_MAX_CHUNKS = 256
 #: Most bytes of their partial tables (chunks x T x B mat44d).
 FRAME_SCRATCH_BYTES = 1 << 30
 #: Scratch of the chunked pair moments on CUDA (chunks x B x B mat44d), at most this many bytes.
@@ -205,8 +211,20 @@ def _transform_gram(
         while j < b - 1 and _triangle_start(j + 1, b) <= p:
             j += 1
         k = j + p - _triangle_start(j, b)
+    # Two frames' loads ahead of their products (the loop waited on each frame's before);
+    # the same products summed in the same order.
     acc = wp.mat44d()
-    for t in range(transforms.shape[0]):
+    frames = transforms.shape[0]
+    t = int(0)
+    while t + 2 <= frames:
+        a0 = transforms[t, j]
+        b0 = transforms[t, k]
+        a1 = transforms[t + 1, j]
+        b1 = transforms[t + 1, k]
+        acc += wp.transpose(a0) * b0
+        acc += wp.transpose(a1) * b1
+        t += 2
+    if t < frames:
         acc += wp.transpose(transforms[t, j]) * transforms[t, k]
     # Only the three point rows count: drop the homogeneous row's 1 * 1 per frame.
     acc[3, 3] = acc[3, 3] - wp.float64(transforms.shape[0])
@@ -234,7 +252,7 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
     blocks = (t_count + FRAME_BLOCK - 1) // FRAME_BLOCK
     inputs = [frames, rest, segments.vertex, segments.weight, segments.offsets]
     if chunks is None:
-        chunks = 1 if not device.is_cuda else max(1, min(FRAME_CHUNKS, FRAME_SCRATCH_BYTES // (t_count * bone_count * 128)))
+        chunks = 1 if not device.is_cuda else max(1, min(frame_chunks(blocks, bone_count), FRAME_SCRATCH_BYTES // (t_count * bone_count * 128)))
     if chunks == 1:
         launch(_frame_moments, dim=(blocks, bone_count, 1), inputs=[*inputs, out.reshape((1, t_count, bone_count))],
                device=device)
@@ -243,6 +261,12 @@ def frame_moments(frames, rest, weights, segments, bone_count: int, out=None, ch
     launch(_frame_moments, dim=(blocks, bone_count, chunks), inputs=[*inputs, partial], device=device)
     sum_chunks(partial, out)
     return out
+
+
+def frame_chunks(blocks: int, bone_count: int) -> int:
+    """Chunks a (4 frames, bone) of the CUDA frame moments: FRAME_CHUNKS, more (up to
+    FRAME_MAX_CHUNKS) while blocks x bones x chunks stays within FRAME_THREADS."""
+    return max(FRAME_CHUNKS, min(FRAME_MAX_CHUNKS, FRAME_THREADS // max(blocks * bone_count, 1)))
 
 
 @wp.kernel

@@ -12,7 +12,8 @@ that is kept is then computed exactly.
 import warp as wp
 
 from ..kernels.binaries import OPTIONS
-from ..kernels.common import chunk_count, keep_best, sum_chunks, vec8d
+from ..kernels.common import keep_best, vec8d
+from ..kernels.sums import chunk_count, sum_chunks
 from ..kernels.launch import launch
 from . import kernels_lanes as kl
 

@@ -64,7 +64,8 @@ def estimate_decompose_memory(
     if str(device).startswith("cuda"):
         # Partial tables of the chunked moment sums (kernels_moments.py, kernels_subspace.py).
         device_bytes += (
-            min(km.FRAME_CHUNKS * _MAT44D * t * b, km.FRAME_SCRATCH_BYTES)
+            # (more chunks at the clustering's few bones, within FRAME_THREADS of 4 frames each)
+            min(max(km.FRAME_CHUNKS * t * b, km.FRAME_THREADS * km.FRAME_BLOCK) * _MAT44D, km.FRAME_SCRATCH_BYTES)
             + km.pair_chunks(b, n * k) * _MAT44D * b * b  # largest at the final bone count
             + 32 * b * r * kss.factor_chunks(b, r, n * k)
         )

@@ -20,6 +20,7 @@ from ..device import init_warp
 from ..errors import InputError, SolveError
 from ..kernels import common as kernels_common
 from ..kernels import segments as kernels_segments
+from ..kernels import sums as kernels_sums
 from ..kernels.common import skin_errors
 from ..kernels.launch import preload
 from ..metrics import e_rms_from_sum, stats_from_sums
@@ -61,7 +62,7 @@ def own_module_kernels() -> list:
     """The solve's kernels that have a Warp module of their own (for their CUDA block size)."""
     return [kernels_transforms._update_transforms, kernels_transforms._update_transforms_lanes,
             kernels_transforms._update_unshared, kernels_moments._pair_moments, kernels_moments._transform_gram,
-            kernels_common._sum_chunks]  # fmt: skip
+            kernels_sums._sum_chunks]  # fmt: skip
 
 
 

@@ -12,10 +12,13 @@ extraction and weight reduction.
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import numpy as np
 import warp as wp
 
-from ..kernels.common import scratch_array
+from ..kernels.sums import scratch_array
 from ..kernels.segments import build_segments
 from ..problem import DeviceAnimation
 from . import kernels_moments as km
@@ -47,6 +50,7 @@ class TransformFitter:
         self.neighbours = wp.empty((bone_count, bone_count), dtype=wp.int32, device=d)
         self.segments = None
         self._unshared = False  # set by moments(): every vertex on one bone
+        self._side: "wp.Stream | None" = None
 
     def moments(
         self, indices: wp.array, weights: wp.array, bone_count: int, subspace: "Subspace | None" = None
@@ -70,9 +74,15 @@ class TransformFitter:
             self._pair = scratch_array(self.scratch, "pair_mom", (b, b), wp.mat44d, d)
             counts = scratch_array(self.scratch, "counts", (b,), wp.int32, d)
             neighbours = scratch_array(self.scratch, "neighbours", (b, b), wp.int32, d)
-        self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair,
-                                     scratch=self.scratch)  # fmt: skip
-        self._counts, self._neighbours = km.pair_neighbours(self._pair, counts, neighbours)
+        # On CUDA the pair moments run on a second stream beside the frame moments (both only
+        # read the segments): on a small mesh each is a few short latency-bound kernels that
+        # leave most of the GPU idle. Forked from and joined back to the current stream, so a
+        # graph capture records the two branches (and an eager caller sees one ordered stream).
+        side = self._side_stream()
+        with wp.ScopedStream(side) if side is not None else contextlib.nullcontext():
+            self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair,
+                                         scratch=self.scratch)  # fmt: skip
+            self._counts, self._neighbours = km.pair_neighbours(self._pair, counts, neighbours)
         if subspace is None:
             self._frame = km.frame_moments(data.frames, data.rest, weights, self.segments, bone_count,
                                            out=self._frame, scratch=self.scratch)  # fmt: skip
@@ -80,6 +90,20 @@ class TransformFitter:
             self._frame = kss.subspace_frame_moments(
                 subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
             )
+        if side is not None:
+            self._main_stream.wait_stream(side)
+
+    def _side_stream(self) -> "wp.Stream | None":
+        # The second stream of :meth:`moments`: None on the CPU, or where WARPSKIN_SIDE_STREAM=0
+        # (for A/B runs; the same sums either way: the horse's warm solve 0.161 -> 0.156 s with it
+        # on an H100, the same E_RMS to 16 digits, benchmarks/results/gpu_h100_s30).
+        d = self.data.device
+        if not d.is_cuda or os.environ.get("WARPSKIN_SIDE_STREAM", "1").strip() == "0":
+            return None
+        if self._side is None:
+            self._side = wp.Stream(d)
+        self._main_stream = wp.get_stream(d)
+        return self._side
 
     def move_vertices(self, old: np.ndarray, new: np.ndarray, bone_count: int, most: float = 0.25) -> bool:
         """Moment tables of one-bone-a-vertex labels ``new`` from those of the last :meth:`moments`
