@@ -21,6 +21,7 @@ from warpskin.ssdr import kernels_clustering as kc
 from warpskin.ssdr import kernels_moments as km
 from warpskin.kernels import common as prep
 from warpskin.kernels import common as ks
+from warpskin.kernels import sums
 from warpskin.ssdr import kernels_subspace as kss
 from warpskin.kernels.segments import build_segments
 from warpskin.model import Skinning
@@ -1017,3 +1018,21 @@ def test_mesh_parts_names_each_parts_lowest_vertex(device, seed):
     got = kc.mesh_parts(wp.array(offsets, dtype=wp.int32, device=device), wp.array(flat, dtype=wp.int32, device=device),
                         n, device).numpy()  # fmt: skip
     np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize("dtype,shape", [(wp.float64, ()), (wp.vec4d, (4,)), (wp.mat44d, (4, 4))])
+def test_chunk_sums_add_the_tables_in_chunk_order_bit_for_bit(device, dtype, shape):
+    # Vectors and matrices are summed a float64 entry a thread: the same adds in the same order
+    # as numpy's running sum over the chunks, for each element type the solvers sum; twice, so
+    # that the second call goes through the cached views of the same tables.
+    rng = np.random.default_rng(4)
+    partial_np = rng.normal(size=(7, 5, 3, *shape)) * 10.0 ** rng.integers(-8, 8, size=(7, 5, 3, *shape))
+    expected = partial_np[0].copy()
+    for c in range(1, 7):
+        expected = expected + partial_np[c]
+    partial = wp.array(partial_np, dtype=dtype, device=device)
+    out = wp.empty((5, 3), dtype=dtype, device=device)
+    for _ in range(2):
+        out.zero_()
+        sums.sum_chunks(partial, out)
+        np.testing.assert_array_equal(out.numpy(), expected)

@@ -51,9 +51,9 @@ _VIEWS: dict = {}
 
 
 def _scalar_views(partial, out):
-    # float64 views [chunks, entries, 1] and [entries, 1] of the two tables, cached by address
-    # and shape (a view owns nothing; a solver's scratch tables come back at each sum).
-    key = (partial.ptr, partial.shape, out.ptr, out.shape, partial.device.alias)
+    # float64 views [chunks, entries, 1] and [entries, 1] of the two tables, cached by address,
+    # shape and type (a view owns nothing; a solver's scratch tables come back at each sum).
+    key = (partial.ptr, partial.shape, out.ptr, out.shape, out.dtype, partial.device.alias)
     views = _VIEWS.get(key)
     if views is None:
         if len(_VIEWS) > 256:

@@ -18,8 +18,8 @@ import os
 import numpy as np
 import warp as wp
 
-from ..kernels.sums import scratch_array
 from ..kernels.segments import build_segments
+from ..kernels.sums import scratch_array
 from ..problem import DeviceAnimation
 from . import kernels_moments as km
 from . import kernels_subspace as kss
@@ -78,7 +78,7 @@ class TransformFitter:
         # read the segments): on a small mesh each is a few short latency-bound kernels that
         # leave most of the GPU idle. Forked from and joined back to the current stream, so a
         # graph capture records the two branches (and an eager caller sees one ordered stream).
-        side = self._side_stream()
+        side, main = self._streams()
         with wp.ScopedStream(side) if side is not None else contextlib.nullcontext():
             self._pair = km.pair_moments(data.rest, indices, weights, self.segments, bone_count, out=self._pair,
                                          scratch=self.scratch)  # fmt: skip
@@ -91,19 +91,18 @@ class TransformFitter:
                 subspace.basis, subspace.coeffs, data.rest, self.segments, bone_count, out=self._frame
             )
         if side is not None:
-            self._main_stream.wait_stream(side)
+            main.wait_stream(side)
 
-    def _side_stream(self) -> "wp.Stream | None":
-        # The second stream of :meth:`moments`: None on the CPU, or where WARPSKIN_SIDE_STREAM=0
-        # (for A/B runs; the same sums either way: the horse's warm solve 0.161 -> 0.156 s with it
-        # on an H100, the same E_RMS to 16 digits, benchmarks/results/gpu_h100_s30).
+    def _streams(self) -> tuple["wp.Stream | None", "wp.Stream | None"]:
+        # (second stream, current stream) of :meth:`moments`; (None, None) on the CPU or where
+        # WARPSKIN_SIDE_STREAM=0 (for A/B runs; the same sums either way: the horse's warm solve
+        # 0.161 -> 0.156 s with it on an H100, the same E_RMS to 16 digits, results/gpu_h100_s30).
         d = self.data.device
         if not d.is_cuda or os.environ.get("WARPSKIN_SIDE_STREAM", "1").strip() == "0":
-            return None
+            return None, None
         if self._side is None:
             self._side = wp.Stream(d)
-        self._main_stream = wp.get_stream(d)
-        return self._side
+        return self._side, wp.get_stream(d)
 
     def move_vertices(self, old: np.ndarray, new: np.ndarray, bone_count: int, most: float = 0.25) -> bool:
         """Moment tables of one-bone-a-vertex labels ``new`` from those of the last :meth:`moments`
