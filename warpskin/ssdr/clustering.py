@@ -284,50 +284,30 @@ def split_far(data, subspace, labels, segments, seeds, active, chosen, nb, trans
     seed_b = wp.zeros(nb, dtype=wp.int32, device=d)
     kc.segment_argmax(scratch[1], segments.order, segments.offsets, active, seed_b)
     kss.seed_distance(subspace.coeffs, data.rest, labels, seed_b, scratch[2])
-    if not patches:
-        # The plan, the motions and the labels on the device, one read of the outcome: on CUDA
-        # the host's copies of seeds, distances, motions and labels each waited on the device.
-        outcome = kc.split_by_seeds(wp.array(np.asarray(chosen, np.int32), dtype=wp.int32, device=d), seed_a,
-                                    seed_b, scratch[1], scratch[2], nb, transforms, labels).numpy()  # fmt: skip
-        unsplittable.update(c for m, c in enumerate(chosen) if outcome[1 + m])
-        return int(outcome[0])
-    new_label_of = np.full(nb, -1, np.int32)
-    a_host, b_host = seed_a.numpy(), seed_b.numpy()
-    dist_a = scratch[1].numpy()
-    full = transforms.numpy()
-    made = 0
-    for c in chosen:
-        if a_host[c] == b_host[c] or dist_a[b_host[c]] <= 0.0:
-            unsplittable.add(c)
-            continue
-        new_label_of[c] = nb + made
-        full[:, nb + made] = full[:, c]
-        made += 1
-    if made == 0:
-        return 0
-    transforms.assign(full)
-    kc.split(scratch[1], scratch[2], wp.array(new_label_of, dtype=wp.int32, device=d), labels)
-    # The seed itself always starts the new cluster (ties keep the others home).
-    lab = labels.numpy()
-    for c in chosen:
-        if new_label_of[c] >= 0:
-            lab[b_host[c]] = new_label_of[c]
-    labels.assign(lab)
-    if not patches:
+    # The plan, the motions and the labels on the device, one read of the outcome: on CUDA
+    # the host's copies of seeds, distances, motions and labels each waited on the device.
+    outcome = kc.split_by_seeds(wp.array(np.asarray(chosen, np.int32), dtype=wp.int32, device=d), seed_a,
+                                seed_b, scratch[1], scratch[2], nb, transforms, labels).numpy()  # fmt: skip
+    unsplittable.update(c for m, c in enumerate(chosen) if outcome[1 + m])
+    made = int(outcome[0])
+    if not patches or made == 0:
         return made
     # Motion hypotheses: the rest-pose patches around the two seeds alone fit the
     # two motions (weight 0 for the rest of the cluster); the reassignment then
     # gives each motion every vertex it predicts best, in any cluster or part.
+    new_label_of = {}  # each split cluster's new label, in the plan's order
+    for m, c in enumerate(chosen):
+        if not outcome[1 + m]:
+            new_label_of[c] = nb + len(new_label_of)
+    a_host, b_host, lab = seed_a.numpy(), seed_b.numpy(), labels.numpy()
     rest = data.rest.numpy()
     order, offsets = segments.order.numpy(), segments.offsets.numpy()
     mask = np.ones(rest.shape[0])
-    for c in chosen:
-        if new_label_of[c] < 0:
-            continue
+    for c, new_label in new_label_of.items():
         members = order[offsets[c] : offsets[c + 1]]
         m = max(min(members.size // 2, PATCH_MIN), members.size // PATCH_DIV)
         mask[members] = 0.0
-        for seed, label in ((a_host[c], c), (b_host[c], new_label_of[c])):
+        for seed, label in ((a_host[c], c), (b_host[c], new_label)):
             near = members[np.argpartition(((rest[members] - rest[seed]) ** 2).sum(axis=1), m - 1)[:m]]
             lab[near] = label
             mask[near] = 1.0
