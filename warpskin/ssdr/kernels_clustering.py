@@ -13,8 +13,8 @@ import warp as wp
 
 from ..kernels.binaries import OPTIONS
 from ..kernels.common import keep_best, vec8d
-from ..kernels.sums import sum_chunks
 from ..kernels.launch import launch
+from ..kernels.sums import sum_chunks
 
 wp.set_module_options(OPTIONS)
 
@@ -278,7 +278,6 @@ def _hook(adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32), 
 def _jump(part: wp.array(dtype=wp.int32)):
     i = wp.tid()
     part[i] = part[part[i]]
-
 
 
 def mesh_parts(adj_offsets, adj, n: int, device):

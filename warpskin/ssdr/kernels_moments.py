@@ -15,8 +15,8 @@ from __future__ import annotations
 import warp as wp
 
 from ..kernels.binaries import OPTIONS, fused
-from ..kernels.sums import chunk_count, scratch_array, sum_chunks
 from ..kernels.launch import launch, min_rows
+from ..kernels.sums import chunk_count, scratch_array, sum_chunks
 
 # Fused multiply-adds on the CPU: the frame moments took 22% less on samba (10.0 -> 8.0 ms on
 # 2 cores), the same E_RMS to 4 digits on the shared sequences at seeds 0-3.

@@ -13,8 +13,8 @@ import warp as wp
 
 from ..kernels.binaries import OPTIONS
 from ..kernels.common import keep_best, vec8d
-from ..kernels.sums import chunk_count, sum_chunks
 from ..kernels.launch import launch
+from ..kernels.sums import chunk_count, sum_chunks
 from . import kernels_lanes as kl
 
 wp.set_module_options(OPTIONS)
