@@ -2,7 +2,7 @@
 # calls keep what ran): `bash benchmarks/gpu/run_step.sh suite|tests|graphs|scale|cold|compare|atsize`
 # (suite: every CUDA test; tests: the solver's files, default then graphs+levels on; hostprof: the
 # 1M case's round clock and host profile; ncu: Nsight Compute on the two frame-reading kernels;
-# horse: where one horse solve spends its time; stages: the weight solve cut short after each step; kab DIR: per-kernel A/B of the horse and the 1M case; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy; parts: the
+# horse: where one horse solve spends its time; traffic: the horse's launches and reads by call site; stages: the weight solve cut short after each step; kab DIR: per-kernel A/B of the horse and the 1M case; ab DIR: whole commands against DIR's package; first: the first solve's one-off costs; bounds: register-cap variants; tree DIR: the 1M case with another commit's package; upload: the frames' copy; parts: the
 # round's two big kernels taken apart). The first
 # call also unpacks the package (install.sh); results so far come back in $OUT/results.tgz.
 cd "$(dirname "$0")/../.."
@@ -24,6 +24,8 @@ case "$1" in
     timeout 300 $NCU --clock-control none -k regex:"solve_weights|frame_moments|pair_moments" --launch-skip 6 --launch-count 3 \
       --section SpeedOfLight --section LaunchStats --section Occupancy --section MemoryWorkloadAnalysis --section WarpStateStats --section ComputeWorkloadAnalysis \
       python3 benchmarks/scale.py --device cuda:0 --only 200000x1000x100 --iterations 4 --out $R/scale_ncu.json > $R/ncu.txt 2>&1; tail -5 $R/ncu.txt; pack ;;
+  traffic)  # the horse's launches, graph replays, reads and writes by phase and call site (benchmarks/host_traffic.py)
+    timeout 100 python3 benchmarks/host_traffic.py $H --bones 30 --device cuda:0 --top 15 --out $R/traffic_horse.json > $R/traffic_horse.txt 2>&1; head -8 $R/traffic_horse.txt; pack ;;
   horse)
     timeout 100 python3 benchmarks/profile_solve.py $H --bones 30 --device cuda:0 --out $R/profile_horse.json > $R/profile_horse.txt 2>&1; head -30 $R/profile_horse.txt; pack ;;
   first)  # where the first solve of a process loses time: modules lazy, preloaded serially, preloaded on 16 threads
