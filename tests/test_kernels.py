@@ -1021,17 +1021,14 @@ def test_mesh_parts_names_each_parts_lowest_vertex(device, seed):
 
 
 @pytest.mark.parametrize("dtype,shape", [(wp.float64, ()), (wp.vec4d, (4,)), (wp.mat44d, (4, 4))])
-@pytest.mark.parametrize("chunks", [1, 4, 7])
-def test_chunk_sums_add_the_tables_in_chunk_order_bit_for_bit(device, dtype, shape, chunks):
+def test_chunk_sums_add_the_tables_in_chunk_order_bit_for_bit(device, dtype, shape):
     # Vectors and matrices are summed a float64 entry a thread: the same adds in the same order
-    # as numpy's running sum over the chunks, for each element type the solvers sum (chunk
-    # counts with and without a remainder after the loads four ahead); twice, so that the
-    # second call goes through the cached views of the same tables.
+    # as numpy's running sum over the chunks, for each element type the solvers sum; twice, so
+    # that the second call goes through the cached views of the same tables.
     rng = np.random.default_rng(4)
-    size = (chunks, 5, 3, *shape)
-    partial_np = rng.normal(size=size) * 10.0 ** rng.integers(-8, 8, size=size)
+    partial_np = rng.normal(size=(7, 5, 3, *shape)) * 10.0 ** rng.integers(-8, 8, size=(7, 5, 3, *shape))
     expected = partial_np[0].copy()
-    for c in range(1, chunks):
+    for c in range(1, 7):
         expected = expected + partial_np[c]
     partial = wp.array(partial_np, dtype=dtype, device=device)
     out = wp.empty((5, 3), dtype=dtype, device=device)
@@ -1039,23 +1036,3 @@ def test_chunk_sums_add_the_tables_in_chunk_order_bit_for_bit(device, dtype, sha
         out.zero_()
         sums.sum_chunks(partial, out)
         np.testing.assert_array_equal(out.numpy(), expected)
-
-
-def test_big_chunk_sums_go_in_wide_blocks_with_the_same_bits(device):
-    # A table of WIDE_ENTRIES float64 entries or more takes the kernel in blocks of 256: the same
-    # adds in the same order as the small tables' kernel and as numpy's running sum.
-    rng = np.random.default_rng(5)
-    rows = sums.WIDE_ENTRIES // (16 * 64) + 3
-    partial_np = rng.normal(size=(6, rows, 64, 4, 4)) * 10.0 ** rng.integers(-8, 8, size=(6, rows, 64, 4, 4))
-    expected = partial_np[0].copy()
-    for c in range(1, 6):
-        expected = expected + partial_np[c]
-    partial = wp.array(partial_np, dtype=wp.mat44d, device=device)
-    out = wp.empty((rows, 64), dtype=wp.mat44d, device=device)
-    sums.sum_chunks(partial, out)
-    np.testing.assert_array_equal(out.numpy(), expected)
-    small = wp.empty_like(out)
-    views = sums._scalar_views(partial, small)
-    wp.launch(sums._sum_chunks, dim=views[1].shape, inputs=list(views), device=device,
-              block_dim=sums._sum_chunks.module.options["block_dim"])
-    np.testing.assert_array_equal(small.numpy(), expected)

@@ -15,50 +15,23 @@ from .binaries import OPTIONS
 wp.set_module_options(OPTIONS)
 
 
-def _chunk_sum_kernel(block_dim: int):
-    """The chunk-sum kernel in blocks of ``block_dim`` (its own module, so that the block size
-    goes with the kernel), for every element type the solvers sum."""
-
-    @wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": block_dim})
-    def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
-        # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
-        # Four chunks' loads ahead of their adds (the same adds in the same order): one load at
-        # a time left a thread waiting on memory for each chunk.
-        x, y = wp.tid()
-        n = partial.shape[0]
-        total = partial[0, x, y]
-        c = int(1)
-        while c + 4 <= n:
-            a = partial[c, x, y]
-            b = partial[c + 1, x, y]
-            d = partial[c + 2, x, y]
-            e = partial[c + 3, x, y]
-            total += a
-            total += b
-            total += d
-            total += e
-            c += 4
-        while c < n:
-            total += partial[c, x, y]
-            c += 1
-        out[x, y] = total
-
-    # Declared up front: an overload made at the first launch would change the module after
-    # its first load and compile it twice.
-    for element in (wp.float64, wp.vec4d, wp.mat44d):
-        wp.overload(_sum_chunks, [wp.array3d(dtype=element), wp.array2d(dtype=element)])
-    return _sum_chunks
+# A thread an entry of the summed table, its own module so that the block size goes with the
+# kernel. Blocks of 16 spread a small table over the SMs (the horse's two sums a round 0.197 ->
+# 0.065 ms each on an H200, benchmarks/results/gpu_h200_s22; 32 and 64 took longer).
+@wp.kernel(module="unique", module_options={**OPTIONS, "block_dim": 16})
+def _sum_chunks(partial: wp.array3d(dtype=Any), out: wp.array2d(dtype=Any)):
+    # out[x, y] = sum over c of partial[c, x, y], in c order (deterministic); any element type.
+    x, y = wp.tid()
+    total = partial[0, x, y]
+    for c in range(1, partial.shape[0]):
+        total += partial[c, x, y]
+    out[x, y] = total
 
 
-# Small tables in blocks of 16, spread over the SMs (the horse's two sums a round 0.197 -> 0.065
-# ms each on an H200, benchmarks/results/gpu_h200_s22; 32 and 64 took longer). Big ones in blocks
-# of 256: at 16 an SM holds at most 512 of their threads (32 blocks), and the 1M case's two sums a
-# round (0.5 GB of partial tables) read at ~35 GB/s (benchmarks/results/gpu_h200_s31).
-_sum_chunks = _chunk_sum_kernel(16)
-_sum_chunks_wide = _chunk_sum_kernel(256)
-#: Entries (threads) of a summed table from which it goes in blocks of 256: more than an H100's
-#: or H200's SMs hold in blocks of 16.
-WIDE_ENTRIES = 1 << 17
+# Every element type the solvers sum, declared up front: an overload made at the first
+# launch would change the module after its first load and compile it twice.
+for _element in (wp.float64, wp.vec4d, wp.mat44d):
+    wp.overload(_sum_chunks, [wp.array3d(dtype=_element), wp.array2d(dtype=_element)])
 
 
 def sum_chunks(partial, out):
@@ -69,9 +42,8 @@ def sum_chunks(partial, out):
         # 4x4 moments (the horse's 900 pair moments were 900 threads), the same adds per entry;
         # the horse's clustering's sums 0.89 -> 0.37 ms of kernel on an H100 (gpu_h100_s30).
         tables = _scalar_views(partial, out)
-    kernel = _sum_chunks_wide if tables[1].size >= WIDE_ENTRIES else _sum_chunks
-    wp.launch(kernel, dim=tables[1].shape, inputs=list(tables), device=out.device,
-              block_dim=kernel.module.options["block_dim"])
+    wp.launch(_sum_chunks, dim=tables[1].shape, inputs=list(tables), device=out.device,
+              block_dim=_sum_chunks.module.options["block_dim"])
     return out
 
 

@@ -62,7 +62,7 @@ def own_module_kernels() -> list:
     """The solve's kernels that have a Warp module of their own (for their CUDA block size)."""
     return [kernels_transforms._update_transforms, kernels_transforms._update_transforms_lanes,
             kernels_transforms._update_unshared, kernels_moments._pair_moments, kernels_moments._transform_gram,
-            kernels_sums._sum_chunks, kernels_sums._sum_chunks_wide]  # fmt: skip
+            kernels_sums._sum_chunks]  # fmt: skip
 
 
 
