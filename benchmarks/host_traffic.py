@@ -57,11 +57,20 @@ def main(argv: list[str] | None = None) -> None:
         by_phase[kind][phase[0]] += 1
         by_site[kind][call_site()] += 1
 
+    inside = [0]  # a read or write being counted: the copies Warp makes inside it are not counted again
+
     def counted(kind: str, fn, when=lambda *a, **k: True):
         def wrapper(*a, **k):
-            if when(*a, **k):
-                tally(kind)
-            return fn(*a, **k)
+            if inside[0] or not when(*a, **k):
+                return fn(*a, **k)
+            tally(kind)
+            if kind == "launch" or kind == "replay":
+                return fn(*a, **k)
+            inside[0] += 1
+            try:
+                return fn(*a, **k)
+            finally:
+                inside[0] -= 1
 
         return wrapper
 
