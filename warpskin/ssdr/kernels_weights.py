@@ -59,14 +59,23 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
     mat_gh = wp.types.matrix(shape=(G * S, 4), dtype=wp.float64)  # their h_a, S rows a vertex
 
     @wp.func
-    def present(cand: ivec_c, n: int, b: int) -> int:
-        # Whether bone b is among the first n candidates. The callers append in place: a
-        # function that returned the updated list copied its C entries twice a call (the
-        # horse's weight solve took 6% less on the CPU without those copies).
+    def present(cand: ivec_c, n: int, b: int, seen: wp.uint64) -> int:
+        # Whether bone b is among the first n candidates: bones below 64 by their bit in
+        # `seen`, the others by a scan. The callers append in place: a function that returned
+        # the updated list copied its C entries twice a call (the horse's weight solve took 6%
+        # less on the CPU without those copies).
+        if b < 64:
+            return int((seen >> wp.uint64(b)) & wp.uint64(1))
         for c in range(n):
             if cand[c] == b:
                 return 1
         return 0
+
+    @wp.func
+    def mark(seen: wp.uint64, b: int) -> wp.uint64:
+        if b < 64:
+            return seen | (wp.uint64(1) << wp.uint64(b))
+        return seen
 
     @wp.func
     def pick_bones(
@@ -88,13 +97,15 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
         cand = ivec_c()
         n_cand = int(0)
         n_own = int(0)
+        seen = wp.uint64(0)
         # Gather candidates: own bones first (they always enter the solve), then
         # neighbours' bones, then the extra list; no duplicates, at most C.
         for s in range(k_count):
             b = old_indices[i, s]
             if old_weights[i, s] > wp.float64(0.0) and alive[b] != 0:
-                if n_cand < C and present(cand, n_cand, b) == 0:
+                if n_cand < C and present(cand, n_cand, b, seen) == 0:
                     cand[n_cand] = b
+                    seen = mark(seen, b)
                     n_cand += 1
         n_own = n_cand
         for e in range(adj_offsets[i], adj_offsets[i + 1]):
@@ -102,15 +113,17 @@ def _weight_kernel(solve_size: int, cand_size: int, by_bone: bool, group: int):
             for s in range(k_count):
                 b = old_indices[nb, s]
                 if old_weights[nb, s] > wp.float64(0.0) and alive[b] != 0:
-                    if n_cand < C and present(cand, n_cand, b) == 0:
+                    if n_cand < C and present(cand, n_cand, b, seen) == 0:
                         cand[n_cand] = b
+                        seen = mark(seen, b)
                         n_cand += 1
         for s in range(extra.shape[1]):
             b = extra[i, s]
             if b >= 0:
                 if alive[b] != 0:
-                    if n_cand < C and present(cand, n_cand, b) == 0:
+                    if n_cand < C and present(cand, n_cand, b, seen) == 0:
                         cand[n_cand] = b
+                        seen = mark(seen, b)
                         n_cand += 1
 
         # Own bones, then the best single-bone fits, ranked cheaply in the trajectory
