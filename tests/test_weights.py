@@ -378,6 +378,32 @@ def test_candidates_come_from_own_bones_neighbours_and_extra(device):
     assert alone.errors_np[0] > 1e-3
 
 
+
+def test_candidates_past_bone_63_are_not_taken_for_the_mask_bits_below(device):
+    # Bones below 64 are found in a 64-bit mask, the others by a scan: bone 64 must not pass
+    # for bone 0 (bit 64 mod 64), nor bone 70 for bone 6. Vertex 0 moves with bone 64, which
+    # only its neighbour names beside bone 0; vertex 2 with bone 70, named beside bone 6 by the
+    # extra list and, twice, by the neighbours.
+    rng = np.random.default_rng(8)
+    t, b, n = 6, 72, 3
+    rest = rng.normal(size=(n, 3))
+    transforms = near_transforms(t, b, rng)
+    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
+    frames = np.empty((t, n, 3))
+    frames[:, 0] = np.einsum("tab,b->ta", transforms[:, 64, :3, :], vh[0])
+    frames[:, 1] = np.einsum("tab,b->ta", transforms[:, 0, :3, :], vh[1])
+    frames[:, 2] = np.einsum("tab,b->ta", transforms[:, 70, :3, :], vh[2])
+    old_indices = np.array([[0, 6], [0, 64], [6, 70]], np.int32)
+    old_weights = np.array([[0.5, 0.5], [0.5, 0.5], [1.0, 0.0]])
+    extra = np.array([[-1, -1], [-1, -1], [70, 6]], np.int32)
+    adj = [[1], [0, 2], [1, 1]]
+    p = Problem(rest, frames, transforms, old_indices, old_weights, extra, device, adj=adj)
+    check_constraints(p, 2)
+    assert p.candidates(0) == [0, 6, 64] and p.candidates(2) == [0, 6, 64, 70]
+    assert p.indices_np[0, 0] == 64 and p.weights_np[0, 0] == pytest.approx(1.0)
+    assert p.indices_np[2, 0] == 70 and p.weights_np[2, 0] == pytest.approx(1.0)
+    assert p.errors_np[0] < 1e-9 and p.errors_np[2] < 1e-9
+
 def test_identical_bones_make_a_singular_gram_without_nans(device):
     # Bone 5 is a copy of bone 2: G has two equal rows; any split between them is optimal.
     k = 4
