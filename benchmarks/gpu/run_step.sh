@@ -71,7 +71,7 @@ case "$1" in
   parts)  # what a round's weight solve and transform update cost on the horse, and which part (benchmarks/round_parts.py)
     timeout 100 python3 benchmarks/round_parts.py $H --bones 30 --device cuda:0 --out $R/round_parts 2>&1 | tail -8 | tee $R/round_parts_log.txt; pack ;;
   compare)
-    timeout 100 python3 benchmarks/compare.py --device cuda:0 --data $D --sets horse_gallop samba --bones 30 --out $R/compare30 2>&1 | tail -8 | tee $R/compare_log.txt; pack ;;
+    timeout 280 python3 benchmarks/compare.py --device cuda:0 --data $D --sets horse_gallop samba --bones 30 --out $R/compare30 2>&1 | tail -8 | tee $R/compare_log.txt; pack ;;
   atsize)  # atsize [NxTxB ...] (default 50000x200x50; Dem Bones took 28.8 s there, so give a larger case time)
     shift; C=${*:-50000x200x50}; O=at_size${1:+_$(echo $C | tr ' ' _)}
     timeout ${ATIME:-100} python3 benchmarks/at_size.py --device cuda:0 --cases $C --out $R/$O 2>&1 | tail -6 | tee $R/${O}_log.txt; pack ;;
