@@ -353,16 +353,19 @@ def test_the_register_bound_is_the_general_one_bit_for_bit_and_numpys(device):
         assert got[i, 0] == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
+def rigid_frames(rest: np.ndarray, transforms: np.ndarray, bone_of: list[int]) -> np.ndarray:
+    """Frames [T, N, 3] in which vertex i moves exactly with bone ``bone_of[i]``."""
+    vh = np.concatenate([rest, np.ones((rest.shape[0], 1))], axis=1)
+    return np.stack([np.einsum("tab,b->ta", transforms[:, b, :3, :], vh[i]) for i, b in enumerate(bone_of)], axis=1)
+
+
 def test_candidates_come_from_own_bones_neighbours_and_extra(device):
     # Vertex 0 moves exactly with bone 3, which only its neighbour uses; vertex 2 with bone 4 (extra only).
     rng = np.random.default_rng(3)
     t, b, n = 6, 5, 3
     rest = rng.normal(size=(n, 3))
     transforms = near_transforms(t, b, rng)
-    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
-    frames = np.einsum("tab,b->ta", transforms[:, 3, :3, :], vh[0])[:, None].repeat(n, axis=1)
-    frames[:, 2] = np.einsum("tab,b->ta", transforms[:, 4, :3, :], vh[2])
-    frames[:, 1] = np.einsum("tab,b->ta", transforms[:, 3, :3, :], vh[1])
+    frames = rigid_frames(rest, transforms, [3, 3, 4])
     old_indices = np.array([[0, 1], [3, 0], [2, 0]], np.int32)
     old_weights = np.array([[0.5, 0.5], [1.0, 0.0], [1.0, 0.0]])
     extra = np.array([[-1], [-1], [4]], np.int32)
@@ -388,11 +391,7 @@ def test_candidates_past_bone_63_are_not_taken_for_the_mask_bits_below(device):
     t, b, n = 6, 72, 3
     rest = rng.normal(size=(n, 3))
     transforms = near_transforms(t, b, rng)
-    vh = np.concatenate([rest, np.ones((n, 1))], axis=1)
-    frames = np.empty((t, n, 3))
-    frames[:, 0] = np.einsum("tab,b->ta", transforms[:, 64, :3, :], vh[0])
-    frames[:, 1] = np.einsum("tab,b->ta", transforms[:, 0, :3, :], vh[1])
-    frames[:, 2] = np.einsum("tab,b->ta", transforms[:, 70, :3, :], vh[2])
+    frames = rigid_frames(rest, transforms, [64, 0, 70])
     old_indices = np.array([[0, 6], [0, 64], [6, 70]], np.int32)
     old_weights = np.array([[0.5, 0.5], [0.5, 0.5], [1.0, 0.0]])
     extra = np.array([[-1, -1], [-1, -1], [70, 6]], np.int32)
