@@ -381,7 +381,6 @@ def test_candidates_come_from_own_bones_neighbours_and_extra(device):
     assert alone.errors_np[0] > 1e-3
 
 
-
 def test_candidates_past_bone_63_are_not_taken_for_the_mask_bits_below(device):
     # Bones below 64 are found in a 64-bit mask, the others by a scan: bone 64 must not pass
     # for bone 0 (bit 64 mod 64), nor bone 70 for bone 6. Vertex 0 moves with bone 64, which
