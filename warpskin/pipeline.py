@@ -292,6 +292,10 @@ def _file_work(channel, load: Callable, write: Callable) -> None:
     then write the result it gets back."""
     data = load()
     channel.send(("ok", data))
+    # The writers' OpenUSD modules (UsdUtils, UsdShade: ~35 ms on the 2-core VM) load now, while
+    # the job starts Warp and solves, rather than after the solve, the command's last serial step.
+    from .io import usd_production  # noqa: F401
+
     result, same = channel.receive()
     write(replace(result, animation=_animation_of(data)) if same else result)
     channel.send(("ok", None))
