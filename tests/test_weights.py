@@ -353,6 +353,55 @@ def test_the_register_bound_is_the_general_one_bit_for_bit_and_numpys(device):
         assert got[i, 0] == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
+_equality_solve, _support_solve = kcommon.solve_funcs(_S, "unique")
+
+
+@wp.kernel(module="unique")
+def _passive_solves(
+    gram: wp.array(dtype=_mat_s),
+    rhs: wp.array(dtype=_vec_s),
+    passive: wp.array(dtype=_ivec_s),
+    ridge: wp.float64,
+    general: wp.array(dtype=_vec_s),
+    held: wp.array(dtype=_vec_s),
+):
+    i = wp.tid()
+    x, lam = _equality_solve(gram[i], rhs[i], passive[i], ridge)
+    general[i] = x
+    idx, y1, y2, lam_m = _support_solve(gram[i], rhs[i], passive[i], ridge)
+    z = _vec_s()
+    for r in range(kcommon.BOUND_SIZE):
+        z[idx[r]] = y1[r] - lam_m * y2[r]
+    held[i] = z
+
+
+def test_the_active_sets_register_solve_is_the_general_one_bit_for_bit(device):
+    # The active set's solves on a passive set of BOUND_SIZE unknowns go through the
+    # register-held solve: the same bits as the general one, so the same weights.
+    rng = np.random.default_rng(12)
+    n, m, ridge = 64, kcommon.BOUND_SIZE, 1e-6
+    a = rng.normal(size=(n, 20, _S))
+    gram = np.einsum("nti,ntj->nij", a, a)
+    rhs = rng.normal(size=(n, _S)) * 5
+    passive = np.zeros((n, _S), np.int32)
+    for i in range(n):
+        passive[i, rng.choice(_S, m, replace=False)] = 1
+    general, held = (wp.zeros(n, dtype=_vec_s, device=device) for _ in range(2))
+    wp.launch(_passive_solves, dim=n, device=device, inputs=[
+        wp.array(gram, dtype=_mat_s, device=device), wp.array(rhs, dtype=_vec_s, device=device),
+        wp.array(passive, dtype=_ivec_s, device=device), ridge, general, held])  # fmt: skip
+    got = held.numpy()
+    assert np.array_equal(got, general.numpy())
+    assert np.all(got[passive == 0] == 0.0)
+    for i in range(n):
+        on = np.flatnonzero(passive[i])
+        kkt = np.zeros((m + 1, m + 1))
+        kkt[:m, :m] = gram[i][np.ix_(on, on)] + ridge * np.eye(m)
+        kkt[:m, m] = kkt[m, :m] = 1.0
+        want = np.linalg.solve(kkt, np.concatenate([rhs[i, on], [1.0]]))[:m]
+        assert got[i, on] == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
 def rigid_frames(rest: np.ndarray, transforms: np.ndarray, bone_of: list[int]) -> np.ndarray:
     """Frames [T, N, 3] in which vertex i moves exactly with bone ``bone_of[i]``."""
     vh = np.concatenate([rest, np.ones((rest.shape[0], 1))], axis=1)

@@ -147,6 +147,66 @@ def simplex_funcs(solve_size: int, module: str | None = None):
             out[idx[r]] = y1[r] - lam * y2[r]
         return out, lam
 
+    M = BOUND_SIZE
+    vec_m = wp.types.vector(length=M, dtype=wp.float64)
+    ivec_m = wp.types.vector(length=M, dtype=wp.int32)
+    mat_m = wp.types.matrix(shape=(M, M), dtype=wp.float64)
+
+    @wp.func(module=module)
+    def support_solve(gram: mat_s, rhs: vec_s, trial: ivec_s, ridge: wp.float64):
+        # equality_solve on a support of exactly M unknowns: its operations in its order (the
+        # same bits), but over loops of constant length, so that the factor, the support's
+        # indices and the two solves sit in registers. equality_solve's loops run to a run-time
+        # m over arrays indexed at run time, which a GPU keeps in local memory (every step of
+        # the factorisation waited on a load there) and a CPU on the stack. Returns the
+        # support's indices, the two solves and lam: z[idx[r]] = y1[r] - lam y2[r].
+        idx = ivec_m()
+        m = int(0)
+        for r in range(S):
+            if trial[r] != 0:
+                for p in range(M):
+                    if m == p:
+                        idx[p] = r
+                m += 1
+        low = mat_m()
+        for c in range(M):
+            d = gram[idx[c], idx[c]] + ridge
+            for k in range(c):
+                d -= low[c, k] * low[c, k]
+            d = wp.sqrt(wp.max(d, ridge))
+            inv = wp.float64(1.0) / d
+            low[c, c] = inv
+            for r in range(c + 1, M):
+                x = gram[idx[r], idx[c]]
+                for k in range(c):
+                    x -= low[r, k] * low[c, k]
+                low[r, c] = x * inv
+        y1 = vec_m()
+        y2 = vec_m()
+        for r in range(M):
+            x1 = rhs[idx[r]]
+            x2 = wp.float64(1.0)
+            for k in range(r):
+                x1 -= low[r, k] * y1[k]
+                x2 -= low[r, k] * y2[k]
+            y1[r] = x1 * low[r, r]
+            y2[r] = x2 * low[r, r]
+        s1 = wp.float64(0.0)
+        s2 = wp.float64(0.0)
+        for rr in range(M):
+            r = M - 1 - rr
+            x1 = y1[r]
+            x2 = y2[r]
+            for k in range(r + 1, M):
+                x1 -= low[k, r] * y1[k]
+                x2 -= low[k, r] * y2[k]
+            y1[r] = x1 * low[r, r]
+            y2[r] = x2 * low[r, r]
+            s1 += y1[r]
+            s2 += y2[r]
+        lam = (s1 - wp.float64(1.0)) / s2
+        return idx, y1, y2, lam
+
     @wp.func(module=module)
     def active_set(gram: mat_s, rhs: vec_s, allowed: ivec_s, x: vec_s, passive: ivec_s, ridge: wp.float64,
                    tol: wp.float64, settled: int) -> vec_s:  # fmt: skip
@@ -157,7 +217,21 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         for outer in range(2 * S + 2):
             if settled == 0:
                 for inner in range(S + 1):
-                    z, _ = equality_solve(gram, rhs, passive, ridge)
+                    z = vec_s()
+                    m = int(0)
+                    for c in range(S):
+                        m += passive[c]
+                    if m == M:
+                        # K = 4's supports, the truncation's and most of the first QP's last
+                        # solves: in registers, the same bits (see support_solve).
+                        idx, y1, y2, lam_m = support_solve(gram, rhs, passive, ridge)
+                        for r in range(M):
+                            zr = y1[r] - lam_m * y2[r]
+                            for c in range(S):
+                                if idx[r] == c:
+                                    z[c] = zr
+                    else:
+                        z, _ = equality_solve(gram, rhs, passive, ridge)
                     feasible = int(1)
                     alpha = wp.float64(1.0)
                     for c in range(S):
@@ -239,63 +313,10 @@ def simplex_funcs(solve_size: int, module: str | None = None):
         z, lam = equality_solve(gram, rhs, trial, ridge)
         return -wp.dot(rhs, z) - lam - ridge * wp.dot(z, z)
 
-    M = BOUND_SIZE
-    vec_m = wp.types.vector(length=M, dtype=wp.float64)
-    ivec_m = wp.types.vector(length=M, dtype=wp.int32)
-    mat_m = wp.types.matrix(shape=(M, M), dtype=wp.float64)
-
     @wp.func(module=module)
     def support_bound(gram: mat_s, rhs: vec_s, trial: ivec_s, ridge: wp.float64) -> wp.float64:
-        # The swap search's bound for a support of exactly M unknowns: equality_solve's
-        # operations in its order, but over loops of constant length, so that the factor,
-        # the support's indices and the two solves sit in registers. equality_solve's loops
-        # run to a run-time m over arrays indexed at run time, which a GPU keeps in local
-        # memory: every step of the factorisation waited on a load there.
-        idx = ivec_m()
-        m = int(0)
-        for r in range(S):
-            if trial[r] != 0:
-                for p in range(M):
-                    if m == p:
-                        idx[p] = r
-                m += 1
-        low = mat_m()
-        for c in range(M):
-            d = gram[idx[c], idx[c]] + ridge
-            for k in range(c):
-                d -= low[c, k] * low[c, k]
-            d = wp.sqrt(wp.max(d, ridge))
-            inv = wp.float64(1.0) / d
-            low[c, c] = inv
-            for r in range(c + 1, M):
-                x = gram[idx[r], idx[c]]
-                for k in range(c):
-                    x -= low[r, k] * low[c, k]
-                low[r, c] = x * inv
-        y1 = vec_m()
-        y2 = vec_m()
-        for r in range(M):
-            x1 = rhs[idx[r]]
-            x2 = wp.float64(1.0)
-            for k in range(r):
-                x1 -= low[r, k] * y1[k]
-                x2 -= low[r, k] * y2[k]
-            y1[r] = x1 * low[r, r]
-            y2[r] = x2 * low[r, r]
-        s1 = wp.float64(0.0)
-        s2 = wp.float64(0.0)
-        for rr in range(M):
-            r = M - 1 - rr
-            x1 = y1[r]
-            x2 = y2[r]
-            for k in range(r + 1, M):
-                x1 -= low[k, r] * y1[k]
-                x2 -= low[k, r] * y2[k]
-            y1[r] = x1 * low[r, r]
-            y2[r] = x2 * low[r, r]
-            s1 += y1[r]
-            s2 += y2[r]
-        lam = (s1 - wp.float64(1.0)) / s2
+        # The swap search's bound for a support of exactly M unknowns, by support_solve.
+        idx, y1, y2, lam = support_solve(gram, rhs, trial, ridge)
         # equality_bound's -rhs^T z - lam - ridge |z|^2 (z is zero outside the support:
         # those terms of its dot products add nothing).
         rz = wp.float64(0.0)
@@ -358,6 +379,7 @@ def simplex_funcs(solve_size: int, module: str | None = None):
 
     _SWAP_SEARCH[(S, module)] = swap_search
     _BOUNDS[(S, module)] = (equality_bound, support_bound)
+    _SOLVES[(S, module)] = (equality_solve, support_solve)
     _WARM_START[(S, module)] = simplex_qp_from
     return simplex_qp, objective, vec_s, ivec_s, mat_s
 
@@ -371,6 +393,9 @@ _WARM_START: dict = {}
 _BOUNDS: dict = {}
 
 
+_SOLVES: dict = {}
+
+
 def bound_funcs(solve_size: int, module: str | None = None):
     """``(equality_bound, support_bound)``, each ``(gram, rhs, trial, ridge) -> bound``: the
     swap search's lower bound on the simplex QP over the support ``trial``, by the general
@@ -378,6 +403,15 @@ def bound_funcs(solve_size: int, module: str | None = None):
     (the same operations in the same order: the same bound bit for bit)."""
     simplex_funcs(solve_size, module)
     return _BOUNDS[(solve_size, module)]
+
+
+def solve_funcs(solve_size: int, module: str | None = None):
+    """``(equality_solve, support_solve)``: the active set's solve on its passive set, ``(gram,
+    rhs, passive, ridge) -> (x, lam)`` for any support, and the register-held one it takes
+    for supports of exactly :data:`BOUND_SIZE` unknowns, ``-> (idx, y1, y2, lam)`` with
+    ``x[idx[r]] = y1[r] - lam y2[r]`` (the same bits)."""
+    simplex_funcs(solve_size, module)
+    return _SOLVES[(solve_size, module)]
 
 
 def simplex_qp_from_func(solve_size: int, module: str | None = None):
