@@ -310,96 +310,91 @@ _mat_s = wp.types.matrix(shape=(_S, _S), dtype=wp.float64)
 _vec_s = wp.types.vector(length=_S, dtype=wp.float64)
 _ivec_s = wp.types.vector(length=_S, dtype=wp.int32)
 _equality_bound, _support_bound = kcommon.bound_funcs(_S, "unique")
-
-
-@wp.kernel(module="unique")
-def _swap_bounds(
-    gram: wp.array(dtype=_mat_s),
-    rhs: wp.array(dtype=_vec_s),
-    trial: wp.array(dtype=_ivec_s),
-    ridge: wp.float64,
-    out: wp.array2d(dtype=wp.float64),
-):
-    i = wp.tid()
-    out[i, 0] = _equality_bound(gram[i], rhs[i], trial[i], ridge)
-    out[i, 1] = _support_bound(gram[i], rhs[i], trial[i], ridge)
-
-
-def test_the_register_bound_is_the_general_one_bit_for_bit_and_numpys(device):
-    # The swap search's bound on a support of BOUND_SIZE of 8 unknowns: the affine-only
-    # optimum's objective, -rhs^T z - lam - ridge |z|^2 with (G + ridge) z = rhs - lam 1.
-    rng = np.random.default_rng(11)
-    n, m, ridge = 64, kcommon.BOUND_SIZE, 1e-6
-    a = rng.normal(size=(n, 20, _S))
-    gram = np.einsum("nti,ntj->nij", a, a)
-    rhs = rng.normal(size=(n, _S)) * 5
-    trial = np.zeros((n, _S), np.int32)
-    for i in range(n):
-        trial[i, rng.choice(_S, m, replace=False)] = 1
-    out = wp.zeros((n, 2), dtype=wp.float64, device=device)
-    wp.launch(_swap_bounds, dim=n, device=device, inputs=[
-        wp.array(gram, dtype=_mat_s, device=device), wp.array(rhs, dtype=_vec_s, device=device),
-        wp.array(trial, dtype=_ivec_s, device=device), ridge, out])  # fmt: skip
-    got = out.numpy()
-    assert np.array_equal(got[:, 0], got[:, 1])
-    for i in range(n):
-        on = np.flatnonzero(trial[i])
-        kkt = np.zeros((m + 1, m + 1))
-        kkt[:m, :m] = gram[i][np.ix_(on, on)] + ridge * np.eye(m)
-        kkt[:m, m] = kkt[m, :m] = 1.0
-        sol = np.linalg.solve(kkt, np.concatenate([rhs[i, on], [1.0]]))
-        z, lam = sol[:m], sol[m]
-        want = -rhs[i, on] @ z - lam - ridge * z @ z
-        assert got[i, 0] == pytest.approx(want, rel=1e-9, abs=1e-9)
-
-
 _equality_solve, _support_solve = kcommon.solve_funcs(_S, "unique")
 
 
 @wp.kernel(module="unique")
-def _passive_solves(
+def _general_and_held(
     gram: wp.array(dtype=_mat_s),
     rhs: wp.array(dtype=_vec_s),
-    passive: wp.array(dtype=_ivec_s),
+    support: wp.array(dtype=_ivec_s),
     ridge: wp.float64,
+    bounds: wp.array2d(dtype=wp.float64),
     general: wp.array(dtype=_vec_s),
     held: wp.array(dtype=_vec_s),
 ):
+    # Each support's bound and solve, by the general functions and by the register-held ones.
     i = wp.tid()
-    x, lam = _equality_solve(gram[i], rhs[i], passive[i], ridge)
+    bounds[i, 0] = _equality_bound(gram[i], rhs[i], support[i], ridge)
+    bounds[i, 1] = _support_bound(gram[i], rhs[i], support[i], ridge)
+    x, lam = _equality_solve(gram[i], rhs[i], support[i], ridge)
     general[i] = x
-    idx, y1, y2, lam_m = _support_solve(gram[i], rhs[i], passive[i], ridge)
+    idx, y1, y2, lam_m = _support_solve(gram[i], rhs[i], support[i], ridge)
     z = _vec_s()
     for r in range(kcommon.BOUND_SIZE):
         z[idx[r]] = y1[r] - lam_m * y2[r]
     held[i] = z
 
 
-def test_the_active_sets_register_solve_is_the_general_one_bit_for_bit(device):
-    # The active set's solves on a passive set of BOUND_SIZE unknowns go through the
-    # register-held solve: the same bits as the general one, so the same weights.
-    rng = np.random.default_rng(12)
-    n, m, ridge = 64, kcommon.BOUND_SIZE, 1e-6
+def _random_supports(seed: int, n: int = 64):
+    """n random problems over _S unknowns (gram, rhs) and a support of BOUND_SIZE of them each."""
+    rng = np.random.default_rng(seed)
     a = rng.normal(size=(n, 20, _S))
     gram = np.einsum("nti,ntj->nij", a, a)
     rhs = rng.normal(size=(n, _S)) * 5
-    passive = np.zeros((n, _S), np.int32)
+    support = np.zeros((n, _S), np.int32)
     for i in range(n):
-        passive[i, rng.choice(_S, m, replace=False)] = 1
+        support[i, rng.choice(_S, kcommon.BOUND_SIZE, replace=False)] = 1
+    return gram, rhs, support
+
+
+def _affine_optimum(gram: np.ndarray, rhs: np.ndarray, on: np.ndarray, ridge: float):
+    """numpy's (z, lam) on the support ``on``: (G + ridge) z = rhs - lam 1, sum z = 1."""
+    m = on.size
+    kkt = np.zeros((m + 1, m + 1))
+    kkt[:m, :m] = gram[np.ix_(on, on)] + ridge * np.eye(m)
+    kkt[:m, m] = kkt[m, :m] = 1.0
+    sol = np.linalg.solve(kkt, np.concatenate([rhs[on], [1.0]]))
+    return sol[:m], sol[m]
+
+
+def _both_ways(gram, rhs, support, ridge, device):
+    """(bounds [n, 2], general solves [n, _S], register-held solves [n, _S]) from _general_and_held."""
+    n = len(gram)
+    bounds = wp.zeros((n, 2), dtype=wp.float64, device=device)
     general, held = (wp.zeros(n, dtype=_vec_s, device=device) for _ in range(2))
-    wp.launch(_passive_solves, dim=n, device=device, inputs=[
+    wp.launch(_general_and_held, dim=n, device=device, inputs=[
         wp.array(gram, dtype=_mat_s, device=device), wp.array(rhs, dtype=_vec_s, device=device),
-        wp.array(passive, dtype=_ivec_s, device=device), ridge, general, held])  # fmt: skip
-    got = held.numpy()
-    assert np.array_equal(got, general.numpy())
+        wp.array(support, dtype=_ivec_s, device=device), ridge, bounds, general, held])  # fmt: skip
+    return bounds.numpy(), general.numpy(), held.numpy()
+
+
+def test_the_register_bound_is_the_general_one_bit_for_bit_and_numpys(device):
+    # The swap search's bound on a support of BOUND_SIZE of 8 unknowns: the affine-only
+    # optimum's objective, -rhs^T z - lam - ridge |z|^2 with (G + ridge) z = rhs - lam 1.
+    ridge = 1e-6
+    gram, rhs, trial = _random_supports(11)
+    got, _, _ = _both_ways(gram, rhs, trial, ridge, device)
+    assert np.array_equal(got[:, 0], got[:, 1])
+    for i in range(len(gram)):
+        on = np.flatnonzero(trial[i])
+        z, lam = _affine_optimum(gram[i], rhs[i], on, ridge)
+        want = -rhs[i, on] @ z - lam - ridge * z @ z
+        assert got[i, 0] == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+def test_the_active_sets_register_solve_is_the_general_one_bit_for_bit(device):
+    # The active set's solves on a passive set of BOUND_SIZE unknowns go through the
+    # register-held solve: the same bits as the general one, so the same weights.
+    ridge = 1e-6
+    gram, rhs, passive = _random_supports(12)
+    _, general, got = _both_ways(gram, rhs, passive, ridge, device)
+    assert np.array_equal(got, general)
     assert np.all(got[passive == 0] == 0.0)
-    for i in range(n):
+    for i in range(len(gram)):
         on = np.flatnonzero(passive[i])
-        kkt = np.zeros((m + 1, m + 1))
-        kkt[:m, :m] = gram[i][np.ix_(on, on)] + ridge * np.eye(m)
-        kkt[:m, m] = kkt[m, :m] = 1.0
-        want = np.linalg.solve(kkt, np.concatenate([rhs[i, on], [1.0]]))[:m]
-        assert got[i, on] == pytest.approx(want, rel=1e-9, abs=1e-9)
+        z, _ = _affine_optimum(gram[i], rhs[i], on, ridge)
+        assert got[i, on] == pytest.approx(z, rel=1e-9, abs=1e-9)
 
 
 def rigid_frames(rest: np.ndarray, transforms: np.ndarray, bone_of: list[int]) -> np.ndarray:
